@@ -1,0 +1,289 @@
+//! `amb-can`: can-utils-like tools for any amb-hil bus (`local:NAME` or `socketcan:IFACE`):
+//! dump (as `candump -L`), send (as `cansend`), play (as `canplayer`), decode a log with the
+//! catalog, echo frames back (for round-trip measurements), and count a frame's wire bits.
+
+use std::io::{BufReader, Write};
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use can_protocol::bus::{Bus, BusItem, BusOptions, BusSpec};
+use can_protocol::candump::{format_record, parse_frame, read_log, LogRecord};
+use can_protocol::frame::KernelFrame;
+use can_protocol::wire::{frame_bits, Bitrates};
+use can_protocol::Catalog;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "amb-can",
+    version,
+    about = "can-utils-like tools for amb-hil buses (local:NAME, socketcan:IFACE)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Print every frame on the bus in candump -L format.
+    Dump {
+        /// Bus to join.
+        bus: BusSpec,
+        /// Stop after this many frames.
+        #[arg(short = 'n', long)]
+        count: Option<u64>,
+        /// Stop after this many seconds without a frame.
+        #[arg(long)]
+        idle_timeout: Option<f64>,
+        /// Create this file once joined (lets scripts wait until the dump listens).
+        #[arg(long)]
+        ready_file: Option<PathBuf>,
+    },
+    /// Send frames given in cansend syntax (123#DEADBEEF, 123##1AABB, 12345678#R).
+    Send {
+        /// Bus to join.
+        bus: BusSpec,
+        /// Frames.
+        #[arg(required = true)]
+        frames: Vec<String>,
+    },
+    /// Replay a candump log onto a bus, keeping its timing unless --fast.
+    Play {
+        /// Bus to join.
+        bus: BusSpec,
+        /// Log file.
+        log: PathBuf,
+        /// Send back to back, ignoring timestamps.
+        #[arg(long)]
+        fast: bool,
+    },
+    /// Decode a candump log with a DBC (default: the bench catalog).
+    Decode {
+        /// Log file.
+        log: PathBuf,
+        /// DBC file.
+        #[arg(long)]
+        dbc: Option<PathBuf>,
+    },
+    /// Send every received frame straight back (round-trip partner).
+    Echo {
+        /// Bus to join.
+        bus: BusSpec,
+        /// Stop after this many frames.
+        #[arg(short = 'n', long)]
+        count: Option<u64>,
+        /// Create this file once joined.
+        #[arg(long)]
+        ready_file: Option<PathBuf>,
+    },
+    /// Exact bits and wire time of a frame (cansend syntax).
+    Bits {
+        /// Frame.
+        frame: String,
+        /// Nominal bitrate, bit/s.
+        #[arg(long, default_value_t = 1e6)]
+        nominal: f64,
+        /// Data-phase bitrate, bit/s.
+        #[arg(long, default_value_t = 5e6)]
+        data: f64,
+    },
+}
+
+fn frame_arg(s: &str) -> Result<can_protocol::CanFrame> {
+    match parse_frame(s).map_err(|e| anyhow::anyhow!("frame '{s}': {e}"))? {
+        KernelFrame::Data(f) => Ok(f),
+        KernelFrame::Error { .. } => bail!("frame '{s}': error frames cannot be sent"),
+    }
+}
+
+fn touch(p: &Option<PathBuf>) -> Result<()> {
+    if let Some(p) = p {
+        std::fs::write(p, b"").with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+async fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Dump {
+            bus,
+            count,
+            idle_timeout,
+            ready_file,
+        } => {
+            let mut b = Bus::open(&bus, BusOptions::default()).await?;
+            touch(&ready_file)?;
+            let iface = bus.iface_name().to_string();
+            let stdout = std::io::stdout();
+            let mut out = stdout.lock();
+            let mut n = 0u64;
+            while count.is_none_or(|c| n < c) {
+                let item = match idle_timeout {
+                    Some(t) => {
+                        match tokio::time::timeout(Duration::from_secs_f64(t), b.recv()).await {
+                            Ok(r) => r?,
+                            Err(_) => break,
+                        }
+                    }
+                    None => b.recv().await?,
+                };
+                let (ts, frame) = match item {
+                    BusItem::Frame(r) => (r.timestamp_ns, KernelFrame::Data(r.frame)),
+                    BusItem::Event(can_protocol::BusEvent::ErrorFrame {
+                        class,
+                        data,
+                        timestamp_ns,
+                    }) => (timestamp_ns, KernelFrame::Error { class, data }),
+                    BusItem::Event(e) => {
+                        eprintln!("amb-can dump: {e:?}");
+                        continue;
+                    }
+                };
+                writeln!(
+                    out,
+                    "{}",
+                    format_record(&LogRecord {
+                        timestamp_us: ts / 1000,
+                        iface: iface.clone(),
+                        frame
+                    })
+                )?;
+                out.flush()?;
+                n += 1;
+            }
+        }
+        Cmd::Send { bus, frames } => {
+            let frames = frames
+                .iter()
+                .map(|s| frame_arg(s))
+                .collect::<Result<Vec<_>>>()?;
+            let mut b = Bus::open(&bus, BusOptions::default()).await?;
+            for f in &frames {
+                b.send(f).await?;
+            }
+        }
+        Cmd::Play { bus, log, fast } => {
+            let file =
+                std::fs::File::open(&log).with_context(|| format!("opening {}", log.display()))?;
+            let recs = read_log(BufReader::new(file), &log.display().to_string())?;
+            let mut b = Bus::open(&bus, BusOptions::default()).await?;
+            let start = tokio::time::Instant::now();
+            let t0 = recs.first().map(|r| r.timestamp_us).unwrap_or(0);
+            for r in &recs {
+                if let KernelFrame::Data(f) = r.frame {
+                    if !fast {
+                        tokio::time::sleep_until(
+                            start + Duration::from_micros(r.timestamp_us.saturating_sub(t0)),
+                        )
+                        .await;
+                    }
+                    b.send(&f).await?;
+                }
+            }
+        }
+        Cmd::Decode { log, dbc } => {
+            let owned;
+            let cat = match dbc {
+                Some(p) => {
+                    owned = Catalog::from_file(&p)?;
+                    &owned
+                }
+                None => Catalog::amb(),
+            };
+            let file =
+                std::fs::File::open(&log).with_context(|| format!("opening {}", log.display()))?;
+            let recs = read_log(BufReader::new(file), &log.display().to_string())?;
+            for r in &recs {
+                let KernelFrame::Data(f) = r.frame else {
+                    continue;
+                };
+                let ts = format!(
+                    "({}.{:06})",
+                    r.timestamp_us / 1_000_000,
+                    r.timestamp_us % 1_000_000
+                );
+                match cat.decode(&f) {
+                    Ok((m, vals)) => {
+                        let body: Vec<String> = m
+                            .signals
+                            .iter()
+                            .zip(&vals)
+                            .map(|(s, v)| {
+                                format!(
+                                    "{}={}{}",
+                                    s.name,
+                                    v,
+                                    if s.unit.is_empty() {
+                                        String::new()
+                                    } else {
+                                        format!(" {}", s.unit)
+                                    }
+                                )
+                            })
+                            .collect();
+                        println!("{ts} {} {}: {}", r.iface, m.name, body.join(", "));
+                    }
+                    Err(e) => println!(
+                        "{ts} {} {}: {e}",
+                        r.iface,
+                        can_protocol::candump::format_frame(&f)
+                    ),
+                }
+            }
+        }
+        Cmd::Echo {
+            bus,
+            count,
+            ready_file,
+        } => {
+            let mut b = Bus::open(&bus, BusOptions::default()).await?;
+            touch(&ready_file)?;
+            let mut n = 0u64;
+            while count.is_none_or(|c| n < c) {
+                if let BusItem::Frame(r) = b.recv().await? {
+                    b.send(&r.frame).await?;
+                    n += 1;
+                }
+            }
+        }
+        Cmd::Bits {
+            frame,
+            nominal,
+            data,
+        } => {
+            let f = frame_arg(&frame)?;
+            let b = frame_bits(&f);
+            let t = b.duration(Bitrates { nominal, data });
+            println!(
+                "{}: {} bits ({} stuff), {} at nominal rate, {} at data rate, {:.3} us",
+                frame,
+                b.total(),
+                b.stuff,
+                b.nominal,
+                b.data,
+                t * 1e6
+            );
+        }
+    }
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let rt = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("amb-can: cannot start runtime: {e}");
+            std::process::exit(1);
+        }
+    };
+    if let Err(e) = rt.block_on(run(cli)) {
+        eprintln!("amb-can: {e:#}");
+        std::process::exit(1);
+    }
+}

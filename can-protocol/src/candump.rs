@@ -1,0 +1,361 @@
+//! The can-utils log format (`candump -L`, read by `canplayer` and `log2asc`):
+//!
+//! ```text
+//! (1436509052.249713) vcan0 123#DEADBEEF        classic data frame
+//! (1436509052.249713) vcan0 1F334455#1122       29-bit id (8 hex digits)
+//! (1436509052.249713) vcan0 123#R               remote frame (123#R4: with DLC 4)
+//! (1436509052.249713) vcan0 123##5112233        CAN FD, flags nibble (BRS=1, ESI=2, FDF=4)
+//! (1436509052.249713) vcan0 20000080#0000000000000000   error frame (CAN_ERR_FLAG in id)
+//! ```
+
+use std::io::{BufRead, Write};
+
+use thiserror::Error;
+
+use crate::frame::{CanFrame, CanId, KernelFrame, CANFD_BRS, CANFD_ESI, CANFD_FDF};
+
+const CAN_ERR_FLAG: u32 = 0x2000_0000;
+
+/// One line of a candump log.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LogRecord {
+    /// Receive time, microseconds since the Unix epoch.
+    pub timestamp_us: u64,
+    /// Interface name as written in the log (`vcan0`, `can0`, or a `local:` bus name).
+    pub iface: String,
+    /// The frame: data/remote, or an error frame.
+    pub frame: KernelFrame,
+}
+
+/// A candump log that cannot be read.
+#[derive(Debug, Error)]
+pub enum CandumpError {
+    /// A malformed line.
+    #[error("{source_name}:{line}: {message}")]
+    Parse {
+        /// File name or label.
+        source_name: String,
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// An I/O error.
+    #[error("{source_name}: {err}")]
+    Io {
+        /// File name or label.
+        source_name: String,
+        /// The I/O error.
+        err: std::io::Error,
+    },
+}
+
+fn hex_upper(out: &mut String, bytes: &[u8]) {
+    const H: &[u8; 16] = b"0123456789ABCDEF";
+    for &b in bytes {
+        out.push(H[usize::from(b >> 4)] as char);
+        out.push(H[usize::from(b & 15)] as char);
+    }
+}
+
+/// The frame part of a log line (`123#DEADBEEF`, `123##1AA`, …), as can-utils prints it.
+pub fn format_frame(frame: &CanFrame) -> String {
+    let mut s = String::with_capacity(16 + 2 * frame.len());
+    s.push_str(&frame.id().to_string());
+    if frame.is_fd() {
+        // Linux ≥ 6.0 sets CANFD_FDF on every FD frame and candump prints it; so do we.
+        let mut flags = CANFD_FDF;
+        if frame.brs() {
+            flags |= CANFD_BRS;
+        }
+        if frame.esi() {
+            flags |= CANFD_ESI;
+        }
+        s.push_str("##");
+        s.push(
+            char::from_digit(u32::from(flags), 16)
+                .unwrap_or('0')
+                .to_ascii_uppercase(),
+        );
+        hex_upper(&mut s, frame.data());
+    } else if frame.is_remote() {
+        s.push_str("#R");
+        if frame.len() > 0 {
+            s.push(char::from_digit(frame.len() as u32, 16).unwrap_or('0'));
+        }
+    } else {
+        s.push('#');
+        hex_upper(&mut s, frame.data());
+    }
+    s
+}
+
+/// A whole log line without the newline.
+pub fn format_record(rec: &LogRecord) -> String {
+    let body = match &rec.frame {
+        KernelFrame::Data(f) => format_frame(f),
+        KernelFrame::Error { class, data } => {
+            let mut s = format!("{:08X}#", class | CAN_ERR_FLAG);
+            hex_upper(&mut s, data);
+            s
+        }
+    };
+    format!(
+        "({}.{:06}) {} {}",
+        rec.timestamp_us / 1_000_000,
+        rec.timestamp_us % 1_000_000,
+        rec.iface,
+        body
+    )
+}
+
+fn parse_hex_bytes(s: &str) -> Result<Vec<u8>, String> {
+    // can-utils accepts '.' separators between bytes in cansend syntax; logs have none.
+    let digits: Vec<u8> = s.bytes().filter(|&c| c != b'.').collect();
+    if digits.len() % 2 != 0 {
+        return Err(format!("odd number of hex digits in data '{s}'"));
+    }
+    digits
+        .chunks(2)
+        .map(|p| {
+            let t = std::str::from_utf8(p).map_err(|_| "bad data".to_string())?;
+            u8::from_str_radix(t, 16).map_err(|_| format!("bad hex byte '{t}'"))
+        })
+        .collect()
+}
+
+/// Parse the frame part of a log line (also the `cansend` syntax).
+pub fn parse_frame(s: &str) -> Result<KernelFrame, String> {
+    let hash = s
+        .find('#')
+        .ok_or_else(|| format!("no '#' in frame '{s}'"))?;
+    let (id_s, rest) = (&s[..hash], &s[hash + 1..]);
+    let id_v = u32::from_str_radix(id_s, 16).map_err(|_| format!("bad CAN id '{id_s}'"))?;
+    let id = match id_s.len() {
+        3 => CanId::standard(id_v as u16).map_err(|e| e.to_string())?,
+        8 => {
+            if id_v & CAN_ERR_FLAG != 0 {
+                let data = parse_hex_bytes(rest)?;
+                if data.len() != 8 {
+                    return Err(format!(
+                        "error frame with {} data bytes (expected 8)",
+                        data.len()
+                    ));
+                }
+                let mut d = [0u8; 8];
+                d.copy_from_slice(&data);
+                return Ok(KernelFrame::Error {
+                    class: id_v & !CAN_ERR_FLAG & 0x1FFF_FFFF,
+                    data: d,
+                });
+            }
+            CanId::extended(id_v).map_err(|e| e.to_string())?
+        }
+        n => {
+            return Err(format!(
+                "CAN id '{id_s}' has {n} digits (3 for 11-bit, 8 for 29-bit)"
+            ))
+        }
+    };
+    if let Some(fd) = rest.strip_prefix('#') {
+        let mut chars = fd.chars();
+        let flag_c = chars.next().ok_or("CAN FD frame without flags nibble")?;
+        let flags = flag_c
+            .to_digit(16)
+            .ok_or_else(|| format!("bad CAN FD flags nibble '{flag_c}'"))?
+            as u8;
+        if flags & !(CANFD_BRS | CANFD_ESI | CANFD_FDF) != 0 {
+            return Err(format!("unknown CAN FD flags 0x{flags:X}"));
+        }
+        let data = parse_hex_bytes(chars.as_str())?;
+        let mut f = CanFrame::fd(id, &data, flags & CANFD_BRS != 0).map_err(|e| e.to_string())?;
+        f.set_esi(flags & CANFD_ESI != 0);
+        return Ok(KernelFrame::Data(f));
+    }
+    if let Some(r) = rest.strip_prefix('R').or_else(|| rest.strip_prefix('r')) {
+        let dlc = if r.is_empty() {
+            0
+        } else {
+            u8::from_str_radix(r, 16).map_err(|_| format!("bad remote DLC '{r}'"))?
+        };
+        return Ok(KernelFrame::Data(
+            CanFrame::remote(id, dlc).map_err(|e| e.to_string())?,
+        ));
+    }
+    // Classic data; an optional "_<dlc>" suffix (len8_dlc) is accepted and ignored.
+    let data_s = rest.split('_').next().unwrap_or("");
+    let data = parse_hex_bytes(data_s)?;
+    Ok(KernelFrame::Data(
+        CanFrame::classic(id, &data).map_err(|e| e.to_string())?,
+    ))
+}
+
+/// Parse one log line.
+pub fn parse_line(line: &str) -> Result<LogRecord, String> {
+    let line = line.trim();
+    let rest = line
+        .strip_prefix('(')
+        .ok_or("line does not start with '(timestamp)'")?;
+    let close = rest.find(')').ok_or("no ')' after the timestamp")?;
+    let ts = &rest[..close];
+    let (sec, usec) = ts
+        .split_once('.')
+        .ok_or_else(|| format!("timestamp '{ts}' has no '.'"))?;
+    if usec.len() != 6 {
+        return Err(format!(
+            "timestamp '{ts}' must have 6 digits after the point"
+        ));
+    }
+    let sec: u64 = sec
+        .parse()
+        .map_err(|_| format!("bad seconds in timestamp '{ts}'"))?;
+    let usec: u64 = usec
+        .parse()
+        .map_err(|_| format!("bad microseconds in timestamp '{ts}'"))?;
+    let mut fields = rest[close + 1..].split_whitespace();
+    let iface = fields.next().ok_or("no interface name")?.to_string();
+    let frame_s = fields.next().ok_or("no frame")?;
+    // Anything after the frame (e.g. " T"/" R" direction marks) is ignored.
+    let frame = parse_frame(frame_s)?;
+    Ok(LogRecord {
+        timestamp_us: sec * 1_000_000 + usec,
+        iface,
+        frame,
+    })
+}
+
+/// Read a whole log; an error names the line.
+pub fn read_log<R: BufRead>(reader: R, source_name: &str) -> Result<Vec<LogRecord>, CandumpError> {
+    let mut out = Vec::new();
+    for (i, line) in reader.lines().enumerate() {
+        let line = line.map_err(|err| CandumpError::Io {
+            source_name: source_name.to_string(),
+            err,
+        })?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let rec = parse_line(&line).map_err(|message| CandumpError::Parse {
+            source_name: source_name.to_string(),
+            line: i + 1,
+            message,
+        })?;
+        out.push(rec);
+    }
+    Ok(out)
+}
+
+/// Streaming writer of a candump log.
+pub struct LogWriter<W: Write> {
+    out: W,
+    /// Lines written.
+    pub lines: u64,
+}
+
+impl<W: Write> LogWriter<W> {
+    /// Wrap a writer.
+    pub fn new(out: W) -> Self {
+        LogWriter { out, lines: 0 }
+    }
+
+    /// Append one record.
+    pub fn write(&mut self, rec: &LogRecord) -> std::io::Result<()> {
+        writeln!(self.out, "{}", format_record(rec))?;
+        self.lines += 1;
+        Ok(())
+    }
+
+    /// Append a data frame with a timestamp in nanoseconds since the epoch.
+    pub fn write_frame(
+        &mut self,
+        timestamp_ns: u64,
+        iface: &str,
+        frame: &CanFrame,
+    ) -> std::io::Result<()> {
+        self.write(&LogRecord {
+            timestamp_us: timestamp_ns / 1000,
+            iface: iface.to_string(),
+            frame: KernelFrame::Data(*frame),
+        })
+    }
+
+    /// Flush the underlying writer.
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
+    /// The underlying writer.
+    pub fn into_inner(self) -> W {
+        self.out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn formats_like_can_utils() {
+        let f = CanFrame::classic(CanId::Standard(0x123), &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap();
+        let rec = LogRecord {
+            timestamp_us: 1_436_509_052_249_713,
+            iface: "vcan0".into(),
+            frame: KernelFrame::Data(f),
+        };
+        assert_eq!(
+            format_record(&rec),
+            "(1436509052.249713) vcan0 123#DEADBEEF"
+        );
+        let g = CanFrame::fd(CanId::Extended(0x1F334455), &[0x11, 0x22, 0x33], true).unwrap();
+        assert_eq!(format_frame(&g), "1F334455##5112233");
+        let r = CanFrame::remote(CanId::Standard(0x7FF), 4).unwrap();
+        assert_eq!(format_frame(&r), "7FF#R4");
+    }
+
+    #[test]
+    fn fd_remote_error_roundtrip() {
+        let lines = [
+            "(0000000001.000001) vcan0 123##5112233",
+            "(0000000001.000002) vcan0 1F334455##711223344556677881122334455667788",
+            "(1.000003) can0 7FF#R",
+            "(1.000004) can0 7FF#R4",
+            "(1.000005) can0 20000080#0000000000000000",
+            "(1.000006) can0 00000123#",
+            "(1.000007) can0 123##4",
+        ];
+        for l in lines {
+            let r = parse_line(l).unwrap_or_else(|e| panic!("{l}: {e}"));
+            let back = format_record(&r);
+            // Our writer prints the seconds without leading zeros, as candump does.
+            let want = l.replacen("(0000000001", "(1", 1);
+            assert_eq!(back, want);
+        }
+        let r = parse_line(lines[1]).unwrap();
+        match r.frame {
+            KernelFrame::Data(f) => {
+                assert!(f.is_fd() && f.brs() && f.esi());
+                assert_eq!(f.len(), 16);
+                assert_eq!(f.id(), CanId::Extended(0x1F334455));
+            }
+            _ => panic!(),
+        }
+    }
+
+    #[test]
+    fn reader_errors_name_the_line() {
+        let log = "(1.000001) vcan0 123#00\n(1.000002) vcan0 123#0\n";
+        let e = read_log(log.as_bytes(), "run.log").unwrap_err();
+        assert!(e.to_string().starts_with("run.log:2:"), "{e}");
+        for bad in [
+            "1.0 vcan0 1#00",
+            "(1.01) x 123#00",
+            "(1.000001) x 12#00",
+            "(1.000001) x 123##900",
+            "(1.000001) x 123##1123",
+            "(1.000001) x 123#001122334455667788",
+            "(1.000001) x",
+        ] {
+            assert!(parse_line(bad).is_err(), "{bad}");
+        }
+    }
+}

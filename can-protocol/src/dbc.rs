@@ -1,0 +1,820 @@
+//! The frame catalog: a DBC file parsed with `can-dbc` (a parser only) and compiled into
+//! per-signal accessors that encode and decode physical values directly in frame bytes.
+//!
+//! Supported: standard and extended ids, classic and FD messages (`VFrameFormat`), Intel
+//! (little-endian) and Motorola (big-endian) signals of 1..64 bits, signed and unsigned,
+//! factor/offset, IEEE float32/float64 (`SIG_VALTYPE_`), value tables, comments, and the
+//! bench's own message attributes `E2EDataId` and `AmbProfile`. Not supported, and rejected
+//! with an error naming the message: multiplexed signals.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::OnceLock;
+
+use can_dbc::{AttributeValue, ByteOrder, Dbc, MessageId, MultiplexIndicator, ValueType};
+
+use crate::error::{CodecError, DbcLoadError};
+use crate::frame::{len_to_dlc, CanFrame, CanId};
+
+/// The bench's own catalog, `can-protocol/amb.dbc`, compiled in.
+pub const AMB_DBC: &str = include_str!("../amb.dbc");
+
+/// Name of the E2E CRC signal in protected messages.
+pub const E2E_CRC_SIGNAL: &str = "E2E_CRC";
+/// Name of the E2E counter signal in protected messages.
+pub const E2E_COUNTER_SIGNAL: &str = "E2E_Counter";
+
+/// How a signal's raw bits are interpreted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SignalKind {
+    /// Unsigned integer, then factor and offset.
+    Unsigned,
+    /// Two's-complement integer, then factor and offset.
+    Signed,
+    /// IEEE 754 single (32 bits).
+    Float32,
+    /// IEEE 754 double (64 bits).
+    Float64,
+}
+
+/// Bit order of a signal.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BitOrder {
+    /// Intel, `@1`: start bit is the LSB.
+    LittleEndian,
+    /// Motorola, `@0`: start bit is the MSB (DBC sawtooth numbering).
+    BigEndian,
+}
+
+/// A compiled signal: where it lives in the frame and how to scale it.
+#[derive(Clone, Debug)]
+pub struct SignalDef {
+    /// Signal name.
+    pub name: String,
+    /// DBC start bit.
+    pub start_bit: u32,
+    /// Length in bits.
+    pub size: u32,
+    /// Bit order.
+    pub order: BitOrder,
+    /// Value interpretation.
+    pub kind: SignalKind,
+    /// Physical = raw × factor + offset.
+    pub factor: f64,
+    /// Physical = raw × factor + offset.
+    pub offset: f64,
+    /// Smallest encodable physical value (the DBC minimum, narrowed to what the bits hold).
+    pub min: f64,
+    /// Largest encodable physical value (the DBC maximum, narrowed to what the bits hold).
+    pub max: f64,
+    /// Unit string.
+    pub unit: String,
+    /// Signal comment (`CM_ SG_`), empty if none.
+    pub comment: String,
+    /// Value table (`VAL_`): raw value → label.
+    pub values: Vec<(i64, String)>,
+    first_byte: usize,
+    last_byte: usize,
+    shift: u32,
+}
+
+fn mask(size: u32) -> u128 {
+    if size >= 128 {
+        u128::MAX
+    } else {
+        (1u128 << size) - 1
+    }
+}
+
+impl SignalDef {
+    /// Raw bits of the signal in `data` (zero-extended). `data` must hold the whole message.
+    #[inline]
+    pub fn raw_bits(&self, data: &[u8]) -> u64 {
+        let bytes = &data[self.first_byte..=self.last_byte];
+        let acc = match self.order {
+            BitOrder::LittleEndian => bytes
+                .iter()
+                .rev()
+                .fold(0u128, |a, &b| (a << 8) | u128::from(b)),
+            BitOrder::BigEndian => bytes.iter().fold(0u128, |a, &b| (a << 8) | u128::from(b)),
+        };
+        ((acc >> self.shift) & mask(self.size)) as u64
+    }
+
+    #[inline]
+    fn put_raw_bits(&self, data: &mut [u8], raw: u64) {
+        let bytes = &mut data[self.first_byte..=self.last_byte];
+        let m = mask(self.size) << self.shift;
+        let v = (u128::from(raw) << self.shift) & m;
+        match self.order {
+            BitOrder::LittleEndian => {
+                for (i, b) in bytes.iter_mut().enumerate() {
+                    let s = 8 * i as u32;
+                    let bm = (m >> s) as u8;
+                    *b = (*b & !bm) | ((v >> s) as u8 & bm);
+                }
+            }
+            BitOrder::BigEndian => {
+                let n = bytes.len();
+                for (i, b) in bytes.iter_mut().enumerate() {
+                    let s = 8 * (n - 1 - i) as u32;
+                    let bm = (m >> s) as u8;
+                    *b = (*b & !bm) | ((v >> s) as u8 & bm);
+                }
+            }
+        }
+    }
+
+    /// Raw integer value (sign-extended for signed signals; float bit patterns unchanged).
+    #[inline]
+    pub fn raw_value(&self, data: &[u8]) -> i128 {
+        let bits = self.raw_bits(data);
+        match self.kind {
+            SignalKind::Signed => {
+                let sh = 64 - self.size;
+                i128::from(((bits << sh) as i64) >> sh)
+            }
+            _ => i128::from(bits),
+        }
+    }
+
+    /// Physical value of the signal in `data`.
+    #[inline]
+    pub fn decode(&self, data: &[u8]) -> f64 {
+        let bits = self.raw_bits(data);
+        let raw = match self.kind {
+            SignalKind::Unsigned => bits as f64,
+            SignalKind::Signed => {
+                let sh = 64 - self.size;
+                (((bits << sh) as i64) >> sh) as f64
+            }
+            SignalKind::Float32 => f64::from(f32::from_bits(bits as u32)),
+            SignalKind::Float64 => f64::from_bits(bits),
+        };
+        raw * self.factor + self.offset
+    }
+
+    /// Smallest change of the physical value this signal can carry (|factor|).
+    pub fn resolution(&self) -> f64 {
+        self.factor.abs()
+    }
+
+    /// Encode a physical value into `data`, checking it against the signal's range.
+    /// `message` is only used to name the message in the error.
+    #[inline]
+    pub fn encode(&self, data: &mut [u8], value: f64, message: &str) -> Result<(), CodecError> {
+        let out_of_range = || CodecError::OutOfRange {
+            message: message.to_string(),
+            signal: self.name.clone(),
+            value,
+            min: self.min,
+            max: self.max,
+        };
+        let half = 0.5 * self.factor.abs();
+        if !(value >= self.min - half && value <= self.max + half) {
+            return Err(out_of_range());
+        }
+        let scaled = (value - self.offset) / self.factor;
+        let bits = match self.kind {
+            SignalKind::Float32 => u64::from((scaled as f32).to_bits()),
+            SignalKind::Float64 => scaled.to_bits(),
+            SignalKind::Unsigned => {
+                let r = scaled.round();
+                let hi = mask(self.size) as f64;
+                if !(0.0..=hi).contains(&r) {
+                    return Err(out_of_range());
+                }
+                r as u64
+            }
+            SignalKind::Signed => {
+                let r = scaled.round();
+                let lim = (1u128 << (self.size - 1)) as f64;
+                if r < -lim || r > lim - 1.0 {
+                    return Err(out_of_range());
+                }
+                (r as i64) as u64 & (mask(self.size) as u64)
+            }
+        };
+        self.put_raw_bits(data, bits);
+        Ok(())
+    }
+
+    /// Encode a raw integer (already scaled) into `data`; used for counters and CRCs.
+    pub fn encode_raw(&self, data: &mut [u8], raw: u64) {
+        self.put_raw_bits(data, raw & mask(self.size) as u64);
+    }
+
+    /// Label of a raw value from the signal's value table.
+    pub fn label(&self, raw: i64) -> Option<&str> {
+        self.values
+            .iter()
+            .find(|(v, _)| *v == raw)
+            .map(|(_, s)| s.as_str())
+    }
+}
+
+/// E2E protection of a message: where counter and CRC sit, and the data id.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct E2eSpec {
+    /// Per-message data id included in the CRC (low byte first).
+    pub data_id: u16,
+    /// Index of the CRC signal.
+    pub crc_signal: usize,
+    /// Byte that holds the CRC.
+    pub crc_byte: usize,
+    /// Index of the counter signal.
+    pub counter_signal: usize,
+}
+
+/// A compiled message.
+#[derive(Clone, Debug)]
+pub struct MessageDef {
+    /// Message name.
+    pub name: String,
+    /// CAN identifier.
+    pub id: CanId,
+    /// Payload length, bytes.
+    pub len: usize,
+    /// CAN FD frame (`VFrameFormat` StandardCAN_FD / ExtendedCAN_FD); sent with BRS.
+    pub fd: bool,
+    /// Transmitting node.
+    pub transmitter: Option<String>,
+    /// Bus profile of a control frame (`AmbProfile`: "classic" or "fd"); None for others.
+    pub profile: Option<String>,
+    /// E2E protection, if the message has `E2E_CRC` and `E2E_Counter` signals.
+    pub e2e: Option<E2eSpec>,
+    /// Signals, in DBC order.
+    pub signals: Vec<SignalDef>,
+    /// Message comment.
+    pub comment: String,
+}
+
+impl MessageDef {
+    /// Index of a signal by name.
+    pub fn signal_index(&self, name: &str) -> Result<usize, CodecError> {
+        self.signals
+            .iter()
+            .position(|s| s.name == name)
+            .ok_or_else(|| CodecError::UnknownSignal {
+                message: self.name.clone(),
+                signal: name.to_string(),
+            })
+    }
+
+    /// A signal by name.
+    pub fn signal(&self, name: &str) -> Result<&SignalDef, CodecError> {
+        Ok(&self.signals[self.signal_index(name)?])
+    }
+
+    /// An all-zero frame of this message's id, length and format.
+    pub fn empty_frame(&self) -> CanFrame {
+        let zeros = [0u8; 64];
+        if self.fd {
+            CanFrame::fd(self.id, &zeros[..self.len], true).expect("length validated at load")
+        } else {
+            CanFrame::classic(self.id, &zeros[..self.len]).expect("length validated at load")
+        }
+    }
+
+    /// Encode one physical value per signal (in [`MessageDef::signals`] order) into a frame.
+    pub fn encode(&self, values: &[f64]) -> Result<CanFrame, CodecError> {
+        if values.len() != self.signals.len() {
+            return Err(CodecError::ValueCount {
+                message: self.name.clone(),
+                got: values.len(),
+                expected: self.signals.len(),
+            });
+        }
+        let mut frame = self.empty_frame();
+        for (s, &v) in self.signals.iter().zip(values) {
+            s.encode(frame.data_mut(), v, &self.name)?;
+        }
+        Ok(frame)
+    }
+
+    /// Check that a frame has this message's length and format.
+    pub fn check_frame(&self, frame: &CanFrame) -> Result<(), CodecError> {
+        let fmt = |fd: bool| if fd { "CAN FD" } else { "classic" };
+        if frame.is_fd() != self.fd {
+            return Err(CodecError::WrongFormat {
+                message: self.name.clone(),
+                got: fmt(frame.is_fd()),
+                expected: fmt(self.fd),
+            });
+        }
+        if frame.len() != self.len || frame.is_remote() {
+            return Err(CodecError::WrongLength {
+                message: self.name.clone(),
+                got: frame.data().len(),
+                expected: self.len,
+            });
+        }
+        Ok(())
+    }
+
+    /// Decode every signal of a frame (after checking its length and format).
+    pub fn decode(&self, frame: &CanFrame) -> Result<Vec<f64>, CodecError> {
+        self.check_frame(frame)?;
+        Ok(self
+            .signals
+            .iter()
+            .map(|s| s.decode(frame.data()))
+            .collect())
+    }
+}
+
+/// A compiled DBC: messages by name and by id.
+#[derive(Clone, Debug)]
+pub struct Catalog {
+    messages: Vec<MessageDef>,
+    by_id: HashMap<CanId, usize>,
+    by_name: HashMap<String, usize>,
+}
+
+/// 1-based line of the first line containing all of `needles` in order, at or after `from`.
+fn find_line(text: &str, from: usize, needles: &[&str]) -> Option<usize> {
+    text.lines()
+        .enumerate()
+        .skip(from.saturating_sub(1))
+        .find_map(|(i, l)| {
+            let mut rest = l;
+            for n in needles {
+                match rest.find(n) {
+                    Some(p) => rest = &rest[p + n.len()..],
+                    None => return None,
+                }
+            }
+            Some(i + 1)
+        })
+}
+
+fn pest_line(msg: &str) -> Option<usize> {
+    let p = msg.find("--> ")?;
+    let rest = &msg[p + 4..];
+    let end = rest.find(':')?;
+    rest[..end].trim().parse().ok()
+}
+
+fn numeric(v: &can_dbc::NumericValue) -> f64 {
+    match *v {
+        can_dbc::NumericValue::Uint(u) => u as f64,
+        can_dbc::NumericValue::Int(i) => i as f64,
+        can_dbc::NumericValue::Double(d) => d,
+    }
+}
+
+impl Catalog {
+    /// The bench's own catalog (`amb.dbc`), compiled once.
+    pub fn amb() -> &'static Catalog {
+        static CAT: OnceLock<Catalog> = OnceLock::new();
+        CAT.get_or_init(|| {
+            Catalog::from_dbc_str(AMB_DBC, "amb.dbc").expect("amb.dbc is valid (tested)")
+        })
+    }
+
+    /// Read and compile a DBC file.
+    pub fn from_file(path: &Path) -> Result<Catalog, DbcLoadError> {
+        let name = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|e| DbcLoadError {
+            source_name: name.clone(),
+            line: None,
+            message: e.to_string(),
+        })?;
+        let text = String::from_utf8_lossy(&bytes);
+        Catalog::from_dbc_str(&text, &name)
+    }
+
+    /// Compile DBC text; `source_name` labels errors (a file name).
+    pub fn from_dbc_str(text: &str, source_name: &str) -> Result<Catalog, DbcLoadError> {
+        let err = |line: Option<usize>, message: String| DbcLoadError {
+            source_name: source_name.to_string(),
+            line,
+            message,
+        };
+        let dbc = Dbc::try_from(text).map_err(|e| {
+            let msg = e.to_string();
+            let line = pest_line(&msg).or_else(|| match &e {
+                can_dbc::DbcError::InvalidFloat(s)
+                | can_dbc::DbcError::InvalidInt(s)
+                | can_dbc::DbcError::InvalidUint(s)
+                | can_dbc::DbcError::InvalidNumericValue(s)
+                | can_dbc::DbcError::UnknownMultiplexIndicator(s) => find_line(text, 1, &[s]),
+                can_dbc::DbcError::MessageIdOutOfRange(id) => {
+                    find_line(text, 1, &["BO_ ", &id.to_string()])
+                }
+                _ => None,
+            });
+            let first = msg.lines().next().unwrap_or("parse error").to_string();
+            err(line, format!("DBC parse error: {first}"))
+        })?;
+
+        let mut messages = Vec::with_capacity(dbc.messages.len());
+        let mut by_id = HashMap::new();
+        let mut by_name = HashMap::new();
+        for m in &dbc.messages {
+            let raw_id = match m.id {
+                MessageId::Standard(i) => u32::from(i),
+                MessageId::Extended(i) => i,
+            };
+            let bo_line = find_line(text, 1, &["BO_ ", &format!("{raw_id} "), &m.name]);
+            let id = match m.id {
+                MessageId::Standard(i) => CanId::standard(i),
+                MessageId::Extended(i) => CanId::extended(i),
+            }
+            .map_err(|e| err(bo_line, format!("message {}: {e}", m.name)))?;
+            let attr = |name: &str| {
+                dbc.attribute_values_message
+                    .iter()
+                    .find(|a| a.message_id == m.id && a.name == name)
+                    .map(|a| a.value.clone())
+            };
+            let fd = match attr("VFrameFormat") {
+                Some(AttributeValue::Uint(v)) => v == 14 || v == 15,
+                Some(AttributeValue::Int(v)) => v == 14 || v == 15,
+                Some(AttributeValue::String(s)) => s.ends_with("CAN_FD"),
+                _ => false,
+            };
+            let len = usize::try_from(m.size).unwrap_or(usize::MAX);
+            let len_ok = if fd {
+                len_to_dlc(len).is_some()
+            } else {
+                len <= 8
+            };
+            if !len_ok {
+                return Err(err(
+                    bo_line,
+                    format!(
+                        "message {}: length {len} is not a valid {} length",
+                        m.name,
+                        if fd { "CAN FD" } else { "classic CAN" }
+                    ),
+                ));
+            }
+            let profile = match attr("AmbProfile") {
+                Some(AttributeValue::String(s)) if !s.is_empty() => Some(s),
+                _ => None,
+            };
+            let mut signals = Vec::with_capacity(m.signals.len());
+            let mut used = vec![false; len * 8];
+            for s in &m.signals {
+                let sg_line = bo_line
+                    .and_then(|l| find_line(text, l, &["SG_ ", &s.name]))
+                    .or(bo_line);
+                let serr = |what: String| err(sg_line, format!("{}.{}: {what}", m.name, s.name));
+                if s.multiplexer_indicator != MultiplexIndicator::Plain {
+                    return Err(serr("multiplexed signals are not supported".into()));
+                }
+                let size = u32::try_from(s.size).unwrap_or(u32::MAX);
+                let start = u32::try_from(s.start_bit).unwrap_or(u32::MAX);
+                if size == 0 || size > 64 {
+                    return Err(serr(format!("size {size} bits (1..64 supported)")));
+                }
+                let ext = dbc
+                    .signal_extended_value_type_list
+                    .iter()
+                    .find(|x| x.message_id == m.id && x.signal_name == s.name)
+                    .map(|x| x.signal_extended_value_type);
+                let kind = match ext {
+                    Some(can_dbc::SignalExtendedValueType::IEEEfloat32Bit) => SignalKind::Float32,
+                    Some(can_dbc::SignalExtendedValueType::IEEEdouble64bit) => SignalKind::Float64,
+                    _ => match s.value_type {
+                        ValueType::Signed => SignalKind::Signed,
+                        ValueType::Unsigned => SignalKind::Unsigned,
+                    },
+                };
+                if (kind == SignalKind::Float32 && size != 32)
+                    || (kind == SignalKind::Float64 && size != 64)
+                {
+                    return Err(serr(format!("float signal of {size} bits")));
+                }
+                if kind == SignalKind::Signed && size < 2 {
+                    return Err(serr("signed signal of 1 bit".into()));
+                }
+                let order = match s.byte_order {
+                    ByteOrder::LittleEndian => BitOrder::LittleEndian,
+                    ByteOrder::BigEndian => BitOrder::BigEndian,
+                };
+                // Positions in a linear numbering: little-endian bit index, or big-endian
+                // index where bit 0 is the MSB of byte 0.
+                let (first_byte, last_byte, shift, bits): (usize, usize, u32, Vec<usize>) =
+                    match order {
+                        BitOrder::LittleEndian => {
+                            let last = u64::from(start) + u64::from(size) - 1;
+                            let fb = (start / 8) as usize;
+                            let lb = (last / 8) as usize;
+                            let bits = (u64::from(start)..=last).map(|b| b as usize).collect();
+                            (fb, lb, start % 8, bits)
+                        }
+                        BitOrder::BigEndian => {
+                            let msb = u64::from((start / 8) * 8 + (7 - start % 8));
+                            let last = msb + u64::from(size) - 1;
+                            let fb = (msb / 8) as usize;
+                            let lb = (last / 8) as usize;
+                            let bits = (msb..=last)
+                                .map(|p| ((p / 8) * 8 + (7 - p % 8)) as usize)
+                                .collect();
+                            (fb, lb, 7 - (last % 8) as u32, bits)
+                        }
+                    };
+                if last_byte >= len {
+                    return Err(serr(format!(
+                        "bits {start}|{size} reach beyond the {len}-byte frame"
+                    )));
+                }
+                for b in bits {
+                    if used[b] {
+                        return Err(serr(format!("bit {b} overlaps another signal")));
+                    }
+                    used[b] = true;
+                }
+                if s.factor == 0.0 || !s.factor.is_finite() || !s.offset.is_finite() {
+                    return Err(serr(format!(
+                        "factor {} / offset {} unusable",
+                        s.factor, s.offset
+                    )));
+                }
+                // Range: what the bits can hold, narrowed by the DBC's [min|max] unless it is [0|0].
+                let (rmin, rmax) = match kind {
+                    SignalKind::Unsigned => (0.0, mask(size) as f64),
+                    SignalKind::Signed => (
+                        -((1u128 << (size - 1)) as f64),
+                        ((1u128 << (size - 1)) - 1) as f64,
+                    ),
+                    SignalKind::Float32 => (f64::from(f32::MIN), f64::from(f32::MAX)),
+                    SignalKind::Float64 => (f64::MIN, f64::MAX),
+                };
+                let (mut pmin, mut pmax) = match kind {
+                    SignalKind::Float32 | SignalKind::Float64 => (rmin, rmax),
+                    _ => {
+                        let a = rmin * s.factor + s.offset;
+                        let b = rmax * s.factor + s.offset;
+                        (a.min(b), a.max(b))
+                    }
+                };
+                let (dmin, dmax) = (numeric(&s.min), numeric(&s.max));
+                if !(dmin == 0.0 && dmax == 0.0) {
+                    if dmin > dmax {
+                        return Err(serr(format!("minimum {dmin} above maximum {dmax}")));
+                    }
+                    pmin = pmin.max(dmin);
+                    pmax = pmax.min(dmax);
+                }
+                let values = dbc
+                    .value_descriptions_for_signal(m.id, &s.name)
+                    .map(|v| v.iter().map(|d| (d.id, d.description.clone())).collect())
+                    .unwrap_or_default();
+                signals.push(SignalDef {
+                    name: s.name.clone(),
+                    start_bit: start,
+                    size,
+                    order,
+                    kind,
+                    factor: s.factor,
+                    offset: s.offset,
+                    min: pmin,
+                    max: pmax,
+                    unit: s.unit.clone(),
+                    comment: dbc
+                        .signal_comment(m.id, &s.name)
+                        .unwrap_or_default()
+                        .to_string(),
+                    values,
+                    first_byte,
+                    last_byte,
+                    shift,
+                });
+            }
+            let crc = signals.iter().position(|s| s.name == E2E_CRC_SIGNAL);
+            let ctr = signals.iter().position(|s| s.name == E2E_COUNTER_SIGNAL);
+            let e2e = match (crc, ctr) {
+                (Some(c), Some(k)) => {
+                    let cs = &signals[c];
+                    if cs.size != 8 || cs.order != BitOrder::LittleEndian || cs.start_bit % 8 != 0 {
+                        return Err(err(
+                            bo_line,
+                            format!(
+                                "{}: {E2E_CRC_SIGNAL} must be a byte-aligned 8-bit Intel signal",
+                                m.name
+                            ),
+                        ));
+                    }
+                    let data_id = match attr("E2EDataId") {
+                        Some(AttributeValue::Uint(v)) => u16::try_from(v).ok(),
+                        Some(AttributeValue::Int(v)) => u16::try_from(v).ok(),
+                        _ => None,
+                    }
+                    .ok_or_else(|| {
+                        err(
+                            bo_line,
+                            format!(
+                                "{}: protected message without an E2EDataId attribute (0..65535)",
+                                m.name
+                            ),
+                        )
+                    })?;
+                    Some(E2eSpec {
+                        data_id,
+                        crc_signal: c,
+                        crc_byte: (cs.start_bit / 8) as usize,
+                        counter_signal: k,
+                    })
+                }
+                (None, None) => None,
+                _ => {
+                    return Err(err(
+                        bo_line,
+                        format!(
+                            "{}: {E2E_CRC_SIGNAL} and {E2E_COUNTER_SIGNAL} go together",
+                            m.name
+                        ),
+                    ))
+                }
+            };
+            let idx = messages.len();
+            if by_id.insert(id, idx).is_some() {
+                return Err(err(
+                    bo_line,
+                    format!("message {}: CAN id {id} defined twice", m.name),
+                ));
+            }
+            if by_name.insert(m.name.clone(), idx).is_some() {
+                return Err(err(
+                    bo_line,
+                    format!("message name {} defined twice", m.name),
+                ));
+            }
+            messages.push(MessageDef {
+                name: m.name.clone(),
+                id,
+                len,
+                fd,
+                transmitter: m.transmitter.clone(),
+                profile,
+                e2e,
+                signals,
+                comment: dbc.message_comment(m.id).unwrap_or_default().to_string(),
+            });
+        }
+        Ok(Catalog {
+            messages,
+            by_id,
+            by_name,
+        })
+    }
+
+    /// All messages, in DBC order.
+    pub fn messages(&self) -> &[MessageDef] {
+        &self.messages
+    }
+
+    /// A message by name.
+    pub fn message(&self, name: &str) -> Result<&MessageDef, CodecError> {
+        self.by_name
+            .get(name)
+            .map(|&i| &self.messages[i])
+            .ok_or_else(|| CodecError::UnknownMessage(name.to_string()))
+    }
+
+    /// Index of a message by name (stable for the catalog's lifetime).
+    pub fn message_index(&self, name: &str) -> Result<usize, CodecError> {
+        self.by_name
+            .get(name)
+            .copied()
+            .ok_or_else(|| CodecError::UnknownMessage(name.to_string()))
+    }
+
+    /// A message by index.
+    pub fn message_at(&self, index: usize) -> &MessageDef {
+        &self.messages[index]
+    }
+
+    /// A message by CAN id.
+    pub fn by_id(&self, id: CanId) -> Option<&MessageDef> {
+        self.by_id.get(&id).map(|&i| &self.messages[i])
+    }
+
+    /// Index of a message by CAN id.
+    pub fn index_of_id(&self, id: CanId) -> Option<usize> {
+        self.by_id.get(&id).copied()
+    }
+
+    /// Decode any frame of the catalog: the message and its physical values.
+    pub fn decode(&self, frame: &CanFrame) -> Result<(&MessageDef, Vec<f64>), CodecError> {
+        let m = self
+            .by_id(frame.id())
+            .ok_or_else(|| CodecError::UnknownId(frame.id().to_string()))?;
+        Ok((m, m.decode(frame)?))
+    }
+
+    /// Control messages of a bus profile (`AmbProfile` attribute), in DBC order.
+    pub fn profile_messages<'a>(
+        &'a self,
+        profile: &'a str,
+    ) -> impl Iterator<Item = &'a MessageDef> + 'a {
+        self.messages
+            .iter()
+            .filter(move |m| m.profile.as_deref() == Some(profile))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn amb_catalog_compiles_with_expected_shape() {
+        let c = Catalog::amb();
+        assert_eq!(c.messages().len(), 20);
+        let s = c.message("FD_SENS").unwrap();
+        assert!(s.fd);
+        assert_eq!(s.len, 32);
+        assert!(s.e2e.is_some());
+        assert!(
+            c.messages().iter().all(|m| m.e2e.is_some()),
+            "every bench frame is protected"
+        );
+        assert_eq!(c.profile_messages("classic").count(), 6);
+        assert_eq!(c.profile_messages("fd").count(), 2);
+        // The displacement LSB the issue requires.
+        for m in c.messages() {
+            for sg in &m.signals {
+                if sg.name.starts_with("Pos") && sg.unit == "m" {
+                    assert!(sg.resolution() <= 0.1e-6 + 1e-15, "{}.{}", m.name, sg.name);
+                }
+            }
+        }
+    }
+
+    /// Hand-worked Intel and Motorola layouts (values checked against the DBC bit numbering
+    /// described in Vector's DBC specification, independent of this code).
+    #[test]
+    fn intel_and_motorola_hand_examples() {
+        let dbc = r#"VERSION ""
+NS_ :
+BS_:
+BU_: A
+BO_ 100 T: 8 A
+ SG_ intel12 : 4|12@1+ (1,0) [0|4095] "" A
+ SG_ moto12 : 23|12@0+ (1,0) [0|4095] "" A
+ SG_ moto_s : 39|8@0- (0.5,-1) [0|0] "" A
+"#;
+        let c = Catalog::from_dbc_str(dbc, "t.dbc").unwrap();
+        let m = c.message("T").unwrap();
+        let mut f = m.empty_frame();
+        m.signals[0]
+            .encode(f.data_mut(), f64::from(0xABC), "T")
+            .unwrap();
+        // Intel: start bit 4 → low nibble of value in the high nibble of byte 0.
+        assert_eq!(&f.data()[0..2], &[0xC0, 0xAB]);
+        m.signals[1]
+            .encode(f.data_mut(), f64::from(0x123), "T")
+            .unwrap();
+        // Motorola: MSB at bit 23 (byte 2, bit 7) → byte 2 = 0x12, high nibble of byte 3 = 0x3.
+        assert_eq!(&f.data()[2..4], &[0x12, 0x30]);
+        m.signals[2].encode(f.data_mut(), -2.0, "T").unwrap();
+        // (-2 - -1)/0.5 = -2 → 0xFE in byte 4.
+        assert_eq!(f.data()[4], 0xFE);
+        assert_eq!(m.signals[2].decode(f.data()), -2.0);
+        assert_eq!(m.signals[1].decode(f.data()), f64::from(0x123));
+        assert_eq!(m.signals[0].decode(f.data()), f64::from(0xABC));
+    }
+
+    #[test]
+    fn out_of_range_is_a_typed_error_naming_signal() {
+        let m = Catalog::amb().message("FD_DUTY").unwrap();
+        let mut f = m.empty_frame();
+        let s = m.signal("Duty3").unwrap();
+        let e = s.encode(f.data_mut(), 1.5, &m.name).unwrap_err();
+        assert!(e.to_string().contains("FD_DUTY.Duty3"), "{e}");
+        assert!(s.encode(f.data_mut(), f64::NAN, &m.name).is_err());
+        assert!(s.encode(f.data_mut(), 1.0, &m.name).is_ok());
+    }
+
+    #[test]
+    fn wrong_length_and_unknown_id_are_errors() {
+        let c = Catalog::amb();
+        let f = CanFrame::classic(CanId::Standard(0x100), &[0; 4]).unwrap();
+        assert!(matches!(c.decode(&f), Err(CodecError::WrongLength { .. })));
+        let g = CanFrame::classic(CanId::Standard(0x7FF), &[0; 8]).unwrap();
+        assert!(matches!(c.decode(&g), Err(CodecError::UnknownId(_))));
+        let h = CanFrame::classic(CanId::Standard(0x120), &[0; 8]).unwrap();
+        assert!(matches!(c.decode(&h), Err(CodecError::WrongFormat { .. })));
+    }
+
+    #[test]
+    fn malformed_dbc_names_the_line() {
+        let bad = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 100 T: 8 A\n SG_ x : 0|8@1+ (1,0) [0|255] \"\" A\n SG_ y : 0|8@9+ (1,0) [0|255] \"\" A\n";
+        let e = Catalog::from_dbc_str(bad, "bad.dbc").unwrap_err();
+        assert_eq!(e.source_name, "bad.dbc");
+        assert_eq!(e.line, Some(7), "{e}");
+
+        let overlap = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 100 T: 8 A\n SG_ x : 0|8@1+ (1,0) [0|255] \"\" A\n SG_ y : 4|8@1+ (1,0) [0|255] \"\" A\n";
+        let e = Catalog::from_dbc_str(overlap, "o.dbc").unwrap_err();
+        assert_eq!(e.line, Some(7), "{e}");
+        assert!(e.message.contains("T.y"), "{e}");
+
+        let beyond = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 100 T: 2 A\n SG_ x : 8|16@1+ (1,0) [0|255] \"\" A\n";
+        let e = Catalog::from_dbc_str(beyond, "b.dbc").unwrap_err();
+        assert_eq!(e.line, Some(6), "{e}");
+    }
+}
