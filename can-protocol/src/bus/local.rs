@@ -2,26 +2,32 @@
 //! daemon, no network.
 //!
 //! A bus is a directory (mode 0700, owned by the user) under `$XDG_RUNTIME_DIR/amb-hil/` or
-//! `/tmp/amb-hil-<uid>/`. Each node binds one Unix datagram socket `<node-id>.sock` in it and
-//! sends every frame to every other node's socket. A datagram is a 24-byte header (magic
-//! `AMB1`, sender id, sequence number, send time) followed by the kernel's own `can_frame`
-//! (16 B) or `canfd_frame` (72 B), so this transport and SocketCAN carry identical frame
-//! bytes.
+//! `/tmp/amb-hil-<uid>/`. Each node listens on one Unix `SOCK_SEQPACKET` socket
+//! `<node-id>.sock` in it, connects to every other node's socket, and writes every frame to
+//! each connection. A packet is a 24-byte header (magic `AMB1`, sender id, sequence number,
+//! send time) followed by the kernel's own `can_frame` (16 B) or `canfd_frame` (72 B), so this
+//! transport and SocketCAN carry identical frame bytes.
 //!
-//! Guarantees: a node receives every other node's frames in the order they were sent (Unix
-//! datagram sockets are FIFO per sender); sending never blocks — a receiver whose queue is
-//! full (the kernel's `net.unix.max_dgram_qlen`, 512 datagrams by default) loses the frame,
-//! the sender counts it in `tx_dropped` and the receiver sees the sequence gap as a
-//! [`BusEvent::Missed`]; a node that died (socket refused) is dropped and its file removed;
-//! buses of different names share nothing.
+//! Why connected sequenced packets and not datagrams: an unconnected Unix datagram receiver
+//! queues only `net.unix.max_dgram_qlen` packets (10 by default), far too few for a recorder;
+//! a connection is bounded by its send buffer instead (several hundred frames per peer).
+//!
+//! Guarantees: a node receives every other node's frames in the order they were sent (one
+//! FIFO connection per sender); sending never blocks — a connection whose buffer is full
+//! loses the frame, the sender counts it in `tx_dropped` and the receiver sees the sequence
+//! gap as a [`BusEvent::Missed`]; a node that died (connection reset or refused) is dropped
+//! and its stale socket file removed; buses of different names share nothing.
 
 use std::collections::{HashMap, VecDeque};
+use std::io;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+use std::os::unix::ffi::OsStrExt;
 use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
-use tokio::net::UnixDatagram;
+use tokio::io::unix::AsyncFd;
 
 use super::{now_ns, BusError, BusEvent, BusItem, BusOptions, BusStats, Received};
 use crate::frame::{CanFrame, KernelFrame, CANFD_MTU};
@@ -30,6 +36,10 @@ const MAGIC: &[u8; 4] = b"AMB1";
 const HEADER: usize = 24;
 /// Rescan the directory at least this often even when its mtime did not change.
 const RESCAN: Duration = Duration::from_millis(200);
+/// A directory mtime younger than this may hide further changes in the same clock tick.
+const RECENT: Duration = Duration::from_millis(50);
+/// Send buffer asked for on each connection (the kernel caps it at `wmem_max`).
+const SNDBUF: libc::c_int = 4 << 20;
 
 static NODE_COUNTER: AtomicU32 = AtomicU32::new(0);
 
@@ -37,6 +47,7 @@ static NODE_COUNTER: AtomicU32 = AtomicU32::new(0);
 pub fn base_dir() -> PathBuf {
     match std::env::var_os("XDG_RUNTIME_DIR") {
         Some(x) if Path::new(&x).is_dir() => Path::new(&x).join("amb-hil"),
+        // SAFETY: getuid has no preconditions and cannot fail.
         _ => PathBuf::from(format!("/tmp/amb-hil-{}", unsafe { libc::getuid() })),
     }
 }
@@ -49,7 +60,7 @@ fn private_dir(path: &Path) -> Result<(), BusError> {
     };
     match std::fs::DirBuilder::new().mode(0o700).create(path) {
         Ok(()) => {}
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {}
         Err(e) => return Err(derr(e.to_string())),
     }
     let md = std::fs::symlink_metadata(path).map_err(|e| derr(e.to_string()))?;
@@ -71,8 +82,148 @@ fn private_dir(path: &Path) -> Result<(), BusError> {
     Ok(())
 }
 
+fn cvt(r: libc::c_int) -> io::Result<libc::c_int> {
+    if r < 0 {
+        Err(io::Error::last_os_error())
+    } else {
+        Ok(r)
+    }
+}
+
+fn sockaddr(path: &Path) -> io::Result<(libc::sockaddr_un, libc::socklen_t)> {
+    // SAFETY: sockaddr_un is plain old data; all-zero is a valid value.
+    let mut a: libc::sockaddr_un = unsafe { std::mem::zeroed() };
+    a.sun_family = libc::AF_UNIX as libc::sa_family_t;
+    let bytes = path.as_os_str().as_bytes();
+    if bytes.len() >= a.sun_path.len() {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("socket path too long: {}", path.display()),
+        ));
+    }
+    for (d, s) in a.sun_path.iter_mut().zip(bytes) {
+        *d = *s as libc::c_char;
+    }
+    let len = std::mem::size_of::<libc::sa_family_t>() + bytes.len() + 1;
+    Ok((a, len as libc::socklen_t))
+}
+
+fn seqpacket() -> io::Result<OwnedFd> {
+    // SAFETY: plain syscall; the returned fd is owned by the OwnedFd.
+    let fd = cvt(unsafe {
+        libc::socket(
+            libc::AF_UNIX,
+            libc::SOCK_SEQPACKET | libc::SOCK_NONBLOCK | libc::SOCK_CLOEXEC,
+            0,
+        )
+    })?;
+    // SAFETY: fd is a fresh, valid descriptor we own.
+    Ok(unsafe { OwnedFd::from_raw_fd(fd) })
+}
+
+fn listen_at(path: &Path) -> io::Result<OwnedFd> {
+    let fd = seqpacket()?;
+    let (a, len) = sockaddr(path)?;
+    // SAFETY: a is a valid sockaddr_un of length len.
+    cvt(unsafe { libc::bind(fd.as_raw_fd(), &a as *const _ as *const libc::sockaddr, len) })?;
+    // SAFETY: valid listening-capable fd.
+    cvt(unsafe { libc::listen(fd.as_raw_fd(), 128) })?;
+    Ok(fd)
+}
+
+fn connect_to(path: &Path) -> io::Result<OwnedFd> {
+    let fd = seqpacket()?;
+    let (a, len) = sockaddr(path)?;
+    // SAFETY: a is a valid sockaddr_un of length len.
+    cvt(unsafe { libc::connect(fd.as_raw_fd(), &a as *const _ as *const libc::sockaddr, len) })?;
+    let v: libc::c_int = SNDBUF;
+    // SAFETY: setsockopt with a c_int option value; failure only means a smaller buffer.
+    unsafe {
+        libc::setsockopt(
+            fd.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_SNDBUF,
+            &v as *const _ as *const libc::c_void,
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        );
+    }
+    Ok(fd)
+}
+
+fn send_packet(fd: RawFd, buf: &[u8]) -> io::Result<usize> {
+    // SAFETY: buf is valid for buf.len() bytes.
+    let r = unsafe {
+        libc::send(
+            fd,
+            buf.as_ptr() as *const libc::c_void,
+            buf.len(),
+            libc::MSG_DONTWAIT | libc::MSG_NOSIGNAL,
+        )
+    };
+    if r < 0 {
+        Err(io::Error::last_os_error())
+    } else {
+        Ok(r as usize)
+    }
+}
+
+fn recv_packet(fd: RawFd, buf: &mut [u8]) -> io::Result<usize> {
+    // SAFETY: buf is valid for buf.len() bytes.
+    let r = unsafe {
+        libc::recv(
+            fd,
+            buf.as_mut_ptr() as *mut libc::c_void,
+            buf.len(),
+            libc::MSG_DONTWAIT,
+        )
+    };
+    if r < 0 {
+        Err(io::Error::last_os_error())
+    } else {
+        Ok(r as usize)
+    }
+}
+
+struct Epoll(OwnedFd);
+
+impl AsRawFd for Epoll {
+    fn as_raw_fd(&self) -> RawFd {
+        self.0.as_raw_fd()
+    }
+}
+
+impl Epoll {
+    fn new() -> io::Result<Epoll> {
+        // SAFETY: plain syscall; the fd is owned below.
+        let fd = cvt(unsafe { libc::epoll_create1(libc::EPOLL_CLOEXEC) })?;
+        // SAFETY: fresh valid fd.
+        Ok(Epoll(unsafe { OwnedFd::from_raw_fd(fd) }))
+    }
+    fn add(&self, fd: RawFd) -> io::Result<()> {
+        let mut ev = libc::epoll_event {
+            events: libc::EPOLLIN as u32,
+            u64: fd as u64,
+        };
+        // SAFETY: ev is a valid epoll_event.
+        cvt(unsafe { libc::epoll_ctl(self.0.as_raw_fd(), libc::EPOLL_CTL_ADD, fd, &mut ev) })
+            .map(|_| ())
+    }
+    fn del(&self, fd: RawFd) {
+        // SAFETY: removing an fd; errors (already closed) are harmless.
+        unsafe {
+            libc::epoll_ctl(
+                self.0.as_raw_fd(),
+                libc::EPOLL_CTL_DEL,
+                fd,
+                std::ptr::null_mut(),
+            );
+        }
+    }
+}
+
 struct Peer {
     path: PathBuf,
+    conn: Option<OwnedFd>,
 }
 
 /// A node on a local bus.
@@ -80,7 +231,10 @@ pub struct LocalBus {
     name: String,
     dir: PathBuf,
     path: PathBuf,
-    sock: UnixDatagram,
+    listener: OwnedFd,
+    epoll: AsyncFd<Epoll>,
+    inbound: Vec<OwnedFd>,
+    next_in: usize,
     node_id: u32,
     seq: u64,
     peers: Vec<Peer>,
@@ -90,7 +244,7 @@ pub struct LocalBus {
     pending: VecDeque<BusItem>,
     rx_seq: HashMap<u32, u64>,
     stats: BusStats,
-    dgram: [u8; HEADER + CANFD_MTU],
+    packet: [u8; HEADER + CANFD_MTU],
     rbuf: [u8; HEADER + CANFD_MTU + 8],
 }
 
@@ -105,21 +259,20 @@ impl LocalBus {
         private_dir(base)?;
         let dir = base.join(name);
         private_dir(&dir)?;
-        let io = |err: std::io::Error| BusError::Io {
+        let io = |err: io::Error| BusError::Io {
             bus: format!("local:{name}"),
             err,
         };
         let pid = std::process::id();
-        let (sock, path, node_id) = loop {
+        let (listener, path, node_id) = loop {
             let n = NODE_COUNTER.fetch_add(1, Ordering::Relaxed);
             let node_id = pid.wrapping_mul(4096).wrapping_add(n);
             let path = dir.join(format!("{node_id:08x}.sock"));
-            match UnixDatagram::bind(&path) {
+            match listen_at(&path) {
                 Ok(s) => break (s, path, node_id),
-                Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => {
+                Err(e) if e.kind() == io::ErrorKind::AddrInUse => {
                     // A file of a dead node with the same id: remove it if nobody listens.
-                    let probe = std::os::unix::net::UnixDatagram::unbound().map_err(io)?;
-                    if probe.connect(&path).is_err() {
+                    if connect_to(&path).is_err() {
                         let _ = std::fs::remove_file(&path);
                     }
                     if n > 1_000_000 {
@@ -129,25 +282,34 @@ impl LocalBus {
                 Err(e) => return Err(io(e)),
             }
         };
+        let ep = Epoll::new().map_err(io)?;
+        ep.add(listener.as_raw_fd()).map_err(io)?;
+        // SAFETY: the epoll fd is owned by `ep`, which the AsyncFd owns and drops last; it is
+        // never closed while registered.
+        let epoll = unsafe { AsyncFd::register_with_interest(ep, tokio::io::Interest::READABLE) }
+            .map_err(|e| io(e.into_parts().1))?;
         let mut bus = LocalBus {
             name: name.to_string(),
             dir,
             path,
-            sock,
+            listener,
+            epoll,
+            inbound: Vec::new(),
+            next_in: 0,
             node_id,
             seq: 0,
             peers: Vec::new(),
             dir_mtime: None,
-            last_scan: Instant::now() - RESCAN * 2,
+            last_scan: Instant::now(),
             opts,
             pending: VecDeque::new(),
             rx_seq: HashMap::new(),
             stats: BusStats::default(),
-            dgram: [0; HEADER + CANFD_MTU],
+            packet: [0; HEADER + CANFD_MTU],
             rbuf: [0; HEADER + CANFD_MTU + 8],
         };
-        bus.dgram[0..4].copy_from_slice(MAGIC);
-        bus.dgram[4..8].copy_from_slice(&node_id.to_le_bytes());
+        bus.packet[0..4].copy_from_slice(MAGIC);
+        bus.packet[4..8].copy_from_slice(&node_id.to_le_bytes());
         bus.refresh_peers(true);
         Ok(bus)
     }
@@ -162,7 +324,7 @@ impl LocalBus {
         self.node_id
     }
 
-    /// Number of other nodes currently known.
+    /// Number of other nodes currently known (rescans the bus directory).
     pub fn peer_count(&mut self) -> usize {
         self.refresh_peers(true);
         self.peers.len()
@@ -175,7 +337,12 @@ impl LocalBus {
 
     fn refresh_peers(&mut self, force: bool) {
         let mtime = std::fs::metadata(&self.dir).and_then(|m| m.modified()).ok();
-        if !force && mtime == self.dir_mtime && self.last_scan.elapsed() < RESCAN {
+        // File-system timestamps are coarse (a kernel tick): a second change within the same
+        // tick leaves the mtime unchanged, so a recent mtime always means "look again".
+        let recent = mtime
+            .and_then(|m| SystemTime::now().duration_since(m).ok())
+            .is_none_or(|age| age < RECENT);
+        if !force && !recent && mtime == self.dir_mtime && self.last_scan.elapsed() < RESCAN {
             return;
         }
         self.dir_mtime = mtime;
@@ -183,53 +350,68 @@ impl LocalBus {
         let Ok(rd) = std::fs::read_dir(&self.dir) else {
             return;
         };
-        let mut peers: Vec<Peer> = rd
+        let mut found: Vec<PathBuf> = rd
             .filter_map(|e| e.ok())
             .map(|e| e.path())
             .filter(|p| p.extension().is_some_and(|x| x == "sock") && *p != self.path)
-            .map(|path| Peer { path })
             .collect();
-        peers.sort_by(|a, b| a.path.cmp(&b.path));
-        self.peers = peers;
+        found.sort();
+        // Keep existing connections; add new peers (connected lazily on first send).
+        let mut old: HashMap<PathBuf, Peer> =
+            self.peers.drain(..).map(|p| (p.path.clone(), p)).collect();
+        self.peers = found
+            .into_iter()
+            .map(|path| old.remove(&path).unwrap_or(Peer { path, conn: None }))
+            .collect();
     }
 
     /// Send a frame to every other node (and to ourselves with `receive_own`).
     pub fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         self.refresh_peers(false);
         let ts = now_ns();
-        self.dgram[8..16].copy_from_slice(&self.seq.to_le_bytes());
-        self.dgram[16..24].copy_from_slice(&ts.to_le_bytes());
+        self.packet[8..16].copy_from_slice(&self.seq.to_le_bytes());
+        self.packet[16..24].copy_from_slice(&ts.to_le_bytes());
         let mut kbuf = [0u8; CANFD_MTU];
         let n = frame.to_kernel_bytes(&mut kbuf);
-        self.dgram[HEADER..HEADER + n].copy_from_slice(&kbuf[..n]);
+        self.packet[HEADER..HEADER + n].copy_from_slice(&kbuf[..n]);
         let len = HEADER + n;
         self.seq += 1;
         let mut i = 0;
         while i < self.peers.len() {
-            match self
-                .sock
-                .try_send_to(&self.dgram[..len], &self.peers[i].path)
-            {
+            let peer = &mut self.peers[i];
+            if peer.conn.is_none() {
+                match connect_to(&peer.path) {
+                    Ok(c) => peer.conn = Some(c),
+                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                        // Its accept backlog is full: it is not keeping up.
+                        self.stats.tx_dropped += 1;
+                        i += 1;
+                        continue;
+                    }
+                    Err(e) => {
+                        if e.kind() == io::ErrorKind::ConnectionRefused {
+                            let _ = std::fs::remove_file(&peer.path);
+                        }
+                        self.peers.remove(i);
+                        self.stats.peers_removed += 1;
+                        continue;
+                    }
+                }
+            }
+            let fd = peer.conn.as_ref().map(|c| c.as_raw_fd()).unwrap_or(-1);
+            match send_packet(fd, &self.packet[..len]) {
                 Ok(_) => i += 1,
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
                     self.stats.tx_dropped += 1;
                     i += 1;
                 }
-                Err(e)
-                    if e.kind() == std::io::ErrorKind::ConnectionRefused
-                        || e.kind() == std::io::ErrorKind::NotFound =>
-                {
+                Err(_) => {
+                    // Reset or broken pipe: the node died. Its file may remain if it was killed.
                     let dead = self.peers.remove(i);
-                    if e.kind() == std::io::ErrorKind::ConnectionRefused {
+                    if connect_to(&dead.path).is_err() {
                         let _ = std::fs::remove_file(&dead.path);
                     }
                     self.stats.peers_removed += 1;
-                }
-                Err(err) => {
-                    return Err(BusError::Io {
-                        bus: format!("local:{}", self.name),
-                        err,
-                    })
                 }
             }
         }
@@ -248,7 +430,7 @@ impl LocalBus {
         self.opts.filters.is_empty() || self.opts.filters.iter().any(|f| f.matches(frame))
     }
 
-    /// Parse one datagram of `n` bytes in `rbuf` into `pending` (a gap event before its frame).
+    /// Parse one packet of `n` bytes in `rbuf` into `pending` (a gap event before its frame).
     fn take(&mut self, n: usize) {
         let d = &self.rbuf[..n];
         if n < HEADER || &d[0..4] != MAGIC {
@@ -298,21 +480,95 @@ impl LocalBus {
         }
     }
 
+    /// Accept new connections and read what is queued, without waiting. Reads at most one
+    /// packet per connection per round so that no sender starves the others.
+    fn poll_sockets(&mut self) -> Result<bool, BusError> {
+        let ioerr = |name: &str, err: io::Error| BusError::Io {
+            bus: format!("local:{name}"),
+            err,
+        };
+        loop {
+            // SAFETY: accept4 on our listening socket; the fd is owned below.
+            let fd = unsafe {
+                libc::accept4(
+                    self.listener.as_raw_fd(),
+                    std::ptr::null_mut(),
+                    std::ptr::null_mut(),
+                    libc::SOCK_NONBLOCK | libc::SOCK_CLOEXEC,
+                )
+            };
+            if fd < 0 {
+                let e = io::Error::last_os_error();
+                if e.kind() == io::ErrorKind::WouldBlock
+                    || e.kind() == io::ErrorKind::ConnectionAborted
+                {
+                    break;
+                }
+                return Err(ioerr(&self.name, e));
+            }
+            // SAFETY: accept4 returned a fresh valid fd.
+            let c = unsafe { OwnedFd::from_raw_fd(fd) };
+            self.epoll
+                .get_ref()
+                .add(c.as_raw_fd())
+                .map_err(|e| ioerr(&self.name, e))?;
+            self.inbound.push(c);
+        }
+        let mut any = false;
+        let count = self.inbound.len();
+        let mut k = 0;
+        while k < count && !self.inbound.is_empty() {
+            let idx = (self.next_in + k) % self.inbound.len();
+            let fd = self.inbound[idx].as_raw_fd();
+            match recv_packet(fd, &mut self.rbuf) {
+                Ok(0) => {
+                    // Orderly shutdown: the sender closed the connection.
+                    self.epoll.get_ref().del(fd);
+                    self.inbound.remove(idx);
+                    continue;
+                }
+                Ok(n) => {
+                    self.take(n);
+                    any = true;
+                }
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
+                Err(_) => {
+                    self.epoll.get_ref().del(fd);
+                    self.inbound.remove(idx);
+                    continue;
+                }
+            }
+            k += 1;
+        }
+        if !self.inbound.is_empty() {
+            self.next_in = (self.next_in + 1) % self.inbound.len();
+        }
+        Ok(any)
+    }
+
     /// Receive the next frame or event.
     pub async fn recv(&mut self) -> Result<BusItem, BusError> {
         loop {
             if let Some(it) = self.pending.pop_front() {
                 return Ok(it);
             }
-            let n = self
-                .sock
-                .recv(&mut self.rbuf)
-                .await
-                .map_err(|err| BusError::Io {
-                    bus: format!("local:{}", self.name),
-                    err,
-                })?;
-            self.take(n);
+            if self.poll_sockets()? {
+                continue;
+            }
+            let mut guard = self.epoll.readable().await.map_err(|err| BusError::Io {
+                bus: format!("local:{}", self.name),
+                err,
+            })?;
+            // Level-triggered epoll: ask it whether anything is ready; clear the cached
+            // readiness only when nothing is, so no wake-up is lost.
+            let mut ev = [libc::epoll_event { events: 0, u64: 0 }; 1];
+            // SAFETY: ev is a valid buffer of one event; zero timeout.
+            let n = unsafe {
+                libc::epoll_wait(self.epoll.get_ref().as_raw_fd(), ev.as_mut_ptr(), 1, 0)
+            };
+            if n <= 0 {
+                guard.clear_ready();
+            }
         }
     }
 
@@ -322,15 +578,8 @@ impl LocalBus {
             if let Some(it) = self.pending.pop_front() {
                 return Ok(Some(it));
             }
-            match self.sock.try_recv(&mut self.rbuf) {
-                Ok(n) => self.take(n),
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Ok(None),
-                Err(err) => {
-                    return Err(BusError::Io {
-                        bus: format!("local:{}", self.name),
-                        err,
-                    })
-                }
+            if !self.poll_sockets()? {
+                return Ok(None);
             }
         }
     }

@@ -1,0 +1,239 @@
+//! The `local:` bus: ordering, loopback, filters, isolation, privacy, stalled and dead nodes,
+//! and frames crossing process boundaries (the `amb-can` tool as the other process).
+
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use can_protocol::bus::local::LocalBus;
+use can_protocol::bus::{BusEvent, BusItem, BusOptions, Filter};
+use can_protocol::candump::format_frame;
+use can_protocol::frame::{CanFrame, CanId};
+
+fn tmp_base(tag: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!("amb-lb-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    p
+}
+
+fn frame(i: u32) -> CanFrame {
+    if i % 3 == 0 {
+        CanFrame::fd(
+            CanId::Standard((i % 0x7FF) as u16),
+            &[(i & 0xFF) as u8; 12],
+            true,
+        )
+        .unwrap()
+    } else {
+        CanFrame::classic(CanId::Extended(i), &i.to_le_bytes()).unwrap()
+    }
+}
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+async fn recv_frame(b: &mut LocalBus) -> CanFrame {
+    loop {
+        match tokio::time::timeout(Duration::from_secs(5), b.recv())
+            .await
+            .expect("frame within 5 s")
+            .unwrap()
+        {
+            BusItem::Frame(r) => return r.frame,
+            BusItem::Event(_) => {}
+        }
+    }
+}
+
+#[test]
+fn order_loopback_filters_isolation_privacy() {
+    rt().block_on(async {
+        let base = tmp_base("basic");
+        let mut a = LocalBus::open_in(
+            &base,
+            "one",
+            BusOptions {
+                receive_own: true,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let mut b = LocalBus::open_in(&base, "one", BusOptions::default()).unwrap();
+        let mut c = LocalBus::open_in(
+            &base,
+            "one",
+            BusOptions {
+                filters: vec![Filter::standard(0x003)],
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let mut other = LocalBus::open_in(&base, "two", BusOptions::default()).unwrap();
+        for d in [base.clone(), base.join("one")] {
+            let mode = std::fs::metadata(&d).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o700, "{}", d.display());
+        }
+        for i in 0..300 {
+            a.send(&frame(i)).unwrap();
+        }
+        for i in 0..300 {
+            assert_eq!(recv_frame(&mut b).await, frame(i), "order at {i}");
+        }
+        // Own frames come back marked own, in order.
+        for i in 0..300 {
+            match a.try_recv().unwrap().unwrap() {
+                BusItem::Frame(r) => {
+                    assert!(r.own);
+                    assert_eq!(r.frame, frame(i));
+                }
+                e => panic!("{e:?}"),
+            }
+        }
+        // Filter: only 0x003 (standard) passes: frame(3).
+        assert_eq!(recv_frame(&mut c).await, frame(3));
+        assert!(c.try_recv().unwrap().is_none());
+        // Isolation: bus "two" saw nothing.
+        assert!(other.try_recv().unwrap().is_none());
+        assert_eq!(b.stats().tx_dropped, 0);
+        // b's frames reach a but not b itself.
+        b.send(&frame(1)).unwrap();
+        assert_eq!(recv_frame(&mut a).await, frame(1));
+        assert!(b.try_recv().unwrap().is_none());
+        other.send(&frame(2)).unwrap();
+        drop((a, b, c, other));
+        let _ = std::fs::remove_dir_all(&base);
+    });
+}
+
+#[test]
+fn stalled_receiver_never_blocks_others_and_drops_are_counted() {
+    rt().block_on(async {
+        let base = tmp_base("stall");
+        let mut tx = LocalBus::open_in(&base, "s", BusOptions::default()).unwrap();
+        let mut live = LocalBus::open_in(&base, "s", BusOptions::default()).unwrap();
+        let mut stalled = LocalBus::open_in(&base, "s", BusOptions::default()).unwrap();
+        // Send until the stalled node's connection buffer is full, plus as many again.
+        let mut n = 0u32;
+        let mut got = 0u32;
+        let mut full_at = None;
+        while full_at.is_none_or(|f: u32| n < 2 * f) {
+            assert!(n < 1_000_000, "a stalled node's buffer must fill");
+            tx.send(&frame(n)).unwrap();
+            n += 1;
+            if full_at.is_none() && tx.stats().tx_dropped > 0 {
+                full_at = Some(n);
+            }
+            // The live node keeps up; the stalled one never reads.
+            while let Some(it) = live.try_recv().unwrap() {
+                if let BusItem::Frame(r) = it {
+                    assert_eq!(r.frame, frame(got));
+                    got += 1;
+                }
+            }
+        }
+        while got < n {
+            assert_eq!(recv_frame(&mut live).await, frame(got));
+            got += 1;
+        }
+        let dropped = tx.stats().tx_dropped;
+        assert!(dropped > 0);
+        // The stalled node now reads: what it lost is reported as a Missed event with the
+        // same count the sender recorded.
+        let mut missed = 0;
+        let mut frames = 0;
+        while let Some(it) = stalled.try_recv().unwrap() {
+            match it {
+                BusItem::Frame(_) => frames += 1,
+                BusItem::Event(BusEvent::Missed { frames: m, sender }) => {
+                    assert_eq!(sender, tx.node_id());
+                    missed += m;
+                }
+                e => panic!("{e:?}"),
+            }
+        }
+        // Frames lost at the tail (after the last one it got) are not yet visible as a gap.
+        tx.send(&frame(0)).unwrap();
+        while let Some(it) = stalled.try_recv().unwrap() {
+            match it {
+                BusItem::Frame(_) => frames += 1,
+                BusItem::Event(BusEvent::Missed { frames: m, .. }) => missed += m,
+                e => panic!("{e:?}"),
+            }
+        }
+        assert_eq!(missed, dropped);
+        assert_eq!(frames + missed, u64::from(n) + 1);
+        let _ = std::fs::remove_dir_all(&base);
+    });
+}
+
+fn spawn_dump(base: &Path, bus: &str, n: usize, ready: &Path) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_amb-can"))
+        .args([
+            "dump",
+            &format!("local:{bus}"),
+            "-n",
+            &n.to_string(),
+            "--idle-timeout",
+            "10",
+            "--ready-file",
+        ])
+        .arg(ready)
+        .env("XDG_RUNTIME_DIR", base)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("amb-can binary (cargo builds it for this test)")
+}
+
+fn wait_for(p: &Path) {
+    for _ in 0..500 {
+        if p.exists() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    panic!("{} never appeared", p.display());
+}
+
+#[test]
+fn frames_cross_processes_in_order_and_dead_nodes_are_dropped() {
+    let xdg = tmp_base("proc");
+    std::fs::create_dir_all(&xdg).unwrap();
+    let base = xdg.join("amb-hil");
+    let ready = xdg.join("ready");
+    let n = 200;
+    let child = spawn_dump(&xdg, "p", n, &ready);
+    wait_for(&ready);
+    // A second process that dies without cleaning up.
+    let ready2 = xdg.join("ready2");
+    let mut doomed = spawn_dump(&xdg, "p", 1_000_000, &ready2);
+    wait_for(&ready2);
+    doomed.kill().unwrap();
+    doomed.wait().unwrap();
+    rt().block_on(async {
+        let mut tx = LocalBus::open_in(&base, "p", BusOptions::default()).unwrap();
+        assert_eq!(tx.peer_count(), 2, "live dump + dead node's socket file");
+        for i in 0..n as u32 {
+            tx.send(&frame(i)).unwrap();
+        }
+        assert_eq!(tx.stats().peers_removed, 1, "the dead node is dropped");
+        assert_eq!(tx.peer_count(), 1, "and its socket file removed");
+    });
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), n);
+    for (i, l) in lines.iter().enumerate() {
+        let want = format_frame(&frame(i as u32));
+        assert!(
+            l.ends_with(&format!(" p {want}")),
+            "line {i}: {l} (want {want})"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&xdg);
+}
