@@ -80,7 +80,7 @@ pub fn format_frame(frame: &CanFrame) -> String {
         hex_upper(&mut s, frame.data());
     } else if frame.is_remote() {
         s.push_str("#R");
-        if frame.len() > 0 {
+        if !frame.is_empty() {
             s.push(char::from_digit(frame.len() as u32, 16).unwrap_or('0'));
         }
     } else {
@@ -112,7 +112,7 @@ pub fn format_record(rec: &LogRecord) -> String {
 fn parse_hex_bytes(s: &str) -> Result<Vec<u8>, String> {
     // can-utils accepts '.' separators between bytes in cansend syntax; logs have none.
     let digits: Vec<u8> = s.bytes().filter(|&c| c != b'.').collect();
-    if digits.len() % 2 != 0 {
+    if !digits.len().is_multiple_of(2) {
         return Err(format!("odd number of hex digits in data '{s}'"));
     }
     digits

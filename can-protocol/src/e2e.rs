@@ -206,7 +206,7 @@ mod tests {
     fn protect_then_verify_and_classify() {
         let m = Catalog::amb().message("CL_SENS_POS_A").unwrap();
         let mut rx = E2eReceiver::new(0.005);
-        let mut send = |c: u8| {
+        let send = |c: u8| {
             let mut f = m.empty_frame();
             protect(m, &mut f, c);
             f

@@ -18,7 +18,11 @@ fn reference_put(data: &mut [u8], start: u32, size: u32, order: BitOrder, raw: u
             BitOrder::LittleEndian => (k, start + k),
             BitOrder::BigEndian => {
                 let b = pos;
-                pos = if pos % 8 == 0 { pos + 15 } else { pos - 1 };
+                pos = if pos.is_multiple_of(8) {
+                    pos + 15
+                } else {
+                    pos - 1
+                };
                 (size - 1 - k, b)
             }
         };

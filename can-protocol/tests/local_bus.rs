@@ -18,7 +18,7 @@ fn tmp_base(tag: &str) -> PathBuf {
 }
 
 fn frame(i: u32) -> CanFrame {
-    if i % 3 == 0 {
+    if i.is_multiple_of(3) {
         CanFrame::fd(
             CanId::Standard((i % 0x7FF) as u16),
             &[(i & 0xFF) as u8; 12],

@@ -18,24 +18,39 @@ const IFACE: &str = "vcan0";
 fn have_vcan() -> bool {
     let present = std::path::Path::new("/sys/class/net").join(IFACE).exists();
     if !present {
-        assert!(std::env::var("AMB_REQUIRE_VCAN").is_err(), "AMB_REQUIRE_VCAN is set but there is no {IFACE}");
+        assert!(
+            std::env::var("AMB_REQUIRE_VCAN").is_err(),
+            "AMB_REQUIRE_VCAN is set but there is no {IFACE}"
+        );
         eprintln!("\n*** SKIPPED: no {IFACE} on this machine (kernel without CAN). CI runs this test inside tests/vcan-vm. ***\n");
     }
     present
 }
 
 fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap()
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
 }
 
 /// Frames of every message of the catalog, classic and FD, with content from the encoder.
 fn catalog_frames() -> Vec<CanFrame> {
     let mut out = Vec::new();
     for (k, m) in Catalog::amb().messages().iter().enumerate() {
-        let vals: Vec<f64> = m.signals.iter().enumerate().map(|(i, s)| {
-            let u = ((k * 7 + i * 3) % 11) as f64 / 10.0;
-            if s.kind == can_protocol::dbc::SignalKind::Float32 { u * 100.0 } else { s.min + u * (s.max - s.min) }
-        }).collect();
+        let vals: Vec<f64> = m
+            .signals
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let u = ((k * 7 + i * 3) % 11) as f64 / 10.0;
+                if s.kind == can_protocol::dbc::SignalKind::Float32 {
+                    u * 100.0
+                } else {
+                    s.min + u * (s.max - s.min)
+                }
+            })
+            .collect();
         let mut f = m.encode(&vals).unwrap();
         can_protocol::e2e::protect(m, &mut f, k as u8);
         out.push(f);
@@ -46,7 +61,9 @@ fn catalog_frames() -> Vec<CanFrame> {
 }
 
 async fn open() -> Bus {
-    Bus::open(&BusSpec::SocketCan(IFACE.into()), BusOptions::default()).await.expect("open vcan0")
+    Bus::open(&BusSpec::SocketCan(IFACE.into()), BusOptions::default())
+        .await
+        .expect("open vcan0")
 }
 
 #[test]
@@ -54,7 +71,11 @@ fn our_frames_appear_byte_for_byte_in_candump() {
     if !have_vcan() {
         return;
     }
-    let mut dump = Command::new("candump").args(["-L", IFACE]).stdout(Stdio::piped()).spawn().expect("candump (can-utils)");
+    let mut dump = Command::new("candump")
+        .args(["-L", IFACE])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("candump (can-utils)");
     let mut lines = std::io::BufReader::new(dump.stdout.take().unwrap()).lines();
     let frames = catalog_frames();
     rt().block_on(async {
@@ -81,12 +102,18 @@ fn our_frames_appear_byte_for_byte_in_candump() {
             bus.send(f).await.unwrap();
         }
         for f in &frames {
-            let l = rx.recv_timeout(Duration::from_secs(5)).expect("candump line");
+            let l = rx
+                .recv_timeout(Duration::from_secs(5))
+                .expect("candump line");
             let want = format!("{IFACE} {}", format_frame(f));
-            assert!(l.ends_with(&want), "candump printed '{l}', we sent '{want}'");
+            assert!(
+                l.ends_with(&want),
+                "candump printed '{l}', we sent '{want}'"
+            );
         }
     });
     let _ = dump.kill();
+    let _ = dump.wait();
 }
 
 #[test]
@@ -98,7 +125,15 @@ fn cansend_frames_are_received_and_decoded() {
         let mut bus = open().await;
         // A sensor set through the FD profile, sent by cansend, decoded by ours.
         let codec = ProfileCodec::new(Catalog::amb(), Profile::Fd).unwrap();
-        let s = SensorSet { positions: [1e-6, -2e-6, 3e-6, -4e-6, 5e-6], encoder_count: 1234, encoder_index: true, valid: true, currents: [2.19, 1.18, 1.18, 2.19, 1.18, 1.18, 0.5, -0.5], bridge_enable: 0xFF, drive_fault: 0 };
+        let s = SensorSet {
+            positions: [1e-6, -2e-6, 3e-6, -4e-6, 5e-6],
+            encoder_count: 1234,
+            encoder_index: true,
+            valid: true,
+            currents: [2.19, 1.18, 1.18, 2.19, 1.18, 1.18, 0.5, -0.5],
+            bridge_enable: 0xFF,
+            drive_fault: 0,
+        };
         let mut sens = Vec::new();
         codec.encode_sensors(&s, 77, &mut sens).unwrap();
         let classic = CanFrame::classic(CanId::Standard(0x123), &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap();
@@ -106,15 +141,25 @@ fn cansend_frames_are_received_and_decoded() {
         let sent = [classic, sens[0], remote];
         for f in &sent {
             let arg = format_frame(f).replacen("##5", "##1", 1);
-            let st = Command::new("cansend").args([IFACE, &arg]).status().expect("cansend (can-utils)");
+            let st = Command::new("cansend")
+                .args([IFACE, &arg])
+                .status()
+                .expect("cansend (can-utils)");
             assert!(st.success(), "cansend {arg}");
         }
         let mut got = Vec::new();
         while got.len() < sent.len() {
-            match tokio::time::timeout(Duration::from_secs(5), bus.recv()).await.expect("frame").unwrap() {
+            match tokio::time::timeout(Duration::from_secs(5), bus.recv())
+                .await
+                .expect("frame")
+                .unwrap()
+            {
                 BusItem::Frame(r) => {
                     let now = can_protocol::bus::now_ns();
-                    assert!(r.timestamp_ns <= now && now - r.timestamp_ns < 5_000_000_000, "kernel timestamp");
+                    assert!(
+                        r.timestamp_ns <= now && now - r.timestamp_ns < 5_000_000_000,
+                        "kernel timestamp"
+                    );
                     got.push(r.frame)
                 }
                 BusItem::Event(e) => panic!("{e:?}"),
@@ -139,16 +184,29 @@ fn our_log_replays_with_canplayer() {
     let path = std::env::temp_dir().join(format!("amb-vcan-{}.log", std::process::id()));
     let mut w = LogWriter::new(std::fs::File::create(&path).unwrap());
     for (i, f) in frames.iter().enumerate() {
-        w.write(&LogRecord { timestamp_us: 1_700_000_000_000_000 + 1000 * i as u64, iface: IFACE.into(), frame: KernelFrame::Data(*f) }).unwrap();
+        w.write(&LogRecord {
+            timestamp_us: 1_700_000_000_000_000 + 1000 * i as u64,
+            iface: IFACE.into(),
+            frame: KernelFrame::Data(*f),
+        })
+        .unwrap();
     }
     w.flush().unwrap();
     drop(w);
     rt().block_on(async {
         let mut bus = open().await;
-        let st = Command::new("canplayer").arg("-I").arg(&path).status().expect("canplayer (can-utils)");
+        let st = Command::new("canplayer")
+            .arg("-I")
+            .arg(&path)
+            .status()
+            .expect("canplayer (can-utils)");
         assert!(st.success());
         for f in &frames {
-            match tokio::time::timeout(Duration::from_secs(5), bus.recv()).await.expect("frame").unwrap() {
+            match tokio::time::timeout(Duration::from_secs(5), bus.recv())
+                .await
+                .expect("frame")
+                .unwrap()
+            {
                 BusItem::Frame(r) => assert_eq!(r.frame, *f),
                 BusItem::Event(e) => panic!("{e:?}"),
             }

@@ -82,7 +82,7 @@ timeout "${AMB_VM_TIMEOUT:-1500}" qemu-system-x86_64 -accel tcg -m 2048 -smp 2 -
   -virtfs local,path=/,mount_tag=host,security_model=none,readonly=on,multidevs=remap \
   < /dev/null 2>&1 | tee "$log" | tr -d '\r'
 set -e
-code=$(tr -d '\r' < "$log" | sed -n 's/^AMB_VM_EXIT=\([0-9]*\)$/\1/p' | tail -n1)
+code=$(tr -d '\r' < "$log" | sed -n 's/.*AMB_VM_EXIT=\([0-9]*\).*/\1/p' | tail -n1)
 rm -f "$log"
 echo "vcan-vm: finished in $(( $(date +%s) - start )) s, exit code ${code:-none}" >&2
 [[ -n $code ]] || { echo "vcan-vm: the VM printed no exit code (crash or timeout)" >&2; exit 3; }

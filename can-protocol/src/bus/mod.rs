@@ -246,7 +246,7 @@ pub fn now_ns() -> u64 {
 /// A joined bus.
 pub enum Bus {
     /// The embedded userspace bus.
-    Local(local::LocalBus),
+    Local(Box<local::LocalBus>),
     /// Kernel SocketCAN.
     #[cfg(target_os = "linux")]
     SocketCan(socketcan::SocketCanBus),
@@ -256,7 +256,7 @@ impl Bus {
     /// Join the bus named by `spec`. Must be called inside a tokio runtime.
     pub async fn open(spec: &BusSpec, opts: BusOptions) -> Result<Bus, BusError> {
         match spec {
-            BusSpec::Local(name) => Ok(Bus::Local(local::LocalBus::open(name, opts)?)),
+            BusSpec::Local(name) => Ok(Bus::Local(Box::new(local::LocalBus::open(name, opts)?))),
             #[cfg(target_os = "linux")]
             BusSpec::SocketCan(iface) => {
                 Ok(Bus::SocketCan(socketcan::SocketCanBus::open(iface, opts)?))

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# The SocketCAN suite on a real kernel vcan0: builds the vcan tests here, runs them inside
+# the throwaway VM (tests/vcan-vm/run.sh) where a missing vcan0 is a failure, never a skip.
+# On a host that already has vcan0, runs them directly instead.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+bin=$(cargo test -p can-protocol --test vcan --no-run --message-format=json 2>/dev/null | python3 -c '
+import json, sys
+for line in sys.stdin:
+    m = json.loads(line)
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "vcan":
+        print(m["executable"])')
+[[ -x $bin ]] || { echo "vcan suite: test binary not built" >&2; exit 1; }
+if [[ -e /sys/class/net/vcan0 ]]; then
+  echo "vcan suite: vcan0 present on this host, running directly"
+  AMB_REQUIRE_VCAN=1 "$bin" --test-threads=1
+else
+  echo "vcan suite: no vcan0 here (kernel without CAN): running inside the VM"
+  tests/vcan-vm/run.sh env AMB_REQUIRE_VCAN=1 "$bin" --test-threads=1
+fi
