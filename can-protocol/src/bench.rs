@@ -8,7 +8,7 @@ use crate::dbc::{Catalog, MessageDef};
 use crate::e2e;
 use crate::error::CodecError;
 use crate::frame::CanFrame;
-use crate::wire::Bitrates;
+use crate::wire::{self, Bitrates};
 
 /// Number of displacement probes: front y, front z, rear y, rear z, axial.
 pub const PROBES: usize = 5;
@@ -323,6 +323,35 @@ impl ProfileCodec {
         })
     }
 
+    /// Bus load of this profile's control frames for concrete content: the exact wire time of
+    /// one sensor set and one duty set (stuff bits from their bytes) times the control rate.
+    pub fn control_load(&self, sensors: &SensorSet, duties: &DutySet) -> Result<f64, CodecError> {
+        let mut frames = Vec::with_capacity(self.sensors.len() + self.duties.len());
+        self.encode_sensors(sensors, 0, &mut frames)?;
+        self.encode_duties(duties, 0, &mut frames)?;
+        Ok(wire::bus_load(
+            &frames,
+            self.profile.rate_hz(),
+            self.profile.bitrates(),
+        ))
+    }
+
+    /// Worst-case bus load of this profile's control frames (every frame at its maximum
+    /// stuffing, the kernel's bound) times the control rate.
+    pub fn worst_case_load(&self) -> f64 {
+        let rates = self.profile.bitrates();
+        let per_cycle: f64 = self
+            .sensors
+            .iter()
+            .chain(&self.duties)
+            .map(|b| {
+                let m = self.cat.message_at(b.msg);
+                wire::worst_case_frame_bits(m.fd, m.fd, m.id.is_extended(), m.len).duration(rates)
+            })
+            .sum();
+        per_cycle * self.profile.rate_hz()
+    }
+
     fn find(&self, frame: &CanFrame) -> Option<(bool, usize, &Bound)> {
         let mi = self.cat.index_of_id(frame.id())?;
         if let Some(k) = self.sensors.iter().position(|b| b.msg == mi) {
@@ -507,6 +536,42 @@ mod tests {
             c.decode(&short, &mut s, &mut d),
             Err(Rejection::Malformed(_))
         ));
+    }
+
+    #[test]
+    fn bus_load_of_both_profiles() {
+        // Hand sums (kernel worst-case lengths, DESIGN §4):
+        // classic: 6 frames × 135 bits at 1 Mbit/s per 1 ms → 81.0 %.
+        let c = ProfileCodec::new(Catalog::amb(), Profile::Classic).unwrap();
+        assert!(
+            (c.worst_case_load() - 0.810).abs() < 1e-9,
+            "{}",
+            c.worst_case_load()
+        );
+        // fd: FD_SENS 32 B: 22+256 = 278 stuffed to 347, + CRC-21 field 33 + 9 + 3 = 392 bits;
+        // SOF..BRS 17 bits stuffed to 21, + 12 after the CRC field = 33 at 1 Mbit/s, 359 at
+        // 5 Mbit/s → 104.8 us. FD_DUTY 20 B: 182 → 227, + 45 = 272 bits: 33 + 239/5 → 80.8 us.
+        // (104.8 + 80.8) us per 250 us → 74.24 %.
+        let f = ProfileCodec::new(Catalog::amb(), Profile::Fd).unwrap();
+        assert!(
+            (f.worst_case_load() - 0.7424).abs() < 1e-9,
+            "{}",
+            f.worst_case_load()
+        );
+        // Concrete content stuffs less than the worst case, but never less than unstuffed.
+        for codec in [&c, &f] {
+            let l = codec.control_load(&sample(), &DutySet::default()).unwrap();
+            println!(
+                "{}: control load {:.2} % for a hovering sample, worst case {:.2} %",
+                codec.profile().name(),
+                100.0 * l,
+                100.0 * codec.worst_case_load()
+            );
+            assert!(
+                l <= codec.worst_case_load() && l > 0.5 * codec.worst_case_load(),
+                "{l}"
+            );
+        }
     }
 
     #[test]
