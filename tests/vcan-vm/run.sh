@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run a command inside a throwaway VM whose kernel has real SocketCAN (vcan0 up, CAN FD MTU),
 # and return its exit code. The VM sees this machine's root filesystem read-only (9p) and
-# chroots into it, so binaries built here run unchanged; /tmp inside is a fresh tmpfs.
+# chroots into it, so binaries built here run unchanged; TMPDIR is a fresh tmpfs (/dev/shm).
 #
 #   tests/vcan-vm/run.sh COMMAND [ARGS...]
 #
@@ -57,10 +57,12 @@ if [[ ! -s $initrd || $0 -nt $initrd ]]; then
 mount -t proc proc /proc; mount -t sysfs sys /sys; mount -t devtmpfs dev /dev
 for m in $(cat /mods/order); do insmod /mods/$m.ko || echo "vcan-vm: insmod $m failed"; done
 mount -t 9p -o trans=virtio,version=9p2000.L,ro,cache=loose,msize=512000 host /host || { echo AMB_VM_EXIT=97; poweroff -f; }
+# Scratch space in the guest's memory at /dev/shm (TMPDIR), never over a host path that may
+# hold the working directory (CI clones can live under /tmp).
+mkdir -p /dev/shm && mount -t tmpfs shm /dev/shm
 mount -t proc proc /host/proc; mount -t sysfs sys /host/sys; mount -o bind /dev /host/dev
-mount -t tmpfs tmp /host/tmp; mount -t tmpfs run /host/run 2>/dev/null
 cmd=$(cat /proc/cmdline | sed -n 's/.*amb_cmd=\([^ ]*\).*/\1/p')
-chroot /host /bin/bash -c "ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 && ip link set up vcan0 && cd \"\$(cat /proc/cmdline | sed -n 's/.*amb_cwd=\([^ ]*\).*/\1/p' | base64 -d)\" && eval \"\$(echo $cmd | base64 -d)\""
+chroot /host /usr/bin/env TMPDIR=/dev/shm /bin/bash -c "ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 && ip link set up vcan0 && cd \"\$(cat /proc/cmdline | sed -n 's/.*amb_cwd=\([^ ]*\).*/\1/p' | base64 -d)\" && eval \"\$(echo $cmd | base64 -d)\""
 echo "AMB_VM_EXIT=$?"
 poweroff -f
 INIT
