@@ -10,22 +10,10 @@ use can_protocol::frame::{CanFrame, CanId};
 use can_protocol::{e2e, wire, Catalog, DutySet, Profile, ProfileCodec, SensorSet};
 use criterion::{criterion_group, criterion_main, Criterion};
 
-fn sample() -> SensorSet {
-    SensorSet {
-        positions: [1e-6, -2e-6, 3e-6, -4e-6, 5e-6],
-        encoder_count: 4321,
-        encoder_index: false,
-        valid: true,
-        currents: [2.19, 1.18, 1.18, 2.19, 1.18, 1.18, 0.5, -0.5],
-        bridge_enable: 0xFF,
-        drive_fault: 0,
-    }
-}
-
 fn codec(c: &mut Criterion) {
     for p in [Profile::Classic, Profile::Fd] {
         let codec = ProfileCodec::new(Catalog::amb(), p).unwrap();
-        let s = sample();
+        let s = SensorSet::hovering();
         let mut frames = Vec::with_capacity(8);
         c.bench_function(&format!("sensor set encode+decode ({})", p.name()), |b| {
             b.iter(|| {

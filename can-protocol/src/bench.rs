@@ -85,6 +85,23 @@ pub struct SensorSet {
     pub drive_fault: u8,
 }
 
+impl SensorSet {
+    /// A rotor hovering at the centre with the nominal bias currents of DESIGN §6
+    /// (magnet 1 of each radial bearing 2.19 A, magnets 2 and 3 1.18 A), a few µm of
+    /// displacement on each probe, all bridges on: example content for benchmarks and tests.
+    pub fn hovering() -> SensorSet {
+        SensorSet {
+            positions: [1e-6, -2e-6, 3e-6, -4e-6, 5e-6],
+            encoder_count: 4321,
+            encoder_index: false,
+            valid: true,
+            currents: [2.19, 1.18, 1.18, 2.19, 1.18, 1.18, 0.5, -0.5],
+            bridge_enable: 0xFF,
+            drive_fault: 0,
+        }
+    }
+}
+
 /// One set of bridge duty cycles in [-1, 1].
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct DutySet {

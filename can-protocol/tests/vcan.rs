@@ -125,15 +125,7 @@ fn cansend_frames_are_received_and_decoded() {
         let mut bus = open().await;
         // A sensor set through the FD profile, sent by cansend, decoded by ours.
         let codec = ProfileCodec::new(Catalog::amb(), Profile::Fd).unwrap();
-        let s = SensorSet {
-            positions: [1e-6, -2e-6, 3e-6, -4e-6, 5e-6],
-            encoder_count: 1234,
-            encoder_index: true,
-            valid: true,
-            currents: [2.19, 1.18, 1.18, 2.19, 1.18, 1.18, 0.5, -0.5],
-            bridge_enable: 0xFF,
-            drive_fault: 0,
-        };
+        let s = SensorSet::hovering();
         let mut sens = Vec::new();
         codec.encode_sensors(&s, 77, &mut sens).unwrap();
         let classic = CanFrame::classic(CanId::Standard(0x123), &[0xDE, 0xAD, 0xBE, 0xEF]).unwrap();
@@ -168,7 +160,7 @@ fn cansend_frames_are_received_and_decoded() {
         assert_eq!(got, sent);
         let (mut back, mut d) = (SensorSet::default(), Default::default());
         codec.decode(&got[1], &mut back, &mut d).unwrap();
-        assert_eq!(back.encoder_count, 1234);
+        assert_eq!(back.encoder_count, s.encoder_count);
         for i in 0..5 {
             assert!((back.positions[i] - s.positions[i]).abs() < 0.051e-6);
         }
