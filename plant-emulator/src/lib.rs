@@ -1,2 +1,16 @@
-//! amb-hil plant emulator. The physics and the process arrive with issue 3; this crate
-//! exists so the workspace layout of DESIGN §2 is in place.
+//! The plant emulator of amb-hil: the *true* machine — rigid rotor with gyroscopic terms,
+//! six radial and two axial electromagnets, coils with position-dependent inductance,
+//! transistor bridges, eddy-current probes with runout, encoder, backup bearings, unbalance
+//! and a workpiece cut by the real edge tips — as plain functions over plain data
+//! ([`model`], [`plant`], [`workpiece`]), plus the fault layer ([`faults`]) and the process
+//! shell ([`process`]) that puts it on a CAN bus.
+
+pub mod faults;
+pub mod model;
+pub mod plant;
+pub mod process;
+pub mod rng;
+pub mod workpiece;
+
+pub use model::{Forces, Inputs, Model};
+pub use plant::{Plant, SensorFaults};

@@ -1,0 +1,298 @@
+//! The simulated machine over time: integration in fixed substeps, sensors (probes with
+//! runout, filter, noise, quantisation, range; current sensors; encoder), the workpiece,
+//! touchdown counting. No I/O and no clock: the process drives it period by period.
+
+use crate::model::{current_index, rk4_step, Forces, Inputs, Model, NX};
+use crate::rng::Rng;
+use crate::workpiece::Board;
+use can_protocol::bench::{SensorSet, PROBES};
+use spindle::{Spindle, COILS};
+use std::f64::consts::TAU;
+
+/// Default largest integration substep, s (from the convergence study in the tests).
+pub const DEFAULT_SUBSTEP: f64 = 25e-6;
+
+/// Free flight that separates two touchdowns, s.
+pub const TOUCHDOWN_GAP: f64 = 0.05;
+
+/// Sensor faults in force at a sample (set by the fault layer).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SensorFaults {
+    /// Probe output frozen at a value, m.
+    pub stuck: [Option<f64>; PROBES],
+    /// Probe dead: its driver output sits at the negative rail (out of range).
+    pub dead: [bool; PROBES],
+    /// Extra white noise, m rms.
+    pub extra_noise: [f64; PROBES],
+    /// Offset, m.
+    pub offset: [f64; PROBES],
+    /// Probe saturates at ± this value, m.
+    pub saturate: [Option<f64>; PROBES],
+    /// Probability that an encoder count is missed.
+    pub encoder_miss: f64,
+}
+
+/// The plant: model, state, sensors and workpiece.
+#[derive(Clone, Debug)]
+pub struct Plant {
+    /// The model (true spindle).
+    pub model: Model,
+    /// State.
+    pub x: [f64; NX],
+    /// Simulated time, s.
+    pub t: f64,
+    /// The board being cut, if any.
+    pub board: Option<Board>,
+    /// Inputs in force.
+    pub inputs: Inputs,
+    /// Largest substep, s.
+    pub substep: f64,
+    /// Touchdowns counted: contact onsets after free flight from the start of the run (set
+    /// by [`Plant::set_state`]) or after at least [`TOUCHDOWN_GAP`] without contact (the
+    /// bounces of one landing, or the first instants of a lift-off, are one contact).
+    pub touchdowns: u32,
+    filt: [f64; PROBES],
+    rng: Rng,
+    in_contact: bool,
+    last_contact_end: Option<f64>,
+    enc_lost: i64,
+    enc_prev: i64,
+    tips: Vec<(f64, f64)>,
+}
+
+impl Plant {
+    /// A plant of spindle `s` with the rotor resting on its backup bearings; `seed` drives
+    /// every random draw (noise, faults).
+    pub fn new(s: &Spindle, seed: u64) -> Plant {
+        let model = Model::new(s);
+        let x = model.resting();
+        let mut p = Plant {
+            inputs: Inputs::idle(s),
+            x,
+            t: 0.0,
+            board: None,
+            substep: DEFAULT_SUBSTEP,
+            touchdowns: 0,
+            filt: [0.0; PROBES],
+            rng: Rng::new(seed),
+            in_contact: true,
+            last_contact_end: Some(0.0),
+            enc_lost: 0,
+            enc_prev: 0,
+            tips: vec![(0.0, 0.0); s.tool.edges as usize],
+            model,
+        };
+        p.filt = p.probe_targets();
+        p.enc_prev = p.encoder_total();
+        p
+    }
+
+    /// Replace the state (tests, scenarios starting mid-air): sensor filters and the encoder
+    /// restart from it.
+    pub fn set_state(&mut self, x: [f64; NX]) {
+        self.x = x;
+        self.filt = self.probe_targets();
+        self.enc_prev = self.encoder_total();
+        self.in_contact = self.model.contacts(&self.x).iter().any(|&c| c);
+        self.last_contact_end = self.in_contact.then_some(self.t);
+    }
+
+    /// Start feeding a board under the tool at `feed` m/s from now.
+    pub fn start_cut(&mut self, feed: f64) {
+        let board = Board::new(&self.model.spindle, feed, self.t);
+        self.board = Some(board);
+        self.tips = self.tip_positions();
+    }
+
+    /// Stop cutting (the board is kept for its surface).
+    pub fn stop_feed(&mut self) {
+        if let Some(b) = &mut self.board {
+            // Freeze the board where it is: its u of the tool centre stays.
+            b.u0 += b.feed * (self.t - b.t0);
+            b.t0 = self.t;
+            b.feed = 0.0;
+        }
+    }
+
+    fn tip_positions(&self) -> Vec<(f64, f64)> {
+        let Some(b) = &self.board else {
+            return self.tips.clone();
+        };
+        let p = Model::pose(&self.x);
+        let (yc, zc) = p.at(self.model.spindle.layout.tool);
+        (0..self.model.edges.count())
+            .map(|k| {
+                let (ty, tz) = self.model.edges.tip(k, self.x[10], yc, zc);
+                (b.u_of(tz, self.t), ty)
+            })
+            .collect()
+    }
+
+    /// True probe displacements (before filter and noise) including runout and bias, m.
+    fn probe_targets(&self) -> [f64; PROBES] {
+        let s = &self.model.spindle;
+        let p = Model::pose(&self.x);
+        let (yf, zf) = p.at(s.layout.front_sensor);
+        let (yr, zr) = p.at(s.layout.rear_sensor);
+        let mut v = [yf, zf, yr, zr, p.x];
+        let phi = self.x[10];
+        for r in &s.sensors.runout {
+            v[r.probe] += r.amplitude * (f64::from(r.harmonic) * phi + r.phase).cos();
+        }
+        for (k, b) in s.sensors.bias.iter().enumerate() {
+            v[k] += b;
+        }
+        v
+    }
+
+    fn encoder_total(&self) -> i64 {
+        (self.x[10] / TAU * f64::from(self.model.spindle.sensors.encoder_counts)).floor() as i64
+    }
+
+    /// Integrate `dt` seconds with the inputs in force, in equal substeps no longer than
+    /// `self.substep`.
+    pub fn advance(&mut self, dt: f64) {
+        if dt <= 0.0 {
+            return;
+        }
+        let n = (dt / self.substep - 1e-9).ceil().max(1.0) as usize;
+        let h = dt / n as f64;
+        let tau = 1.0 / (TAU * self.model.spindle.sensors.bandwidth);
+        let a = 1.0 - (-h / tau).exp();
+        let mut f = Forces::default();
+        for _ in 0..n {
+            let before = self.x;
+            rk4_step(
+                &self.model,
+                self.t,
+                &mut self.x,
+                h,
+                &self.inputs,
+                self.board.as_ref(),
+                &mut f,
+            );
+            self.t += h;
+            for c in 0..COILS {
+                let k = current_index(c);
+                if self.inputs.coil_open[c] {
+                    self.x[k] = 0.0;
+                } else if !self.inputs.bridge_on[c] && before[k] * self.x[k] < 0.0 {
+                    // Freewheeling stops at zero current: the diodes block.
+                    self.x[k] = 0.0;
+                }
+            }
+            let target = self.probe_targets();
+            for k in 0..PROBES {
+                self.filt[k] += a * (target[k] - self.filt[k]);
+            }
+            if self.board.is_some() {
+                let now = self.tip_positions();
+                if let Some(b) = &mut self.board {
+                    for (p0, p1) in self.tips.iter().zip(&now) {
+                        b.carve(*p0, *p1);
+                    }
+                }
+                self.tips = now;
+            }
+            let contact = self.model.contacts(&self.x).iter().any(|&c| c);
+            if contact && !self.in_contact {
+                match self.last_contact_end {
+                    Some(end) if self.t - end < TOUCHDOWN_GAP => {}
+                    _ => self.touchdowns += 1,
+                }
+            }
+            if !contact && self.in_contact {
+                self.last_contact_end = Some(self.t);
+            }
+            self.in_contact = contact;
+        }
+    }
+
+    /// Sample every sensor at the current time.
+    pub fn sample(&mut self, faults: &SensorFaults) -> SensorSet {
+        let s = &self.model.spindle;
+        let sens = &s.sensors;
+        let mut out = SensorSet {
+            valid: true,
+            ..SensorSet::default()
+        };
+        for k in 0..PROBES {
+            let mut v = self.filt[k] + faults.offset[k];
+            let noise = (sens.noise_rms.powi(2) + faults.extra_noise[k].powi(2)).sqrt();
+            if noise > 0.0 {
+                v += noise * self.rng.normal();
+            }
+            if let Some(held) = faults.stuck[k] {
+                v = held;
+            }
+            if faults.dead[k] {
+                v = -sens.range * 1.05;
+            }
+            if let Some(sat) = faults.saturate[k] {
+                v = v.clamp(-sat, sat);
+            }
+            if v.abs() > sens.range {
+                out.valid = false;
+                v = v.clamp(-sens.range, sens.range);
+            }
+            out.positions[k] = (v / sens.resolution).round() * sens.resolution;
+        }
+        // Encoder: counts since the last sample, some possibly missed.
+        let total = self.encoder_total();
+        let passed = total - self.enc_prev;
+        if faults.encoder_miss > 0.0 {
+            for _ in 0..passed.unsigned_abs().min(1_000_000) {
+                if self.rng.chance(faults.encoder_miss) {
+                    self.enc_lost += passed.signum();
+                }
+            }
+        }
+        let n = i64::from(sens.encoder_counts);
+        out.encoder_index = total.div_euclid(n) != self.enc_prev.div_euclid(n);
+        self.enc_prev = total;
+        out.encoder_count = (total - self.enc_lost).rem_euclid(n) as u16;
+        // Currents (with the PWM ripple at an asynchronous sampling instant if modelled).
+        let d = &s.drive;
+        for c in 0..COILS {
+            let mut i = self.x[current_index(c)];
+            if sens.current_noise_rms > 0.0 {
+                i += sens.current_noise_rms * self.rng.normal();
+            }
+            if d.ripple && self.inputs.bridge_on[c] && !self.inputs.coil_open[c] {
+                let duty = self.inputs.duty[c].clamp(-1.0, 1.0);
+                let kind = spindle::Magnets::kind(c);
+                let g = self.model.magnets.gaps(&Model::pose(&self.x))[c];
+                let l = self.model.magnets.inductance(kind, g);
+                let ripple_pp = self.inputs.dc_link * (1.0 - duty * duty) / (2.0 * l * d.pwm_frequency);
+                // Triangle wave at a uniformly random phase.
+                let ph = self.rng.uniform();
+                let tri = if ph < 0.5 { 4.0 * ph - 1.0 } else { 3.0 - 4.0 * ph };
+                i += 0.5 * ripple_pp * tri;
+            }
+            out.currents[c] = i;
+        }
+        out
+    }
+
+    /// Forces at the current state and inputs.
+    pub fn forces(&self) -> Forces {
+        let mut f = Forces::default();
+        self.model
+            .derivative(self.t, &self.x, &self.inputs, self.board.as_ref(), &mut f);
+        f
+    }
+
+    /// True tool-centre position (y, z), m.
+    pub fn tool_centre(&self) -> (f64, f64) {
+        Model::pose(&self.x).at(self.model.spindle.layout.tool)
+    }
+
+    /// Coil currents, A.
+    pub fn currents(&self) -> [f64; COILS] {
+        let mut i = [0.0; COILS];
+        for (c, v) in i.iter_mut().enumerate() {
+            *v = self.x[current_index(c)];
+        }
+        i
+    }
+}
