@@ -19,7 +19,7 @@
 //! Coils: λ(i, g) from `spindle::Magnets::flux`, dλ/dt = u − R i, so
 //! di/dt = (u − R i − ∂λ/∂g · ġ) / (∂λ/∂i): the motion-induced voltage is included.
 
-use crate::workpiece::{Board, CutForce, Edges};
+use crate::workpiece::{CutForce, Edges};
 use spindle::{Kind, Magnets, Pose, Spindle, COILS, G};
 
 /// Number of state variables.
@@ -48,6 +48,9 @@ pub struct Inputs {
     pub extra_force: (f64, f64),
     /// Extra unbalance at the tool plane, kg m.
     pub extra_unbalance: f64,
+    /// Cutting force on the tool and torque on the spin, held over a substep (the plant
+    /// evaluates it from the board at the start of each substep).
+    pub cut: CutForce,
 }
 
 impl Inputs {
@@ -62,6 +65,7 @@ impl Inputs {
             accel_limit: 0.0,
             extra_force: (0.0, 0.0),
             extra_unbalance: 0.0,
+            cut: CutForce::default(),
         }
     }
 }
@@ -185,10 +189,9 @@ impl Model {
     #[inline]
     pub fn derivative(
         &self,
-        t: f64,
+        _t: f64,
         x: &[f64; NX],
         inp: &Inputs,
-        board: Option<&Board>,
         f: &mut Forces,
     ) -> [f64; NX] {
         let s = &self.spindle;
@@ -283,11 +286,7 @@ impl Model {
         // Cutting force at the tool plane.
         let at = s.layout.tool;
         let rt = at - p.x;
-        f.cut = CutForce::default();
-        if let Some(board) = board {
-            let (yt, zt) = p.at(at);
-            f.cut = board.force(&self.edges, t, phi, omega, yt, zt);
-        }
+        f.cut = inp.cut;
         let (ey, ez) = inp.extra_force;
         let (cfy, cfz) = (f.cut.fy + ey, f.cut.fz + ez);
         fy += cfy;
@@ -409,23 +408,22 @@ pub fn rk4_step(
     x: &mut [f64; NX],
     h: f64,
     inp: &Inputs,
-    board: Option<&Board>,
     f: &mut Forces,
 ) {
-    let k1 = model.derivative(t, x, inp, board, f);
+    let k1 = model.derivative(t, x, inp, f);
     let mut y = *x;
     for n in 0..NX {
         y[n] = x[n] + 0.5 * h * k1[n];
     }
-    let k2 = model.derivative(t + 0.5 * h, &y, inp, board, f);
+    let k2 = model.derivative(t + 0.5 * h, &y, inp, f);
     for n in 0..NX {
         y[n] = x[n] + 0.5 * h * k2[n];
     }
-    let k3 = model.derivative(t + 0.5 * h, &y, inp, board, f);
+    let k3 = model.derivative(t + 0.5 * h, &y, inp, f);
     for n in 0..NX {
         y[n] = x[n] + h * k3[n];
     }
-    let k4 = model.derivative(t + h, &y, inp, board, f);
+    let k4 = model.derivative(t + h, &y, inp, f);
     for n in 0..NX {
         x[n] += h / 6.0 * (k1[n] + 2.0 * (k2[n] + k3[n]) + k4[n]);
     }

@@ -4,7 +4,7 @@
 
 use crate::model::{current_index, rk4_step, Forces, Inputs, Model, NX};
 use crate::rng::Rng;
-use crate::workpiece::Board;
+use crate::workpiece::{Board, CutForce};
 use can_protocol::bench::{SensorSet, PROBES};
 use spindle::{Spindle, COILS};
 use std::f64::consts::TAU;
@@ -101,7 +101,9 @@ impl Plant {
     pub fn start_cut(&mut self, feed: f64) {
         let board = Board::new(&self.model.spindle, feed, self.t);
         self.board = Some(board);
-        self.tips = self.tip_positions();
+        let mut tips = std::mem::take(&mut self.tips);
+        self.tip_positions_into(&mut tips);
+        self.tips = tips;
     }
 
     /// Stop cutting (the board is kept for its surface).
@@ -114,18 +116,17 @@ impl Plant {
         }
     }
 
-    fn tip_positions(&self) -> Vec<(f64, f64)> {
+    /// Tip positions (u on the board, y) of every edge now, into `out`.
+    fn tip_positions_into(&self, out: &mut [(f64, f64)]) {
         let Some(b) = &self.board else {
-            return self.tips.clone();
+            return;
         };
         let p = Model::pose(&self.x);
         let (yc, zc) = p.at(self.model.spindle.layout.tool);
-        (0..self.model.edges.count())
-            .map(|k| {
-                let (ty, tz) = self.model.edges.tip(k, self.x[10], yc, zc);
-                (b.u_of(tz, self.t), ty)
-            })
-            .collect()
+        let r = self.model.edges.radius();
+        for (o, (s, c)) in out.iter_mut().zip(self.model.edges.directions(self.x[10])) {
+            *o = (b.u_of(zc + r * s, self.t), yc + r * c);
+        }
     }
 
     /// True probe displacements (before filter and noise) including runout and bias, m.
@@ -162,15 +163,8 @@ impl Plant {
         let mut f = Forces::default();
         for _ in 0..n {
             let before = self.x;
-            rk4_step(
-                &self.model,
-                self.t,
-                &mut self.x,
-                h,
-                &self.inputs,
-                self.board.as_ref(),
-                &mut f,
-            );
+            self.inputs.cut = self.cut_force();
+            rk4_step(&self.model, self.t, &mut self.x, h, &self.inputs, &mut f);
             self.t += h;
             for c in 0..COILS {
                 let k = current_index(c);
@@ -186,13 +180,15 @@ impl Plant {
                 self.filt[k] += a * (target[k] - self.filt[k]);
             }
             if self.board.is_some() {
-                let now = self.tip_positions();
+                let mut now = [(0.0, 0.0); 15];
+                let n = self.tips.len();
+                self.tip_positions_into(&mut now[..n]);
                 if let Some(b) = &mut self.board {
-                    for (p0, p1) in self.tips.iter().zip(&now) {
+                    for (p0, p1) in self.tips.iter().zip(&now[..n]) {
                         b.carve(*p0, *p1);
                     }
                 }
-                self.tips = now;
+                self.tips.copy_from_slice(&now[..n]);
             }
             let contact = self.model.contacts(&self.x).iter().any(|&c| c);
             if contact && !self.in_contact {
@@ -274,11 +270,23 @@ impl Plant {
         out
     }
 
+    /// Cutting force of the board on the tool at the current state (zero without a board).
+    pub fn cut_force(&self) -> CutForce {
+        match &self.board {
+            None => CutForce::default(),
+            Some(b) => {
+                let (yt, zt) = self.tool_centre();
+                b.force(&self.model.edges, self.t, self.x[10], self.x[11], yt, zt)
+            }
+        }
+    }
+
     /// Forces at the current state and inputs.
     pub fn forces(&self) -> Forces {
         let mut f = Forces::default();
-        self.model
-            .derivative(self.t, &self.x, &self.inputs, self.board.as_ref(), &mut f);
+        let mut inp = self.inputs;
+        inp.cut = self.cut_force();
+        self.model.derivative(self.t, &self.x, &inp, &mut f);
         f
     }
 

@@ -16,6 +16,8 @@ pub struct Edges {
     radius: f64,
     offset: f64,
     count: u32,
+    /// (sin, cos) of each edge's angle relative to edge 0.
+    rot: Vec<(f64, f64)>,
 }
 
 impl Edges {
@@ -25,6 +27,9 @@ impl Edges {
             radius: tool.radius,
             offset: tool.edge_offset,
             count: tool.edges,
+            rot: (0..tool.edges)
+                .map(|k| (std::f64::consts::TAU * f64::from(k) / f64::from(tool.edges)).sin_cos())
+                .collect(),
         }
     }
 
@@ -50,6 +55,15 @@ impl Edges {
     pub fn tip(&self, k: usize, phi: f64, yc: f64, zc: f64) -> (f64, f64) {
         let (s, c) = self.beta(k, phi).sin_cos();
         (yc + self.radius * c, zc + self.radius * s)
+    }
+
+    /// (sin β, cos β) of every edge at spin angle φ (one sin_cos, then rotations).
+    #[inline]
+    pub fn directions(&self, phi: f64) -> impl Iterator<Item = (f64, f64)> + '_ {
+        let (s0, c0) = self.beta(0, phi).sin_cos();
+        self.rot
+            .iter()
+            .map(move |&(sr, cr)| (s0 * cr + c0 * sr, c0 * cr - s0 * sr))
     }
 }
 
@@ -138,8 +152,7 @@ impl Board {
         if yc - edges.radius > self.top {
             return out;
         }
-        for k in 0..edges.count() {
-            let (s, c) = edges.beta(k, phi).sin_cos();
+        for (s, c) in edges.directions(phi) {
             let ty = yc + edges.radius * c;
             if ty >= self.top {
                 continue;
@@ -149,9 +162,9 @@ impl Board {
             if h <= 0.0 {
                 continue;
             }
-            // Tangential force opposes the tip's motion (direction e⊥ for ω > 0), smoothed
-            // through zero speed; radial thrust pushes the tip back towards the centre.
-            let ft = self.force_per_thickness * h * (omega / 1e-2).tanh();
+            // Tangential force opposes the tip's motion (direction e⊥ for ω > 0), ramped
+            // through zero speed (±0.01 rad/s); radial thrust pushes the tip back towards the centre.
+            let ft = self.force_per_thickness * h * (omega / 1e-2).clamp(-1.0, 1.0);
             let fr = self.radial_ratio * ft.abs();
             // e = (c, s), e⊥ = (−s, c).
             out.fy += ft * s - fr * c;

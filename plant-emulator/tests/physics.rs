@@ -60,7 +60,7 @@ fn hovering_currents_hold_the_rotor() {
     assert!((i[0] - 2.19).abs() < 0.005 && (i[1] - 1.18).abs() < 0.005, "{i:?}");
     let mut f = Forces::default();
     let inp = Inputs::idle(&s);
-    let dx = model.derivative(0.0, &x, &inp, None, &mut f);
+    let dx = model.derivative(0.0, &x, &inp, &mut f);
     for (k, a) in dx[5..10].iter().enumerate() {
         assert!(a.abs() < 1e-9, "acceleration {k}: {a}");
     }
@@ -88,8 +88,8 @@ fn negative_stiffness_and_unstable_pole() {
     xp[1] += dy;
     let mut xm = x0;
     xm[1] -= dy;
-    let ap = model.derivative(0.0, &xp, &inp, None, &mut f)[6];
-    let am = model.derivative(0.0, &xm, &inp, None, &mut f)[6];
+    let ap = model.derivative(0.0, &xp, &inp, &mut f)[6];
+    let am = model.derivative(0.0, &xm, &inp, &mut f)[6];
     let k_model = (ap - am) / (2.0 * dy) * s.rotor.mass / 2.0;
     assert!((k_model - k_hand).abs() / k_hand < 1e-4, "{k_model} vs {k_hand}");
     let pole_hz = (2.0 * k_hand / s.rotor.mass).sqrt() / std::f64::consts::TAU;
@@ -174,7 +174,7 @@ fn run(model: &Model, x0: [f64; NX], inp: &Inputs, h: f64, seconds: f64) -> [f64
     let n = (seconds / h).round() as usize;
     let mut f = Forces::default();
     for k in 0..n {
-        rk4_step(model, k as f64 * h, &mut x, h, inp, None, &mut f);
+        rk4_step(model, k as f64 * h, &mut x, h, inp, &mut f);
     }
     x
 }
