@@ -14,7 +14,7 @@ pub mod error;
 pub mod frame;
 pub mod wire;
 
-pub use bench::{DutySet, Profile, ProfileCodec, SensorSet};
+pub use bench::{DutySet, MessageEncoder, Profile, ProfileCodec, SensorSet};
 pub use bus::{Bus, BusEvent, BusItem, BusOptions, BusSpec, Filter, Received};
 pub use dbc::{Catalog, MessageDef, SignalDef};
 pub use error::{CodecError, DbcLoadError, FrameError};

@@ -61,39 +61,42 @@ fn bench(c: &mut Criterion) {
         let f = SensorFaults::default();
         b.iter(|| black_box(p.sample(&f)))
     });
-    c.bench_function("lockstep cycle FD in-process (codec + PD stand-in + plant)", |b| {
-        let codec = ProfileCodec::new(Catalog::amb(), Profile::Fd).unwrap();
-        let mut p = hovering_plant(&s);
-        let f = SensorFaults::default();
-        let mut frames = Vec::new();
-        let mut counter = 0u8;
-        b.iter(|| {
-            let set = p.sample(&f);
-            frames.clear();
-            codec.encode_sensors(&set, counter, &mut frames).unwrap();
-            let mut rx = SensorSet::default();
-            let mut d = DutySet::default();
-            for fr in &frames {
-                codec.decode(fr, &mut rx, &mut d).unwrap();
-            }
-            // Stand-in controller: PD on front/rear y into magnets 1 and 4.
-            let mut duties = DutySet::default();
-            duties.duties = p.inputs.duty;
-            duties.duties[0] = (0.046 - 200.0 * rx.positions[0]).clamp(-1.0, 1.0);
-            duties.duties[3] = (0.046 - 200.0 * rx.positions[2]).clamp(-1.0, 1.0);
-            frames.clear();
-            codec.encode_duties(&duties, counter, &mut frames).unwrap();
-            for fr in &frames {
-                codec.decode(fr, &mut rx, &mut d).unwrap();
-            }
-            p.inputs.duty = d.duties;
-            p.advance(period);
-            counter = counter.wrapping_add(1);
-            if p.t > 0.05 {
-                p = hovering_plant(&s);
-            }
-        })
-    });
+    c.bench_function(
+        "lockstep cycle FD in-process (codec + PD stand-in + plant)",
+        |b| {
+            let codec = ProfileCodec::new(Catalog::amb(), Profile::Fd).unwrap();
+            let mut p = hovering_plant(&s);
+            let f = SensorFaults::default();
+            let mut frames = Vec::new();
+            let mut counter = 0u8;
+            b.iter(|| {
+                let set = p.sample(&f);
+                frames.clear();
+                codec.encode_sensors(&set, counter, &mut frames).unwrap();
+                let mut rx = SensorSet::default();
+                let mut d = DutySet::default();
+                for fr in &frames {
+                    codec.decode(fr, &mut rx, &mut d).unwrap();
+                }
+                // Stand-in controller: PD on front/rear y into magnets 1 and 4.
+                let mut duties = DutySet::default();
+                duties.duties = p.inputs.duty;
+                duties.duties[0] = (0.046 - 200.0 * rx.positions[0]).clamp(-1.0, 1.0);
+                duties.duties[3] = (0.046 - 200.0 * rx.positions[2]).clamp(-1.0, 1.0);
+                frames.clear();
+                codec.encode_duties(&duties, counter, &mut frames).unwrap();
+                for fr in &frames {
+                    codec.decode(fr, &mut rx, &mut d).unwrap();
+                }
+                p.inputs.duty = d.duties;
+                p.advance(period);
+                counter = counter.wrapping_add(1);
+                if p.t > 0.05 {
+                    p = hovering_plant(&s);
+                }
+            })
+        },
+    );
 }
 
 criterion_group!(benches, bench);

@@ -187,22 +187,14 @@ impl Model {
 
     /// Time derivative of the state; fills `f` with this evaluation's forces.
     #[inline]
-    pub fn derivative(
-        &self,
-        _t: f64,
-        x: &[f64; NX],
-        inp: &Inputs,
-        f: &mut Forces,
-    ) -> [f64; NX] {
+    pub fn derivative(&self, _t: f64, x: &[f64; NX], inp: &Inputs, f: &mut Forces) -> [f64; NX] {
         let s = &self.spindle;
         let p = Self::pose(x);
         let v = Self::rates(x);
         let omega = x[11];
         let phi = x[10];
         let mut dx = [0.0; NX];
-        for k in 0..5 {
-            dx[k] = x[5 + k];
-        }
+        dx[..5].copy_from_slice(&x[5..10]);
         dx[10] = omega;
 
         let gaps = self.magnets.gaps(&p);
@@ -402,14 +394,7 @@ impl Model {
 
 /// One classical Runge–Kutta step of size h.
 #[inline]
-pub fn rk4_step(
-    model: &Model,
-    t: f64,
-    x: &mut [f64; NX],
-    h: f64,
-    inp: &Inputs,
-    f: &mut Forces,
-) {
+pub fn rk4_step(model: &Model, t: f64, x: &mut [f64; NX], h: f64, inp: &Inputs, f: &mut Forces) {
     let k1 = model.derivative(t, x, inp, f);
     let mut y = *x;
     for n in 0..NX {

@@ -176,8 +176,8 @@ impl Plant {
                 }
             }
             let target = self.probe_targets();
-            for k in 0..PROBES {
-                self.filt[k] += a * (target[k] - self.filt[k]);
+            for (f, t) in self.filt.iter_mut().zip(target) {
+                *f += a * (t - *f);
             }
             if self.board.is_some() {
                 let mut now = [(0.0, 0.0); 15];
@@ -259,10 +259,15 @@ impl Plant {
                 let kind = spindle::Magnets::kind(c);
                 let g = self.model.magnets.gaps(&Model::pose(&self.x))[c];
                 let l = self.model.magnets.inductance(kind, g);
-                let ripple_pp = self.inputs.dc_link * (1.0 - duty * duty) / (2.0 * l * d.pwm_frequency);
+                let ripple_pp =
+                    self.inputs.dc_link * (1.0 - duty * duty) / (2.0 * l * d.pwm_frequency);
                 // Triangle wave at a uniformly random phase.
                 let ph = self.rng.uniform();
-                let tri = if ph < 0.5 { 4.0 * ph - 1.0 } else { 3.0 - 4.0 * ph };
+                let tri = if ph < 0.5 {
+                    4.0 * ph - 1.0
+                } else {
+                    3.0 - 4.0 * ph
+                };
                 i += 0.5 * ripple_pp * tri;
             }
             out.currents[c] = i;
@@ -279,6 +284,11 @@ impl Plant {
                 b.force(&self.model.edges, self.t, self.x[10], self.x[11], yt, zt)
             }
         }
+    }
+
+    /// Current probe readings after the probe filter, before noise and faults, m.
+    pub fn filtered_probes(&self) -> [f64; PROBES] {
+        self.filt
     }
 
     /// Forces at the current state and inputs.

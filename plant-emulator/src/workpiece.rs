@@ -47,7 +47,9 @@ impl Edges {
     /// φ = edge offset.
     #[inline]
     pub fn beta(&self, k: usize, phi: f64) -> f64 {
-        phi - self.offset + std::f64::consts::PI + std::f64::consts::TAU * k as f64 / self.count as f64
+        phi - self.offset
+            + std::f64::consts::PI
+            + std::f64::consts::TAU * k as f64 / self.count as f64
     }
 
     /// Tip position (y, z) of edge `k` for a tool centre (yc, zc) and spin angle φ.
@@ -180,7 +182,11 @@ impl Board {
         if ya >= self.top && yb >= self.top {
             return;
         }
-        let (u0, y0, u1, y1) = if ua <= ub { (ua, ya, ub, yb) } else { (ub, yb, ua, ya) };
+        let (u0, y0, u1, y1) = if ua <= ub {
+            (ua, ya, ub, yb)
+        } else {
+            (ub, yb, ua, ya)
+        };
         let n = self.height.len();
         if u1 < 0.0 || n == 0 {
             return;
@@ -250,7 +256,9 @@ mod tests {
     fn pv(b: &Board, from: f64, to: f64) -> f64 {
         let (lo, hi) = b
             .profile(from, to)
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (_, h)| (lo.min(h), hi.max(h)));
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (_, h)| {
+                (lo.min(h), hi.max(h))
+            });
         hi - lo
     }
 
@@ -275,7 +283,10 @@ mod tests {
         let r_eff = (w * r - feed).powi(2) / (w * w * r);
         let exact = l * l / (8.0 * r_eff);
         let depth = pv(&b, 0.002, 0.012);
-        assert!((depth - exact).abs() / exact < 0.005, "depth {depth}, trochoid {exact}");
+        assert!(
+            (depth - exact).abs() / exact < 0.005,
+            "depth {depth}, trochoid {exact}"
+        );
         let approx_error = 1.0 / (1.0 - feed / (w * r)).powi(2) - 1.0;
         assert!(
             ((depth - t_m) / t_m - approx_error).abs() < 0.005,

@@ -57,7 +57,10 @@ fn hovering_currents_hold_the_rotor() {
     let s = nominal();
     let model = Model::new(&s);
     let (x, i) = hovering(&s);
-    assert!((i[0] - 2.19).abs() < 0.005 && (i[1] - 1.18).abs() < 0.005, "{i:?}");
+    assert!(
+        (i[0] - 2.19).abs() < 0.005 && (i[1] - 1.18).abs() < 0.005,
+        "{i:?}"
+    );
     let mut f = Forces::default();
     let inp = Inputs::idle(&s);
     let dx = model.derivative(0.0, &x, &inp, &mut f);
@@ -91,7 +94,10 @@ fn negative_stiffness_and_unstable_pole() {
     let ap = model.derivative(0.0, &xp, &inp, &mut f)[6];
     let am = model.derivative(0.0, &xm, &inp, &mut f)[6];
     let k_model = (ap - am) / (2.0 * dy) * s.rotor.mass / 2.0;
-    assert!((k_model - k_hand).abs() / k_hand < 1e-4, "{k_model} vs {k_hand}");
+    assert!(
+        (k_model - k_hand).abs() / k_hand < 1e-4,
+        "{k_model} vs {k_hand}"
+    );
     let pole_hz = (2.0 * k_hand / s.rotor.mass).sqrt() / std::f64::consts::TAU;
     let pole_model = ((ap - am) / (2.0 * dy)).sqrt() / std::f64::consts::TAU;
     assert!((pole_hz - 40.0).abs() < 0.1, "{pole_hz}");
@@ -161,11 +167,17 @@ fn energy_is_conserved_without_dissipation() {
             contacts += 1;
         }
     }
-    assert!(p.touchdowns > 0 || contacts > 0, "the test must exercise the contact");
+    assert!(
+        p.touchdowns > 0 || contacts > 0,
+        "the test must exercise the contact"
+    );
     eprintln!("worst energy drift {worst:.3e} J of {kinetic_scale:.3e} J kinetic, {contacts} ms in contact");
     // Drift below 1e-4 of the translational kinetic energy (RK4 at 2 µs; the contact
     // onsets, where the force's derivative jumps, are the limiting part).
-    assert!(worst < 1e-4 * kinetic_scale, "energy drift {worst} J, scale {kinetic_scale} J");
+    assert!(
+        worst < 1e-4 * kinetic_scale,
+        "energy drift {worst} J, scale {kinetic_scale} J"
+    );
 }
 
 /// Integrate `seconds` with substep h from `x0` with constant inputs; return the state.
@@ -227,7 +239,11 @@ fn convergence_study_chooses_the_substep() {
     assert_eq!(hs[chosen], plant_emulator::plant::DEFAULT_SUBSTEP);
     let half_lsb = s.sensors.resolution / 2.0;
     assert!(smooth_err[chosen].0 < half_lsb && smooth_err[chosen].1 < 1e-5);
-    assert!(contact_err[chosen].0 < half_lsb, "{:?}", contact_err[chosen]);
+    assert!(
+        contact_err[chosen].0 < half_lsb,
+        "{:?}",
+        contact_err[chosen]
+    );
     // A step twice as long would not do for contact.
     assert!(contact_err[1].0 > half_lsb);
     // And the error keeps falling below it (the study is resolved, not at round-off).
@@ -289,7 +305,11 @@ fn runout_and_encoder_follow_the_spin() {
             .sum();
         let expect = y_front + runout;
         // The 20 kHz probe filter lags by ≈ 8 µs (< 0.01 µm here).
-        assert!((set.positions[0] - expect).abs() < 0.02e-6, "{} vs {expect}", set.positions[0]);
+        assert!(
+            (set.positions[0] - expect).abs() < 0.02e-6,
+            "{} vs {expect}",
+            set.positions[0]
+        );
         let enc = (phi / std::f64::consts::TAU * 16384.0).floor() as i64;
         assert_eq!(i64::from(set.encoder_count), enc.rem_euclid(16384));
         if set.encoder_index {

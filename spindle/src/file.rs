@@ -289,7 +289,11 @@ impl SpindleFile {
                     key,
                     format!(
                         "must be {} of the centre of mass, got {v} m",
-                        if sign > 0.0 { "in front (> 0)" } else { "behind (< 0)" }
+                        if sign > 0.0 {
+                            "in front (> 0)"
+                        } else {
+                            "behind (< 0)"
+                        }
                     ),
                 ));
             }
@@ -317,7 +321,10 @@ impl SpindleFile {
             ));
         }
         let angles_deg = self.radial_bearing.magnet_angles_deg.ok_or_else(|| {
-            c.err("radial_bearing.magnet_angles_deg", "missing: three angles in degrees")
+            c.err(
+                "radial_bearing.magnet_angles_deg",
+                "missing: three angles in degrees",
+            )
         })?;
         if self.axial_bearing.magnet_angles_deg.is_some() {
             return Err(c.err(
@@ -327,7 +334,9 @@ impl SpindleFile {
         }
         let mut magnet_angles = [0.0; 3];
         for (k, a) in angles_deg.iter().enumerate() {
-            magnet_angles[k] = c.finite("radial_bearing.magnet_angles_deg", *a)?.to_radians();
+            magnet_angles[k] = c
+                .finite("radial_bearing.magnet_angles_deg", *a)?
+                .to_radians();
         }
         if angles_deg[0].abs() > 1e-9 {
             return Err(c.err(
@@ -354,9 +363,11 @@ impl SpindleFile {
         }
         let b = &self.backup_bearing;
         let backup = Backup {
-            radial_clearance: c.positive("backup_bearing.radial_clearance_mm", b.radial_clearance_mm)?
+            radial_clearance: c
+                .positive("backup_bearing.radial_clearance_mm", b.radial_clearance_mm)?
                 * 1e-3,
-            axial_clearance: c.positive("backup_bearing.axial_clearance_mm", b.axial_clearance_mm)?
+            axial_clearance: c
+                .positive("backup_bearing.axial_clearance_mm", b.axial_clearance_mm)?
                 * 1e-3,
             stiffness: c.positive(
                 "backup_bearing.contact_stiffness_n_per_m",
@@ -427,7 +438,10 @@ impl SpindleFile {
             });
         }
         if s.encoder_counts < 4 {
-            return Err(c.err("sensors.encoder_counts", "need at least 4 counts per revolution"));
+            return Err(c.err(
+                "sensors.encoder_counts",
+                "need at least 4 counts per revolution",
+            ));
         }
         let sensors = Sensors {
             resolution: c.positive("sensors.resolution_um", s.resolution_um)? * 1e-6,
@@ -448,8 +462,10 @@ impl SpindleFile {
         }
         let m = &self.motor;
         let motor = Motor {
-            max_acceleration: c.positive("motor.max_acceleration_rad_s2", m.max_acceleration_rad_s2)?,
-            speed_time_constant: c.positive("motor.speed_time_constant_s", m.speed_time_constant_s)?,
+            max_acceleration: c
+                .positive("motor.max_acceleration_rad_s2", m.max_acceleration_rad_s2)?,
+            speed_time_constant: c
+                .positive("motor.speed_time_constant_s", m.speed_time_constant_s)?,
         };
         let u = &self.unbalance;
         let unbalance = Unbalance {
@@ -466,7 +482,9 @@ impl SpindleFile {
         let tool = Tool {
             radius: c.positive("tool.radius_mm", t.radius_mm)? * 1e-3,
             edges: t.edges,
-            edge_offset: c.finite("tool.edge_offset_deg", t.edge_offset_deg)?.to_radians(),
+            edge_offset: c
+                .finite("tool.edge_offset_deg", t.edge_offset_deg)?
+                .to_radians(),
         };
         let w = &self.workpiece;
         let workpiece = Workpiece {
@@ -524,8 +542,13 @@ mod tests {
 
     #[test]
     fn negative_mass_names_file_and_key() {
-        let e = with("mass_kg = 10.0", "mass_kg = -1.0").unwrap_err().to_string();
-        assert!(e.contains("test.toml") && e.contains("rotor.mass_kg"), "{e}");
+        let e = with("mass_kg = 10.0", "mass_kg = -1.0")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("test.toml") && e.contains("rotor.mass_kg"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -538,17 +561,31 @@ mod tests {
 
     #[test]
     fn unknown_key_and_wrong_type_give_line() {
-        let e = with("mass_kg = 10.0", "mass_kg = 10.0\nmas_kg = 3").unwrap_err().to_string();
-        assert!(e.contains("test.toml") && e.contains("line 10") && e.contains("mas_kg"), "{e}");
-        let e = with("edges = 2", "edges = \"two\"").unwrap_err().to_string();
+        let e = with("mass_kg = 10.0", "mass_kg = 10.0\nmas_kg = 3")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("test.toml") && e.contains("line 10") && e.contains("mas_kg"),
+            "{e}"
+        );
+        let e = with("edges = 2", "edges = \"two\"")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("line") && e.contains("test.toml"), "{e}");
     }
 
     #[test]
     fn unknown_probe_and_bad_layout() {
-        let e = with("probe = \"rear_z\"", "probe = \"rear_q\"").unwrap_err().to_string();
-        assert!(e.contains("sensors.runout[5].probe") && e.contains("rear_q"), "{e}");
-        let e = with("tool_x_m = 0.30", "tool_x_m = 0.40").unwrap_err().to_string();
+        let e = with("probe = \"rear_z\"", "probe = \"rear_q\"")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("sensors.runout[5].probe") && e.contains("rear_q"),
+            "{e}"
+        );
+        let e = with("tool_x_m = 0.30", "tool_x_m = 0.40")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("layout.tool_x_m") && e.contains("beyond"), "{e}");
         let e = with("front_sensor_x_m = 0.22", "front_sensor_x_m = -0.22")
             .unwrap_err()

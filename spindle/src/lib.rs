@@ -297,7 +297,9 @@ mod tests {
         assert_eq!(s.radial.air_gap, 0.5e-3);
         assert_eq!(s.backup.radial_clearance, 0.25e-3);
         // L(s) = 2 μ / s = 14.4 mH.
-        let l = s.magnets().inductance(geometry::Kind::Radial, s.radial.air_gap);
+        let l = s
+            .magnets()
+            .inductance(geometry::Kind::Radial, s.radial.air_gap);
         assert!((l - 14.4e-3).abs() < 1e-9, "{l}");
         assert_eq!(s.sensors.encoder_counts, 16384);
     }

@@ -1,0 +1,193 @@
+//! `plant-emulator`: the simulated spindle, drives and sensors on a CAN bus.
+
+use anyhow::Context;
+use can_protocol::BusSpec;
+use clap::Parser;
+use plant_emulator::faults::Fault;
+use plant_emulator::process::{self, load_plant_file, rpm, Clock, CutSchedule, PlantConfig};
+use spindle::Spindle;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// The plant emulator of amb-hil: rotor, magnets, coils, bridges, sensors, backup bearings
+/// and workpiece, as the time master of a CAN bus.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    /// Plant TOML file (bus, profile, clock, seed, spindle, duration, cut, [[fault]]); the
+    /// options below override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Bus: local:NAME or socketcan:IFACE.
+    #[arg(long)]
+    bus: Option<BusSpec>,
+    /// Bus profile: fd (4 kHz) or classic (1 kHz).
+    #[arg(long)]
+    profile: Option<can_protocol::Profile>,
+    /// Clock: lockstep (virtual time, deterministic) or realtime.
+    #[arg(long)]
+    clock: Option<Clock>,
+    /// Seed of every random draw (noise, faults).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Spindle description (TOML); default: the nominal lab spindle.
+    #[arg(long)]
+    spindle: Option<PathBuf>,
+    /// Simulated duration in seconds (default: until stopped).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Fault: CLASS[:TARGET[:PARAM]]@START[+DURATION], e.g. sensor_stuck:front_y@0.5+0.1
+    /// (repeatable).
+    #[arg(long = "fault")]
+    faults: Vec<Fault>,
+    /// Start feeding the board at this simulated time, s.
+    #[arg(long)]
+    cut_at: Option<f64>,
+    /// Feed of the board, m/min (default 0.785: f_z = L with two edges at 100 rpm).
+    #[arg(long, default_value_t = 0.785)]
+    feed_m_per_min: f64,
+    /// Initial spin setpoint, rpm.
+    #[arg(long)]
+    speed_rpm: Option<f64>,
+    /// Periods without a valid duty set before the bridges switch off.
+    #[arg(long)]
+    watchdog_periods: Option<u32>,
+    /// Modeled controller compute time in lockstep, µs.
+    #[arg(long)]
+    compute_time_us: Option<f64>,
+    /// Send truth telemetry every N periods (0: never).
+    #[arg(long)]
+    telemetry_every: Option<u32>,
+    /// Lockstep: wall-clock wait for a missing duty set, ms.
+    #[arg(long, default_value_t = 200)]
+    lockstep_timeout_ms: u64,
+    /// Wall-clock wait for the controller's heartbeat before starting, s.
+    #[arg(long, default_value_t = 10.0)]
+    wait_controller: f64,
+    /// Wait for the host's heartbeat (HB_HOST) before starting.
+    #[arg(long)]
+    wait_host: bool,
+    /// Log every frame sent and received, candump -L format (virtual time in lockstep).
+    #[arg(long)]
+    candump: Option<PathBuf>,
+    /// Write the generated surface (CSV) at the end.
+    #[arg(long)]
+    surface_out: Option<PathBuf>,
+    /// Write the run report (JSON) at the end.
+    #[arg(long)]
+    report: Option<PathBuf>,
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let default_bus: BusSpec = "local:amb".parse().map_err(anyhow::Error::msg)?;
+    let mut cfg = match &cli.config {
+        Some(p) => load_plant_file(p, cli.bus.clone().unwrap_or(default_bus))?,
+        None => PlantConfig::new(cli.bus.clone().unwrap_or(default_bus), Spindle::nominal()),
+    };
+    if let Some(b) = cli.bus {
+        cfg.bus = b;
+    }
+    if let Some(p) = &cli.spindle {
+        cfg.spindle = Spindle::from_file(p)?;
+    }
+    if let Some(p) = cli.profile {
+        cfg.profile = p;
+    }
+    if let Some(c) = cli.clock {
+        cfg.clock = c;
+    }
+    if let Some(s) = cli.seed {
+        cfg.seed = s;
+    }
+    if let Some(d) = cli.duration {
+        anyhow::ensure!(d.is_finite() && d > 0.0, "--duration must be > 0, got {d}");
+        cfg.duration = Some(d);
+    }
+    cfg.faults.extend(cli.faults);
+    if let Some(t) = cli.cut_at {
+        anyhow::ensure!(
+            cli.feed_m_per_min.is_finite() && cli.feed_m_per_min >= 0.0,
+            "--feed-m-per-min must be ≥ 0"
+        );
+        cfg.cut = Some(CutSchedule {
+            start: t,
+            feed: cli.feed_m_per_min / 60.0,
+            stop: None,
+        });
+    }
+    if let Some(r) = cli.speed_rpm {
+        cfg.speed = rpm(r);
+    }
+    if let Some(n) = cli.watchdog_periods {
+        anyhow::ensure!(n >= 1, "--watchdog-periods must be ≥ 1");
+        cfg.watchdog_periods = n;
+    }
+    if let Some(c) = cli.compute_time_us {
+        anyhow::ensure!(c.is_finite() && c >= 0.0, "--compute-time-us must be ≥ 0");
+        cfg.compute_time = c * 1e-6;
+    }
+    if let Some(n) = cli.telemetry_every {
+        cfg.telemetry_every = n;
+    }
+    cfg.lockstep_timeout = Duration::from_millis(cli.lockstep_timeout_ms);
+    anyhow::ensure!(
+        cli.wait_controller.is_finite() && cli.wait_controller >= 0.0,
+        "--wait-controller must be ≥ 0"
+    );
+    cfg.wait_controller = Duration::from_secs_f64(cli.wait_controller);
+    cfg.wait_host = cli.wait_host;
+    cfg.candump = cli.candump;
+    cfg.surface_out = cli.surface_out;
+    cfg.report = cli.report;
+    process::install_signal_handlers();
+    let clock = cfg.clock;
+    let report = match clock {
+        // The real-time loop gets a dedicated thread with its own single-threaded runtime.
+        Clock::Realtime => std::thread::Builder::new()
+            .name("plant-rt".into())
+            .spawn(move || {
+                tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                    .context("tokio runtime")?
+                    .block_on(process::run(cfg))
+            })
+            .context("spawning the real-time thread")?
+            .join()
+            .map_err(|_| anyhow::anyhow!("the real-time thread panicked"))??,
+        Clock::Lockstep => tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .context("tokio runtime")?
+            .block_on(process::run(cfg))?,
+    };
+    eprintln!(
+        "plant: {} periods ({:.3} s simulated) in {:.3} s wall: {:.2}× real time; {} duty sets, \
+         {} missed, {} watchdog trips, {} touchdowns; rejected: {} bad CRC, {} malformed, {} \
+         repeated; jitter max {:.1} µs p99 {:.1} µs, {} overruns; end: {}",
+        report.cycles,
+        report.sim_time_s,
+        report.wall_time_s,
+        report.real_time_factor,
+        report.duty_sets,
+        report.missed_commands,
+        report.watchdog_trips,
+        report.touchdowns,
+        report.rejected.bad_crc,
+        report.rejected.malformed,
+        report.rejected.repeated,
+        report.jitter_max_s * 1e6,
+        report.jitter_p99_s * 1e6,
+        report.overruns,
+        report.end
+    );
+    Ok(())
+}
