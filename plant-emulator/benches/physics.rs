@@ -79,8 +79,9 @@ fn bench(c: &mut Criterion) {
                     codec.decode(fr, &mut rx, &mut d).unwrap();
                 }
                 // Stand-in controller: PD on front/rear y into magnets 1 and 4.
-                let mut duties = DutySet::default();
-                duties.duties = p.inputs.duty;
+                let mut duties = DutySet {
+                    duties: p.inputs.duty,
+                };
                 duties.duties[0] = (0.046 - 200.0 * rx.positions[0]).clamp(-1.0, 1.0);
                 duties.duties[3] = (0.046 - 200.0 * rx.positions[2]).clamp(-1.0, 1.0);
                 frames.clear();
