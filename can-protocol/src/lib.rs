@@ -12,6 +12,7 @@ pub mod dbc;
 pub mod e2e;
 pub mod error;
 pub mod frame;
+pub mod mapping;
 pub mod wire;
 
 pub use bench::{DutySet, MessageEncoder, Profile, ProfileCodec, SensorSet};

@@ -1,0 +1,454 @@
+//! A signal mapping: which message and signal of *any* DBC carries each quantity of a
+//! sensor set and a duty set, with a scale to SI. This is how the controller talks to real
+//! drives with their own frame layout: a TOML mapping plus their DBC, no code.
+//!
+//! SI value = DBC physical value × `scale` + `offset` (sensors); DBC physical value =
+//! (SI value − `offset`) / `scale` (duties). Messages that carry `E2E_CRC`/`E2E_Counter`
+//! (and `E2EDataId`) are checked and protected; others are taken as they come.
+
+use crate::bench::{DutySet, SensorSet, COILS, PROBES};
+use crate::dbc::Catalog;
+use crate::e2e::{self, E2eReceiver, E2eStatus};
+use crate::frame::CanFrame;
+use serde::Deserialize;
+use std::collections::BTreeMap;
+
+/// One mapped signal.
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SignalRef {
+    /// Message name in the DBC.
+    pub message: String,
+    /// Signal name in that message.
+    pub signal: String,
+    /// SI per DBC physical unit.
+    #[serde(default = "one")]
+    pub scale: f64,
+    /// SI offset.
+    #[serde(default)]
+    pub offset: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// The `[mapping]` table.
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MappingFile {
+    /// Message whose arrival completes a sensor set (default: the last sensor message).
+    pub trigger: Option<String>,
+    /// Sensor quantities: front_y, front_z, rear_y, rear_z, axial, encoder_count,
+    /// encoder_index, valid, current1..current8, bridge_enable, drive_fault, dc_link.
+    pub sensors: BTreeMap<String, SignalRef>,
+    /// Duty quantities duty1..duty8.
+    pub duties: BTreeMap<String, SignalRef>,
+}
+
+/// What a quantity is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Quantity {
+    Pos(usize),
+    EncCount,
+    EncIndex,
+    Valid,
+    Cur(usize),
+    Bridge,
+    Fault,
+    DcLink,
+}
+
+fn quantity(name: &str) -> Option<Quantity> {
+    const POS: [&str; PROBES] = ["front_y", "front_z", "rear_y", "rear_z", "axial"];
+    if let Some(k) = POS.iter().position(|p| *p == name) {
+        return Some(Quantity::Pos(k));
+    }
+    Some(match name {
+        "encoder_count" => Quantity::EncCount,
+        "encoder_index" => Quantity::EncIndex,
+        "valid" => Quantity::Valid,
+        "bridge_enable" => Quantity::Bridge,
+        "drive_fault" => Quantity::Fault,
+        "dc_link" => Quantity::DcLink,
+        _ => {
+            let k: usize = name.strip_prefix("current")?.parse().ok()?;
+            if !(1..=COILS).contains(&k) {
+                return None;
+            }
+            Quantity::Cur(k - 1)
+        }
+    })
+}
+
+/// Mapping errors.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MappingError {
+    /// Bad entry.
+    #[error("mapping: {0}")]
+    Invalid(String),
+}
+
+#[derive(Clone, Debug)]
+struct Bound {
+    signal: usize,
+    scale: f64,
+    offset: f64,
+}
+
+#[derive(Clone, Debug)]
+struct SensorMsg {
+    msg: usize,
+    fields: Vec<(Quantity, Bound)>,
+    /// Part of the periodic set (not only status).
+    in_set: bool,
+    rx: E2eReceiver,
+}
+
+#[derive(Clone, Debug)]
+struct DutyMsg {
+    msg: usize,
+    fields: Vec<(usize, Bound)>,
+}
+
+/// Receive-side outcome of one frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Received {
+    /// Not a mapped sensor message.
+    Ignored,
+    /// Part of a set, stored.
+    Stored,
+    /// The trigger arrived and every message of the set was fresh: a complete set.
+    Complete,
+    /// The trigger arrived but some message of the set was missing or bad.
+    Incomplete,
+    /// Rejected: wrong length.
+    Malformed,
+    /// Rejected: CRC mismatch.
+    BadCrc,
+    /// Rejected: repeated E2E counter (stale).
+    Repeated,
+}
+
+/// A compiled mapping over a catalog.
+#[derive(Clone, Debug)]
+pub struct MappedCodec {
+    cat: Catalog,
+    sensors: Vec<SensorMsg>,
+    duties: Vec<DutyMsg>,
+    trigger: usize,
+    fresh: Vec<bool>,
+    set: SensorSet,
+    dc_link: Option<f64>,
+    /// Frames lost according to E2E counters.
+    pub lost: u64,
+}
+
+impl MappedCodec {
+    /// Compile a mapping against a catalog; every name must exist.
+    pub fn new(cat: &Catalog, m: &MappingFile) -> Result<MappedCodec, MappingError> {
+        let bind = |r: &SignalRef, what: &str| -> Result<(usize, Bound), MappingError> {
+            let mi = cat.message_index(&r.message).map_err(|_| {
+                MappingError::Invalid(format!("{what}: no message '{}' in the DBC", r.message))
+            })?;
+            let msg = cat.message_at(mi);
+            let si = msg.signal_index(&r.signal).map_err(|_| {
+                MappingError::Invalid(format!(
+                    "{what}: message '{}' has no signal '{}'",
+                    r.message, r.signal
+                ))
+            })?;
+            if !(r.scale.is_finite() && r.scale != 0.0 && r.offset.is_finite()) {
+                return Err(MappingError::Invalid(format!(
+                    "{what}: scale must be non-zero and finite"
+                )));
+            }
+            Ok((
+                mi,
+                Bound {
+                    signal: si,
+                    scale: r.scale,
+                    offset: r.offset,
+                },
+            ))
+        };
+        let mut sensors: Vec<SensorMsg> = Vec::new();
+        let mut seen = Vec::new();
+        for (name, r) in &m.sensors {
+            let q = quantity(name).ok_or_else(|| {
+                MappingError::Invalid(format!(
+                    "unknown sensor quantity '{name}' (front_y, front_z, rear_y, rear_z, axial, \
+                     encoder_count, encoder_index, valid, current1..current8, bridge_enable, \
+                     drive_fault, dc_link)"
+                ))
+            })?;
+            let (mi, b) = bind(r, &format!("sensors.{name}"))?;
+            let in_set = !matches!(q, Quantity::Bridge | Quantity::Fault | Quantity::DcLink);
+            match sensors.iter_mut().find(|s| s.msg == mi) {
+                Some(s) => {
+                    s.fields.push((q, b));
+                    s.in_set |= in_set;
+                }
+                None => sensors.push(SensorMsg {
+                    msg: mi,
+                    fields: vec![(q, b)],
+                    in_set,
+                    rx: E2eReceiver::new(1e9),
+                }),
+            }
+            seen.push(q);
+        }
+        for k in 0..PROBES {
+            if !seen.contains(&Quantity::Pos(k)) {
+                return Err(MappingError::Invalid(format!(
+                    "sensors: probe {k} is not mapped"
+                )));
+            }
+        }
+        for k in 0..COILS {
+            if !seen.contains(&Quantity::Cur(k)) {
+                return Err(MappingError::Invalid(format!(
+                    "sensors: current{} is not mapped",
+                    k + 1
+                )));
+            }
+        }
+        if !seen.contains(&Quantity::EncCount) {
+            return Err(MappingError::Invalid(
+                "sensors: encoder_count is not mapped".into(),
+            ));
+        }
+        // Keep the DBC's order of messages (the order a drive sends them in).
+        sensors.sort_by_key(|s| s.msg);
+        let trigger = match &m.trigger {
+            Some(t) => {
+                let mi = cat
+                    .message_index(t)
+                    .map_err(|_| MappingError::Invalid(format!("trigger: no message '{t}'")))?;
+                sensors.iter().position(|s| s.msg == mi).ok_or_else(|| {
+                    MappingError::Invalid(format!("trigger '{t}' carries no mapped sensor signal"))
+                })?
+            }
+            None => sensors
+                .iter()
+                .rposition(|s| s.in_set)
+                .ok_or_else(|| MappingError::Invalid("no sensor message".into()))?,
+        };
+        let mut duties: Vec<DutyMsg> = Vec::new();
+        for (name, r) in &m.duties {
+            let k: usize = name
+                .strip_prefix("duty")
+                .and_then(|n| n.parse().ok())
+                .filter(|k| (1..=COILS).contains(k))
+                .ok_or_else(|| {
+                    MappingError::Invalid(format!("unknown duty quantity '{name}' (duty1..duty8)"))
+                })?;
+            let (mi, b) = bind(r, &format!("duties.{name}"))?;
+            match duties.iter_mut().find(|d| d.msg == mi) {
+                Some(d) => d.fields.push((k - 1, b)),
+                None => duties.push(DutyMsg {
+                    msg: mi,
+                    fields: vec![(k - 1, b)],
+                }),
+            }
+        }
+        if duties.iter().map(|d| d.fields.len()).sum::<usize>() != COILS {
+            return Err(MappingError::Invalid(
+                "duties: all of duty1..duty8 must be mapped once".into(),
+            ));
+        }
+        duties.sort_by_key(|d| d.msg);
+        let n = sensors.len();
+        Ok(MappedCodec {
+            cat: cat.clone(),
+            sensors,
+            duties,
+            trigger,
+            fresh: vec![false; n],
+            set: SensorSet {
+                valid: true,
+                bridge_enable: 0xFF,
+                ..SensorSet::default()
+            },
+            dc_link: None,
+            lost: 0,
+        })
+    }
+
+    /// The built-in mapping of a bus profile onto `amb.dbc`.
+    pub fn builtin(profile: crate::Profile) -> MappingFile {
+        let text = match profile {
+            crate::Profile::Fd => include_str!("../mappings/fd.toml"),
+            crate::Profile::Classic => include_str!("../mappings/classic.toml"),
+        };
+        #[derive(Deserialize)]
+        struct Wrap {
+            mapping: MappingFile,
+        }
+        // The built-in files are checked by a unit test.
+        toml::from_str::<Wrap>(text)
+            .expect("built-in mapping parses")
+            .mapping
+    }
+
+    /// The catalog.
+    pub fn catalog(&self) -> &Catalog {
+        &self.cat
+    }
+
+    /// The sensor set assembled so far (complete after [`Received::Complete`]).
+    pub fn sensors(&self) -> &SensorSet {
+        &self.set
+    }
+
+    /// DC-link voltage, if mapped and received, V.
+    pub fn dc_link(&self) -> Option<f64> {
+        self.dc_link
+    }
+
+    /// Take one received frame.
+    pub fn receive(&mut self, frame: &CanFrame, now: f64) -> Received {
+        let Some(mi) = self.cat.index_of_id(frame.id()) else {
+            return Received::Ignored;
+        };
+        let Some(k) = self.sensors.iter().position(|s| s.msg == mi) else {
+            return Received::Ignored;
+        };
+        let msg = self.cat.message_at(mi);
+        if msg.check_frame(frame).is_err() {
+            self.fresh[k] = false;
+            return self.settle(k, Received::Malformed);
+        }
+        if msg.e2e.is_some() {
+            match self.sensors[k].rx.classify(msg, frame, now) {
+                E2eStatus::BadCrc => {
+                    self.fresh[k] = false;
+                    return self.settle(k, Received::BadCrc);
+                }
+                E2eStatus::Repeated => {
+                    self.fresh[k] = false;
+                    return self.settle(k, Received::Repeated);
+                }
+                E2eStatus::Lost(n) => self.lost += u64::from(n),
+                E2eStatus::Ok => {}
+            }
+        }
+        let d = frame.data();
+        for (q, b) in &self.sensors[k].fields {
+            let v = msg.signals[b.signal].decode(d) * b.scale + b.offset;
+            match *q {
+                Quantity::Pos(i) => self.set.positions[i] = v,
+                Quantity::Cur(i) => self.set.currents[i] = v,
+                Quantity::EncCount => self.set.encoder_count = v.round().rem_euclid(65536.0) as u16,
+                Quantity::EncIndex => self.set.encoder_index = v != 0.0,
+                Quantity::Valid => self.set.valid = v != 0.0,
+                Quantity::Bridge => self.set.bridge_enable = v.clamp(0.0, 255.0) as u8,
+                Quantity::Fault => self.set.drive_fault = v.clamp(0.0, 255.0) as u8,
+                Quantity::DcLink => self.dc_link = Some(v),
+            }
+        }
+        if self.sensors[k].in_set {
+            self.fresh[k] = true;
+        }
+        self.settle(k, Received::Stored)
+    }
+
+    fn settle(&mut self, k: usize, r: Received) -> Received {
+        if k != self.trigger {
+            return r;
+        }
+        let complete = self
+            .sensors
+            .iter()
+            .zip(&self.fresh)
+            .all(|(s, &f)| f || !s.in_set);
+        self.fresh.fill(false);
+        match r {
+            Received::Stored if complete => Received::Complete,
+            Received::Stored => Received::Incomplete,
+            other => other,
+        }
+    }
+
+    /// Encode a duty set (values saturate at the signals' ranges) with E2E `counter` where
+    /// the message is protected; appends to `out`.
+    pub fn encode_duties(&self, d: &DutySet, counter: u8, out: &mut Vec<CanFrame>) {
+        for dm in &self.duties {
+            let msg = self.cat.message_at(dm.msg);
+            let mut f = msg.empty_frame();
+            for (c, b) in &dm.fields {
+                let s = &msg.signals[b.signal];
+                let v = ((d.duties[*c] - b.offset) / b.scale).clamp(s.min, s.max);
+                let v = if v.is_nan() { 0.0 } else { v };
+                // In range by construction.
+                let _ = s.encode(f.data_mut(), v, &msg.name);
+            }
+            if msg.e2e.is_some() {
+                e2e::protect(msg, &mut f, counter);
+            }
+            out.push(f);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::ProfileCodec;
+    use crate::Profile;
+
+    #[test]
+    fn builtin_mappings_agree_with_the_profile_codec() {
+        // The built-in mapping and the bench's ProfileCodec read and write the same frames.
+        for profile in [Profile::Fd, Profile::Classic] {
+            let cat = Catalog::amb();
+            let mut m = MappedCodec::new(cat, &MappedCodec::builtin(profile)).unwrap();
+            let pc = ProfileCodec::new(cat, profile).unwrap();
+            let s = SensorSet::hovering();
+            let mut frames = Vec::new();
+            pc.encode_sensors(&s, 3, &mut frames).unwrap();
+            let mut last = Received::Ignored;
+            for f in &frames {
+                last = m.receive(f, 0.0);
+            }
+            assert_eq!(last, Received::Complete, "{profile:?}");
+            let got = m.sensors();
+            for k in 0..PROBES {
+                assert!((got.positions[k] - s.positions[k]).abs() < 1e-9);
+            }
+            for k in 0..COILS {
+                assert!((got.currents[k] - s.currents[k]).abs() < 0.003);
+            }
+            assert_eq!(got.encoder_count, s.encoder_count);
+            let d = DutySet {
+                duties: [0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7, -0.8],
+            };
+            let mut a = Vec::new();
+            m.encode_duties(&d, 9, &mut a);
+            let mut b = Vec::new();
+            pc.encode_duties(&d, 9, &mut b).unwrap();
+            assert_eq!(a, b);
+            // Repeating the set is stale: not complete.
+            let mut last = Received::Ignored;
+            for f in &frames {
+                last = m.receive(f, 0.0);
+            }
+            assert_eq!(last, Received::Repeated);
+        }
+    }
+
+    #[test]
+    fn bad_mappings_are_errors() {
+        let cat = Catalog::amb();
+        let mut m = MappedCodec::builtin(Profile::Fd);
+        m.sensors.remove("rear_z");
+        assert!(MappedCodec::new(cat, &m)
+            .unwrap_err()
+            .to_string()
+            .contains("probe 3"));
+        let mut m = MappedCodec::builtin(Profile::Fd);
+        m.duties.get_mut("duty3").unwrap().signal = "Nope".into();
+        let e = MappedCodec::new(cat, &m).unwrap_err().to_string();
+        assert!(e.contains("duties.duty3") && e.contains("Nope"), "{e}");
+    }
+}

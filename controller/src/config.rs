@@ -1,0 +1,341 @@
+//! Controller configuration (TOML): the nominal spindle, tuning per bus profile, the
+//! trajectory, supervisor limits, the bus, and the frame mapping (DBC + signals), so that
+//! pointing the controller at real drives is an edit of this file.
+
+use crate::cycle::{Limits, Poles, Tuning};
+use crate::estimator::ObserverTuning;
+use crate::mapping::MappingFile;
+use crate::trajectory::{Geometry, LagCompensation, Trajectory};
+use can_protocol::{BusSpec, Profile};
+use serde::Deserialize;
+use spindle::Spindle;
+use std::f64::consts::TAU;
+use std::path::{Path, PathBuf};
+
+/// The built-in default configuration (also `controller/controller.toml`).
+pub const DEFAULT_TOML: &str = include_str!("../controller.toml");
+
+/// Configuration errors, naming file and key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// Reading failed.
+    #[error("{file}: {source}")]
+    Io {
+        /// File.
+        file: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// Syntax, unknown key, wrong type.
+    #[error("{file}: {message}")]
+    Parse {
+        /// File.
+        file: String,
+        /// Message with line.
+        message: String,
+    },
+    /// A bad value.
+    #[error("{file}: key `{key}`: {message}")]
+    Invalid {
+        /// File.
+        file: String,
+        /// Key.
+        key: String,
+        /// What.
+        message: String,
+    },
+    /// The spindle file.
+    #[error(transparent)]
+    Spindle(#[from] spindle::SpindleError),
+    /// The mapping.
+    #[error("{0}")]
+    Mapping(String),
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+struct File {
+    spindle: Option<PathBuf>,
+    bus: BusFile,
+    tuning: TuningFiles,
+    trajectory: TrajectoryFile,
+    supervisor: SupervisorFile,
+    mapping: Option<MappingFile>,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+struct BusFile {
+    spec: BusSpec,
+    profile: String,
+    dbc: Option<PathBuf>,
+    sensor_timeout_ms: f64,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+struct TuningFiles {
+    fd: TuningFile,
+    classic: TuningFile,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+struct TuningFile {
+    radial_poles_hz: [f64; 2],
+    tilt_poles_hz: [f64; 2],
+    axial_poles_hz: [f64; 2],
+    observer_pole_hz: f64,
+    angle_bandwidth_hz: f64,
+    current_bandwidth_hz: f64,
+    k1: f64,
+    k2: f64,
+    k3: f64,
+    /// Sensor sample → duty effective; default: worst-case wire time of the profile's
+    /// control frames plus 20 µs of compute.
+    loop_delay_us: Option<f64>,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+struct TrajectoryFile {
+    tool_radius_mm: f64,
+    positions: u32,
+    edges: u32,
+    angle_offset_deg: f64,
+    ramp_time_s: f64,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+struct SupervisorFile {
+    lift_time_s: f64,
+    land_time_s: f64,
+    max_bad_sets: u32,
+    error_limit_um: f64,
+    innovation_limit_um: f64,
+    current_mismatch_a: f64,
+    current_mismatch_periods: u32,
+    disturbance_feedforward: bool,
+}
+
+/// A resolved controller configuration.
+#[derive(Clone, Debug)]
+pub struct ControllerConfig {
+    /// The nominal spindle.
+    pub spindle: Spindle,
+    /// Bus.
+    pub bus: BusSpec,
+    /// Profile.
+    pub profile: Profile,
+    /// DBC file (None: the built-in catalog).
+    pub dbc: Option<PathBuf>,
+    /// Frame mapping (None: the built-in profile's frames).
+    pub mapping: Option<MappingFile>,
+    /// Wall-clock time without sensor frames before the sensor watchdog fires.
+    pub sensor_timeout: std::time::Duration,
+    /// Tuning of the chosen profile.
+    pub tuning: Tuning,
+    /// Lag-compensation gains of the chosen profile.
+    pub comp: LagCompensation,
+    /// Supervisor limits.
+    pub limits: Limits,
+    /// Trajectory.
+    pub trajectory: Trajectory,
+}
+
+/// Worst-case wire time of one sensor set and one duty set of the profile plus 20 µs of
+/// compute: when a duty set takes effect after its sensor sample.
+pub fn default_loop_delay(profile: Profile) -> f64 {
+    let codec = can_protocol::ProfileCodec::new(can_protocol::Catalog::amb(), profile)
+        .expect("the built-in catalog has both profiles");
+    codec.worst_case_load() * profile.period() + 20e-6
+}
+
+fn hz(v: f64) -> f64 {
+    v * TAU
+}
+
+impl ControllerConfig {
+    /// The built-in defaults.
+    pub fn default_config() -> ControllerConfig {
+        // The embedded file is validated by a unit test.
+        ControllerConfig::from_toml_str(DEFAULT_TOML, "controller/controller.toml", Path::new("."))
+            .expect("the built-in controller configuration is valid")
+    }
+
+    /// Read a configuration file (paths inside are relative to it).
+    pub fn from_file(path: &Path) -> Result<ControllerConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            file: path.display().to_string(),
+            source: e,
+        })?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        ControllerConfig::from_toml_str(&text, &path.display().to_string(), dir)
+    }
+
+    /// Parse configuration text; relative paths resolve against `dir`.
+    pub fn from_toml_str(
+        text: &str,
+        file: &str,
+        dir: &Path,
+    ) -> Result<ControllerConfig, ConfigError> {
+        let f: File = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: file.to_string(),
+            message: spindle::file::describe_toml_error(text, &e),
+        })?;
+        let bad = |key: &str, message: String| ConfigError::Invalid {
+            file: file.to_string(),
+            key: key.to_string(),
+            message,
+        };
+        let spindle = match &f.spindle {
+            Some(p) => Spindle::from_file(&dir.join(p))?,
+            None => Spindle::nominal(),
+        };
+        let profile: Profile = f
+            .bus
+            .profile
+            .parse()
+            .map_err(|e: String| bad("bus.profile", e))?;
+        let tf = match profile {
+            Profile::Fd => (&f.tuning.fd, "tuning.fd"),
+            Profile::Classic => (&f.tuning.classic, "tuning.classic"),
+        };
+        let (t, tkey) = tf;
+        let pos = |key: &str, v: f64| -> Result<f64, ConfigError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(bad(
+                    &format!("{tkey}.{key}"),
+                    format!("must be > 0, got {v}"),
+                ))
+            }
+        };
+        let pair = |key: &str, v: [f64; 2]| -> Result<[f64; 2], ConfigError> {
+            Ok([hz(pos(key, v[0])?), hz(pos(key, v[1])?)])
+        };
+        let period = profile.period();
+        let tuning = Tuning {
+            period,
+            poles: Poles {
+                radial: pair("radial_poles_hz", t.radial_poles_hz)?,
+                tilt: pair("tilt_poles_hz", t.tilt_poles_hz)?,
+                axial: pair("axial_poles_hz", t.axial_poles_hz)?,
+            },
+            observer: ObserverTuning {
+                position_pole: hz(pos("observer_pole_hz", t.observer_pole_hz)?),
+                angle_bandwidth: hz(pos("angle_bandwidth_hz", t.angle_bandwidth_hz)?),
+            },
+            current_bandwidth: hz(pos("current_bandwidth_hz", t.current_bandwidth_hz)?),
+            loop_delay: match t.loop_delay_us {
+                Some(d) if d.is_finite() && d >= 0.0 => d * 1e-6,
+                Some(d) => {
+                    return Err(bad(
+                        &format!("{tkey}.loop_delay_us"),
+                        format!("must be ≥ 0, got {d}"),
+                    ))
+                }
+                None => default_loop_delay(profile),
+            },
+        };
+        let nyquist = 0.5 / period;
+        for (k, v) in [
+            ("observer_pole_hz", t.observer_pole_hz),
+            ("current_bandwidth_hz", t.current_bandwidth_hz),
+        ] {
+            if v >= nyquist {
+                return Err(bad(
+                    &format!("{tkey}.{k}"),
+                    format!(
+                        "{v} Hz is above the Nyquist frequency of the {} profile ({nyquist} Hz)",
+                        profile.name()
+                    ),
+                ));
+            }
+        }
+        let comp = LagCompensation {
+            k1: t.k1,
+            k2: t.k2,
+            k3: t.k3,
+        };
+        let tr = &f.trajectory;
+        let geometry = Geometry::from_positions(tr.tool_radius_mm * 1e-3, tr.positions, tr.edges)
+            .map_err(|e| bad("trajectory", e.to_string()))?;
+        let mut trajectory = Trajectory::new(geometry, tr.angle_offset_deg.to_radians(), period);
+        trajectory.comp = comp;
+        trajectory.ramp_time = tr.ramp_time_s.max(0.0);
+        let s = &f.supervisor;
+        let limits = Limits {
+            lift_time: pos("lift_time_s", s.lift_time_s)
+                .map_err(|_| bad("supervisor.lift_time_s", "must be > 0".into()))?,
+            land_time: pos("land_time_s", s.land_time_s)
+                .map_err(|_| bad("supervisor.land_time_s", "must be > 0".into()))?,
+            max_bad_sets: s.max_bad_sets,
+            error_limit: s.error_limit_um * 1e-6,
+            innovation_limit: s.innovation_limit_um * 1e-6,
+            current_mismatch: s.current_mismatch_a,
+            current_mismatch_periods: s.current_mismatch_periods,
+            disturbance_feedforward: s.disturbance_feedforward,
+        };
+        if !(f.bus.sensor_timeout_ms.is_finite() && f.bus.sensor_timeout_ms > 0.0) {
+            return Err(bad("bus.sensor_timeout_ms", "must be > 0".into()));
+        }
+        Ok(ControllerConfig {
+            spindle,
+            bus: f.bus.spec.clone(),
+            profile,
+            dbc: f.bus.dbc.as_ref().map(|p| dir.join(p)),
+            mapping: f.mapping.clone(),
+            sensor_timeout: std::time::Duration::from_secs_f64(f.bus.sensor_timeout_ms * 1e-3),
+            tuning,
+            comp,
+            limits,
+            trajectory,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid() {
+        let c = ControllerConfig::default_config();
+        assert_eq!(c.profile, Profile::Fd);
+        assert!((c.trajectory.geometry.phi_l.to_degrees() - 3.6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn errors_name_file_and_key() {
+        let e = ControllerConfig::from_toml_str(
+            &DEFAULT_TOML.replacen("profile = \"fd\"", "profile = \"fdx\"", 1),
+            "c.toml",
+            Path::new("."),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("c.toml") && e.contains("bus.profile"), "{e}");
+        let e = ControllerConfig::from_toml_str(
+            &DEFAULT_TOML.replacen("[bus]", "[bus]\nspeed = 3", 1),
+            "c.toml",
+            Path::new("."),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("line") && e.contains("speed"), "{e}");
+        let e = ControllerConfig::from_toml_str(
+            &DEFAULT_TOML.replacen("observer_pole_hz = 150.0", "observer_pole_hz = 4000.0", 1),
+            "c.toml",
+            Path::new("."),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("tuning.fd.observer_pole_hz") && e.contains("Nyquist"),
+            "{e}"
+        );
+    }
+}

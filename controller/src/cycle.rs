@@ -1,0 +1,637 @@
+//! One control cycle, without I/O: estimate → supervisor → references → imposed error
+//! dynamics (14) → rigid inverse (15) → allocation (§3.7) → inverse force law (7) →
+//! current loop → duties. Plain data in, plain data out.
+
+use crate::current::CurrentLoop;
+use crate::estimator::{Estimate, Estimator, ObserverTuning};
+use crate::rigid::{allocate, allocate_axial, currents_for, RigidModel};
+use crate::trajectory::{smooth_step, Geometry, LagCompensation, Reference, Trajectory};
+use can_protocol::bench::SensorSet;
+use spindle::{Pose, Spindle, COILS};
+use std::f64::consts::TAU;
+
+/// Supervisor states (DBC `CtlState`, `HB_CTL.State`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum State {
+    /// Starting.
+    Init = 0,
+    /// On the backup bearings, no force.
+    Idle = 1,
+    /// Smooth ramp from the backup bearing to the centre.
+    LiftOff = 2,
+    /// Levitating at the centre.
+    Hover = 3,
+    /// Following the cutting trajectory.
+    Tracking = 4,
+    /// Smooth ramp down onto the backup bearing.
+    Landing = 5,
+    /// Latched fault (bridges off, or landed after a fault).
+    Fault = 6,
+}
+
+/// Transition causes (DBC `HB_CTL.Cause`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum Cause {
+    /// No cause.
+    None = 0,
+    /// A host command.
+    HostCommand = 1,
+    /// Lift-off finished.
+    LiftOffDone = 2,
+    /// Landing finished.
+    LandingDone = 3,
+    /// Sensor frames stopped.
+    SensorTimeout = 4,
+    /// Too many sensor sets failed the E2E check.
+    E2eError = 5,
+    /// Implausible sensor values.
+    Implausible = 6,
+    /// A limit was exceeded.
+    LimitExceeded = 7,
+    /// The drive reported a fault or switched the bridges off.
+    DriveFault = 8,
+    /// Process start.
+    Startup = 9,
+}
+
+/// Host commands (DBC `HOST_MODE.Command` and the other host frames).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Command {
+    /// Lift off.
+    Levitate,
+    /// Land.
+    Land,
+    /// Start tracking at a spin angle, with or without lag compensation, amplitude ramp.
+    TrackOn {
+        /// Use lag compensation.
+        compensate: bool,
+        /// Spin angle at which the ramp-in starts, rad.
+        start_angle: f64,
+        /// Ramp time, s (0: the configured one).
+        ramp_time: f64,
+    },
+    /// Stop tracking (ramp out, then hover).
+    TrackOff,
+    /// Leave the fault state.
+    ResetFault,
+    /// Land and stop.
+    Shutdown,
+    /// New trajectory geometry.
+    Trajectory {
+        /// Tool radius, m.
+        radius: f64,
+        /// N.
+        positions: u32,
+        /// Edges.
+        edges: u32,
+        /// Angle of the start of window 1, rad.
+        angle_offset: f64,
+    },
+    /// New lag compensation gains.
+    Compensation(LagCompensation),
+}
+
+/// Error-dynamics poles (λ1, λ2) per axis group, rad/s.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Poles {
+    /// y and z.
+    pub radial: [f64; 2],
+    /// ψ and θ.
+    pub tilt: [f64; 2],
+    /// x.
+    pub axial: [f64; 2],
+}
+
+/// Supervisor limits and timings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Limits {
+    /// Lift-off ramp duration, s.
+    pub lift_time: f64,
+    /// Landing ramp duration, s.
+    pub land_time: f64,
+    /// Invalid sensor sets in a row bridged by prediction before the fault.
+    pub max_bad_sets: u32,
+    /// Position error beyond which levitation is unsafe, m.
+    pub error_limit: f64,
+    /// Probe innovation beyond which a probe is implausible, m.
+    pub innovation_limit: f64,
+    /// Current error (measured vs reference) that counts as a mismatch, A.
+    pub current_mismatch: f64,
+    /// Periods of mismatch before the fault.
+    pub current_mismatch_periods: u32,
+    /// Subtract the observers' disturbance estimate from the demanded accelerations.
+    pub disturbance_feedforward: bool,
+}
+
+/// Controller tuning for one bus profile.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Tuning {
+    /// Control period, s.
+    pub period: f64,
+    /// Error-dynamics poles.
+    pub poles: Poles,
+    /// Observer.
+    pub observer: ObserverTuning,
+    /// Current-loop bandwidth, rad/s.
+    pub current_bandwidth: f64,
+    /// Time from a sensor sample to its duty set taking effect, s.
+    pub loop_delay: f64,
+}
+
+/// One cycle's input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Input {
+    /// The sensor set (only meaningful when `fresh`).
+    pub sensors: SensorSet,
+    /// A complete, new set that passed the E2E check.
+    pub fresh: bool,
+    /// DC-link voltage, V.
+    pub dc_link: f64,
+}
+
+/// One cycle's output.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Output {
+    /// Duties of the eight bridges.
+    pub duties: [f64; COILS],
+    /// Reference currents, A.
+    pub current_ref: [f64; COILS],
+    /// Demanded bearing forces F_yf, F_zf, F_yr, F_zr, F_x, N.
+    pub forces: [f64; 5],
+    /// Reference of y.
+    pub ref_y: Reference,
+    /// Reference of z.
+    pub ref_z: f64,
+    /// The estimate.
+    pub estimate: Estimate,
+}
+
+/// The controller state machine and cascade.
+#[derive(Clone, Debug)]
+pub struct Controller {
+    spindle: Spindle,
+    tuning: Tuning,
+    limits: Limits,
+    model: RigidModel,
+    magnets: spindle::Magnets,
+    estimator: Estimator,
+    current: CurrentLoop,
+    /// The trajectory generator.
+    pub trajectory: Trajectory,
+    state: State,
+    cause: Cause,
+    /// Transitions not yet announced (state, cause).
+    pub transitions: Vec<(State, Cause)>,
+    ramp_from: [f64; 5],
+    ramp_to: [f64; 5],
+    ramp_t: f64,
+    ramp_len: f64,
+    /// Pose held in hover (x, y, z, ψ, θ).
+    hold: [f64; 5],
+    pending_track: Option<(bool, f64, f64)>,
+    last_phi: f64,
+    bad_sets: u32,
+    mismatch: u32,
+    bad_probe: [bool; 5],
+    fault_after_landing: Option<Cause>,
+    shutdown: bool,
+    last_current_ref: [f64; COILS],
+    last_sensors: SensorSet,
+    /// Cycles run.
+    pub cycles: u64,
+}
+
+fn flat(p: &Pose) -> [f64; 5] {
+    [p.x, p.y, p.z, p.psi, p.theta]
+}
+
+impl Controller {
+    /// A controller for a nominal spindle, tuning, limits and trajectory geometry.
+    pub fn new(s: &Spindle, tuning: Tuning, limits: Limits, traj: Trajectory) -> Controller {
+        Controller {
+            model: RigidModel::new(s),
+            magnets: s.magnets(),
+            estimator: Estimator::new(s, tuning.period, tuning.observer),
+            current: CurrentLoop::new(
+                s,
+                tuning.period,
+                tuning.current_bandwidth,
+                tuning.loop_delay,
+            ),
+            spindle: s.clone(),
+            trajectory: traj,
+            tuning,
+            limits,
+            state: State::Init,
+            cause: Cause::Startup,
+            transitions: vec![(State::Idle, Cause::Startup)],
+            ramp_from: [0.0; 5],
+            ramp_to: [0.0; 5],
+            ramp_t: 0.0,
+            ramp_len: 1.0,
+            hold: [0.0; 5],
+            pending_track: None,
+            last_phi: 0.0,
+            bad_sets: 0,
+            mismatch: 0,
+            bad_probe: [false; 5],
+            fault_after_landing: None,
+            shutdown: false,
+            last_current_ref: [0.0; COILS],
+            last_sensors: SensorSet::default(),
+            cycles: 0,
+        }
+        .idle()
+    }
+
+    fn idle(mut self) -> Controller {
+        self.state = State::Idle;
+        self
+    }
+
+    /// State now.
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    /// Cause of the last transition.
+    pub fn cause(&self) -> Cause {
+        self.cause
+    }
+
+    /// True once a shutdown was requested and the rotor is down.
+    pub fn finished(&self) -> bool {
+        self.shutdown && matches!(self.state, State::Idle | State::Fault)
+    }
+
+    /// The tuning.
+    pub fn tuning(&self) -> &Tuning {
+        &self.tuning
+    }
+
+    fn go(&mut self, s: State, c: Cause) {
+        if self.state != s || self.cause != c {
+            self.state = s;
+            self.cause = c;
+            self.transitions.push((s, c));
+        }
+    }
+
+    fn start_ramp(&mut self, from: [f64; 5], to: [f64; 5], len: f64) {
+        self.ramp_from = from;
+        self.ramp_to = to;
+        self.ramp_t = 0.0;
+        self.ramp_len = len.max(self.tuning.period);
+    }
+
+    /// The resting pose on the backup bearing (just touching).
+    fn landing_pose(&self) -> [f64; 5] {
+        let c = self.spindle.backup.radial_clearance;
+        [0.0, -c - 5e-6, 0.0, 0.0, 0.0]
+    }
+
+    fn land(&mut self, cause: Cause, fault: bool) {
+        if matches!(self.state, State::Idle | State::Fault) {
+            return;
+        }
+        let from = self.hold_now();
+        let to = self.landing_pose();
+        self.start_ramp(from, to, self.limits.land_time);
+        self.trajectory.target = 0.0;
+        self.trajectory.scale = 0.0;
+        self.pending_track = None;
+        self.fault_after_landing = fault.then_some(cause);
+        self.go(State::Landing, cause);
+    }
+
+    fn fault_off(&mut self, cause: Cause) {
+        self.trajectory.scale = 0.0;
+        self.trajectory.target = 0.0;
+        self.pending_track = None;
+        self.current.reset();
+        self.go(State::Fault, cause);
+    }
+
+    fn hold_now(&self) -> [f64; 5] {
+        match self.state {
+            State::LiftOff | State::Landing => self.ramp_value(),
+            State::Hover | State::Tracking => self.hold,
+            _ => flat(&self.estimator.pose()),
+        }
+    }
+
+    fn ramp_value(&self) -> [f64; 5] {
+        let s = smooth_step(self.ramp_t / self.ramp_len);
+        std::array::from_fn(|k| self.ramp_from[k] + s * (self.ramp_to[k] - self.ramp_from[k]))
+    }
+
+    /// Apply a host command.
+    pub fn command(&mut self, cmd: Command) {
+        match cmd {
+            Command::Levitate => {
+                if self.state == State::Idle {
+                    let from = flat(&self.estimator.pose());
+                    self.start_ramp(from, [0.0; 5], self.limits.lift_time);
+                    self.hold = [0.0; 5];
+                    self.current.reset();
+                    for o in &mut self.estimator.axes {
+                        o.x[2] = 0.0;
+                    }
+                    self.go(State::LiftOff, Cause::HostCommand);
+                }
+            }
+            Command::Land => self.land(Cause::HostCommand, false),
+            Command::TrackOn {
+                compensate,
+                start_angle,
+                ramp_time,
+            } => {
+                if matches!(self.state, State::Hover | State::Tracking) {
+                    self.pending_track = Some((compensate, start_angle.rem_euclid(TAU), ramp_time));
+                }
+            }
+            Command::TrackOff => {
+                self.pending_track = None;
+                self.trajectory.target = 0.0;
+            }
+            Command::ResetFault => {
+                if self.state == State::Fault {
+                    self.bad_sets = 0;
+                    self.mismatch = 0;
+                    self.bad_probe = [false; 5];
+                    self.fault_after_landing = None;
+                    self.estimator.reset();
+                    self.current.reset();
+                    self.go(State::Idle, Cause::HostCommand);
+                }
+            }
+            Command::Shutdown => {
+                self.shutdown = true;
+                self.land(Cause::HostCommand, false);
+            }
+            Command::Trajectory {
+                radius,
+                positions,
+                edges,
+                angle_offset,
+            } => {
+                if self.state != State::Tracking {
+                    if let Ok(g) = Geometry::from_positions(radius, positions, edges) {
+                        self.trajectory.geometry = g;
+                        self.trajectory.angle_offset = angle_offset;
+                    }
+                }
+            }
+            Command::Compensation(c) => self.trajectory.comp = c,
+        }
+    }
+
+    /// Note that the sensor stream timed out (the process watchdog).
+    pub fn sensor_timeout(&mut self) {
+        if !matches!(self.state, State::Idle | State::Fault) {
+            self.fault_off(Cause::SensorTimeout);
+        }
+    }
+
+    fn plausibility(&mut self, s: &SensorSet) -> Option<Cause> {
+        let range = self.spindle.sensors.range;
+        let pred = self.estimator.pose();
+        let expect = [
+            pred.at(self.spindle.layout.front_sensor).0,
+            pred.at(self.spindle.layout.front_sensor).1,
+            pred.at(self.spindle.layout.rear_sensor).0,
+            pred.at(self.spindle.layout.rear_sensor).1,
+            pred.x,
+        ];
+        let mut bad = None;
+        let levitated = matches!(self.state, State::Hover | State::Tracking | State::LiftOff);
+        for k in 0..5 {
+            let v = s.positions[k];
+            let out = v.abs() >= range * 0.999;
+            let jump = levitated && (v - expect[k]).abs() > self.limits.innovation_limit;
+            if out || jump {
+                self.bad_probe[k] = true;
+                bad = Some(Cause::Implausible);
+            }
+        }
+        if !s.valid && levitated {
+            bad = Some(Cause::Implausible);
+        }
+        bad
+    }
+
+    /// Probe readings with implausible probes replaced by their mirror in the other plane
+    /// (tilt assumed zero) — enough for a controlled landing.
+    fn degraded(&self, s: &SensorSet) -> [f64; 5] {
+        let mut p = s.positions;
+        let mirror = [2usize, 3, 0, 1];
+        for k in 0..4 {
+            if self.bad_probe[k] && !self.bad_probe[mirror[k]] {
+                p[k] = s.positions[mirror[k]];
+            }
+        }
+        if self.bad_probe[4] {
+            p[4] = 0.0;
+        }
+        p
+    }
+
+    /// One control cycle.
+    pub fn step(&mut self, input: &Input) -> Output {
+        self.cycles += 1;
+        let t = self.tuning.period;
+        let s = if input.fresh {
+            self.bad_sets = 0;
+            input.sensors
+        } else {
+            self.bad_sets += 1;
+            self.last_sensors
+        };
+        // Drive status (FD carries it in the sensor frame; classic in DRV_STATUS, which
+        // the process merges into the set).
+        let levitating = matches!(
+            self.state,
+            State::LiftOff | State::Hover | State::Tracking | State::Landing
+        );
+        if levitating && self.cycles > 2 {
+            if s.bridge_enable != 0xFF && s.drive_fault == 1 {
+                // The drive's watchdog switched the bridges off: nothing left to control.
+                self.fault_off(Cause::DriveFault);
+            } else if s.drive_fault != 0 && self.fault_after_landing.is_none() {
+                self.land(Cause::DriveFault, true);
+            }
+        }
+        if self.bad_sets > self.limits.max_bad_sets && levitating {
+            self.fault_off(Cause::E2eError);
+        }
+        if input.fresh {
+            if let Some(c) = self.plausibility(&s) {
+                if matches!(self.state, State::Hover | State::Tracking | State::LiftOff) {
+                    self.land(c, true);
+                }
+            }
+        }
+        let probes = self.degraded(&s);
+        let est = if input.fresh {
+            self.last_sensors = s;
+            self.estimator
+                .update(&probes, &s.currents, s.encoder_count, s.encoder_index)
+        } else {
+            // Bridge a missing set with the observers' prediction.
+            let u = self
+                .estimator
+                .accelerations(&self.last_current_ref, &self.estimator.pose());
+            for k in 0..5 {
+                let o = &mut self.estimator.axes[k];
+                let pred = o.position() + o.velocity() * t;
+                o.update(pred, u[k]);
+            }
+            self.estimator.estimate()
+        };
+
+        // Supervisor timing.
+        match self.state {
+            State::LiftOff | State::Landing => {
+                self.ramp_t += t;
+                if self.ramp_t >= self.ramp_len {
+                    if self.state == State::LiftOff {
+                        let e = est.pose.y.abs().max(est.pose.z.abs());
+                        if e < 10e-6 {
+                            self.hold = [0.0; 5];
+                            self.go(State::Hover, Cause::LiftOffDone);
+                        } else if self.ramp_t > self.ramp_len + 0.5 {
+                            self.land(Cause::LimitExceeded, true);
+                        }
+                    } else {
+                        match self.fault_after_landing.take() {
+                            Some(c) => self.fault_off(c),
+                            None => self.go(State::Idle, Cause::LandingDone),
+                        }
+                        self.current.reset();
+                    }
+                }
+            }
+            State::Tracking if self.trajectory.idle() && self.pending_track.is_none() => {
+                self.go(State::Hover, Cause::HostCommand);
+            }
+            _ => {}
+        }
+        // Tracking start at the requested angle.
+        let phi = est.phi.rem_euclid(TAU);
+        if let Some((comp, start, ramp)) = self.pending_track {
+            let crossed = {
+                let prev = self.last_phi;
+                if prev <= phi {
+                    prev < start && start <= phi
+                } else {
+                    start > prev || start <= phi
+                }
+            };
+            if crossed || self.state == State::Tracking {
+                self.trajectory.compensate = comp;
+                if ramp > 0.0 {
+                    self.trajectory.ramp_time = ramp;
+                }
+                self.trajectory.target = 1.0;
+                self.pending_track = None;
+                self.go(State::Tracking, Cause::HostCommand);
+            }
+        }
+        self.last_phi = phi;
+        self.trajectory.step_ramp();
+
+        let mut out = Output {
+            estimate: est,
+            ..Output::default()
+        };
+        if matches!(self.state, State::Idle | State::Fault | State::Init) {
+            self.last_current_ref = [0.0; COILS];
+            return out;
+        }
+
+        // References.
+        let base = match self.state {
+            State::LiftOff | State::Landing => self.ramp_value(),
+            _ => self.hold,
+        };
+        let ramp_rate: [f64; 5] = if matches!(self.state, State::LiftOff | State::Landing) {
+            let s0 = smooth_step(self.ramp_t / self.ramp_len);
+            let s1 = smooth_step((self.ramp_t + t) / self.ramp_len);
+            std::array::from_fn(|k| (s1 - s0) / t * (self.ramp_to[k] - self.ramp_from[k]))
+        } else {
+            [0.0; 5]
+        };
+        let r = self.trajectory.reference(est.phi, est.omega);
+        let mut q_ref = base;
+        let mut v_ref = ramp_rate;
+        let mut a_ref = [0.0; 5];
+        q_ref[1] += r.y;
+        v_ref[1] += r.v;
+        a_ref[1] += r.a;
+        out.ref_y = Reference {
+            y: q_ref[1],
+            v: v_ref[1],
+            a: a_ref[1],
+        };
+        out.ref_z = q_ref[2];
+
+        // Imposed error dynamics (14) with the corrected eq. (13):
+        // a = a_ref + (λ1+λ2)(v_ref − v) + λ1λ2 (q_ref − q).
+        let q = flat(&est.pose);
+        let v = flat(&est.rate);
+        let p = &self.tuning.poles;
+        let poles = [p.axial, p.radial, p.radial, p.tilt, p.tilt];
+        let mut a = [0.0; 5];
+        for k in 0..5 {
+            let [l1, l2] = poles[k];
+            a[k] = a_ref[k] + (l1 + l2) * (v_ref[k] - v[k]) + l1 * l2 * (q_ref[k] - q[k]);
+            if self.limits.disturbance_feedforward {
+                a[k] -= est.disturbance[k];
+            }
+        }
+        if matches!(self.state, State::Hover | State::Tracking)
+            && ((q_ref[1] - q[1]).abs() > self.limits.error_limit
+                || (q_ref[2] - q[2]).abs() > self.limits.error_limit)
+        {
+            self.land(Cause::LimitExceeded, true);
+        }
+        // Rigid inverse (15), corrected: F = M⁻¹ (a − g_vec).
+        let f = self.model.inverse(&[a[1], a[2], a[3], a[4]]);
+        let fx = self.spindle.rotor.mass * a[0];
+        out.forces = [f[0], f[1], f[2], f[3], fx];
+        // Allocation (§3.7) and inverse force law (7).
+        let f0 = self.spindle.radial.bias_force;
+        let front = allocate(f[0], f[1], f0);
+        let rear = allocate(f[2], f[3], f0);
+        let axial = allocate_axial(fx, self.spindle.axial.bias_force);
+        let magnet_forces = [
+            front[0], front[1], front[2], rear[0], rear[1], rear[2], axial[0], axial[1],
+        ];
+        let (i_ref, _limited) = currents_for(
+            &self.magnets,
+            &magnet_forces,
+            &est.pose,
+            self.spindle.drive.current_limit,
+        );
+        // Current plausibility: a coil whose current cannot follow its reference.
+        let mismatch = (0..COILS).any(|c| {
+            (self.last_current_ref[c] - s.currents[c]).abs() > self.limits.current_mismatch
+        });
+        self.mismatch = if mismatch && input.fresh {
+            self.mismatch + 1
+        } else {
+            0
+        };
+        if self.mismatch > self.limits.current_mismatch_periods
+            && self.fault_after_landing.is_none()
+        {
+            self.land(Cause::Implausible, true);
+        }
+        out.current_ref = i_ref;
+        out.duties = self
+            .current
+            .step(&i_ref, &s.currents, &est.pose, &est.rate, input.dc_link);
+        self.last_current_ref = i_ref;
+        out
+    }
+}

@@ -1,0 +1,333 @@
+//! The cutting trajectory of the paper (§2 eqs. 3–5, §3.1, §3.6) synchronised to the spin
+//! angle, with the lag compensation of §4 and an amplitude ramp.
+//!
+//! Within one oscillation period 2φ_l (angle measured from the start of cutting window 1):
+//!
+//! ```text
+//! 0 ≤ p < φ_l:     y = R [cos(φ_l/2 − p) − cos(φ_l/2)]            (eq. 4)
+//! φ_l ≤ p < 2φ_l:  y = −R [cos(3φ_l/2 − p) − cos(φ_l/2)]          (eq. 5)
+//! ```
+//!
+//! with ẏ = ω dy/dp and ÿ = ω² d²y/dp² at constant ω (§3.6: ẏ = ωR sin(φ_l/2 − p),
+//! ÿ = −ω²R cos(φ_l/2 − p) in the first half). Lag compensation (§4): the reference is
+//! blended towards its value at the future angle φ_f = φ + k1·T_a·ω:
+//! y_new = y + k2 (y_f − y), ÿ_new = ÿ + k3 (ÿ_f − ÿ) (ẏ blended with k2 like y).
+
+use std::f64::consts::{PI, TAU};
+
+/// Cutting geometry.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Geometry {
+    /// Tool radius R, m.
+    pub radius: f64,
+    /// Linearised rotation sector φ_l, rad.
+    pub phi_l: f64,
+    /// Number of cutting edges.
+    pub edges: u32,
+}
+
+/// Errors in a trajectory definition.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrajectoryError {
+    /// A value out of range.
+    #[error("trajectory: {0}")]
+    Invalid(String),
+}
+
+impl Geometry {
+    /// From R, the ratio N (oscillations per revolution) and the number of edges; N must be
+    /// a multiple of the number of edges so every edge meets the same phase of the
+    /// oscillation.
+    pub fn from_positions(radius: f64, n: u32, edges: u32) -> Result<Geometry, TrajectoryError> {
+        if !(radius.is_finite() && radius > 0.0) {
+            return Err(TrajectoryError::Invalid(format!(
+                "tool radius must be > 0, got {radius}"
+            )));
+        }
+        if n == 0 || edges == 0 {
+            return Err(TrajectoryError::Invalid(
+                "N and the number of edges must be ≥ 1".into(),
+            ));
+        }
+        if n % edges != 0 {
+            return Err(TrajectoryError::Invalid(format!(
+                "N = {n} is not a multiple of the number of edges ({edges}): the edges would \
+                 meet different phases of the oscillation"
+            )));
+        }
+        Ok(Geometry {
+            radius,
+            phi_l: TAU / (2.0 * f64::from(n)),
+            edges,
+        })
+    }
+
+    /// Oscillations per revolution N = π/φ_l.
+    pub fn n(&self) -> f64 {
+        PI / self.phi_l
+    }
+
+    /// Chord L = 2R sin(φ_l/2) (the feed per edge that leaves a flat surface), m.
+    pub fn chord(&self) -> f64 {
+        2.0 * self.radius * (self.phi_l / 2.0).sin()
+    }
+
+    /// Amplitude Δ = R (1 − cos(φ_l/2)) (eq. 3), m.
+    pub fn amplitude(&self) -> f64 {
+        self.radius * (1.0 - (self.phi_l / 2.0).cos())
+    }
+
+    /// Oscillation frequency at spin speed ω, Hz (N per revolution).
+    pub fn frequency(&self, omega: f64) -> f64 {
+        self.n() * omega / TAU
+    }
+
+    /// Peak reference acceleration ω²R, m/s².
+    pub fn peak_acceleration(&self, omega: f64) -> f64 {
+        omega * omega * self.radius
+    }
+
+    /// Feed for f_z = L with all edges at spin speed ω, m/s.
+    pub fn flat_feed(&self, omega: f64) -> f64 {
+        self.chord() * f64::from(self.edges) * omega / TAU
+    }
+
+    /// Shape y(p), dy/dp, d²y/dp² at angle p from the start of window 1 (eqs. 4–5).
+    #[inline]
+    pub fn shape(&self, p: f64) -> (f64, f64, f64) {
+        let r = self.radius;
+        let h = self.phi_l / 2.0;
+        let p = p.rem_euclid(2.0 * self.phi_l);
+        if p < self.phi_l {
+            let a = h - p;
+            (r * (a.cos() - h.cos()), r * a.sin(), -r * a.cos())
+        } else {
+            let a = 3.0 * h - p;
+            (-r * (a.cos() - h.cos()), -r * a.sin(), r * a.cos())
+        }
+    }
+}
+
+/// Lag compensation gains of §4.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LagCompensation {
+    /// Lead of the future angle in sampling periods (φ_f = φ + k1 T_a ω).
+    pub k1: f64,
+    /// Blend of the position (and velocity) reference towards the future one.
+    pub k2: f64,
+    /// Blend of the acceleration reference towards the future one.
+    pub k3: f64,
+}
+
+/// Reference of one axis: position, velocity, acceleration.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Reference {
+    /// Position, m.
+    pub y: f64,
+    /// Velocity, m/s.
+    pub v: f64,
+    /// Acceleration, m/s².
+    pub a: f64,
+}
+
+/// The running trajectory generator.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    /// Geometry.
+    pub geometry: Geometry,
+    /// Angle of the start of cutting window 1 relative to the encoder zero, rad.
+    pub angle_offset: f64,
+    /// Lag compensation (used when `compensate`).
+    pub comp: LagCompensation,
+    /// Use the lag compensation.
+    pub compensate: bool,
+    /// Sampling period T_a, s.
+    pub period: f64,
+    /// Ramp time of the amplitude in and out, s.
+    pub ramp_time: f64,
+    /// Current amplitude factor in [0, 1].
+    pub scale: f64,
+    /// Target amplitude factor (1 while tracking, 0 when stopping).
+    pub target: f64,
+}
+
+impl Trajectory {
+    /// A trajectory, amplitude at zero.
+    pub fn new(geometry: Geometry, angle_offset: f64, period: f64) -> Trajectory {
+        Trajectory {
+            geometry,
+            angle_offset,
+            comp: LagCompensation::default(),
+            compensate: false,
+            period,
+            ramp_time: 0.05,
+            scale: 0.0,
+            target: 0.0,
+        }
+    }
+
+    /// Reference at spin angle φ and speed ω without ramp or compensation.
+    #[inline]
+    pub fn raw(&self, phi: f64, omega: f64) -> Reference {
+        let (y, dy, ddy) = self.geometry.shape(phi - self.angle_offset);
+        Reference {
+            y,
+            v: omega * dy,
+            a: omega * omega * ddy,
+        }
+    }
+
+    /// Reference at φ, ω with lag compensation (if on) and the amplitude factor.
+    #[inline]
+    pub fn reference(&self, phi: f64, omega: f64) -> Reference {
+        let mut r = self.raw(phi, omega);
+        if self.compensate {
+            let c = self.comp;
+            let f = self.raw(phi + c.k1 * self.period * omega, omega);
+            r.y += c.k2 * (f.y - r.y);
+            r.v += c.k2 * (f.v - r.v);
+            r.a += c.k3 * (f.a - r.a);
+        }
+        // The amplitude factor follows a smooth (raised-cosine) ramp.
+        let s = smooth_step(self.scale);
+        Reference {
+            y: s * r.y,
+            v: s * r.v,
+            a: s * r.a,
+        }
+    }
+
+    /// Advance the amplitude ramp by one period.
+    pub fn step_ramp(&mut self) {
+        let step = if self.ramp_time > 0.0 {
+            self.period / self.ramp_time
+        } else {
+            1.0
+        };
+        if self.scale < self.target {
+            self.scale = (self.scale + step).min(self.target);
+        } else if self.scale > self.target {
+            self.scale = (self.scale - step).max(self.target);
+        }
+    }
+
+    /// True when the amplitude is fully ramped out.
+    pub fn idle(&self) -> bool {
+        self.scale == 0.0 && self.target == 0.0
+    }
+}
+
+/// C1 smooth step on [0, 1]: ½ (1 − cos πs).
+#[inline]
+pub fn smooth_step(s: f64) -> f64 {
+    let s = s.clamp(0.0, 1.0);
+    0.5 * (1.0 - (PI * s).cos())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> Geometry {
+        Geometry::from_positions(0.0625, 50, 2).unwrap()
+    }
+
+    #[test]
+    fn the_papers_numbers() {
+        let g = paper();
+        assert!((g.phi_l.to_degrees() - 3.6).abs() < 1e-12);
+        assert!((g.chord() - 3.93e-3).abs() < 0.005e-3, "{}", g.chord());
+        assert!(
+            (g.amplitude() - 30.84e-6).abs() < 0.005e-6,
+            "{}",
+            g.amplitude()
+        );
+        let omega = 100.0 / 60.0 * TAU;
+        assert!((g.frequency(omega) - 83.33).abs() < 0.01);
+        assert!((TAU * g.frequency(omega) - 523.6).abs() < 0.05);
+        assert!((g.peak_acceleration(omega) - 6.85).abs() < 0.01);
+        assert!((g.flat_feed(omega) * 60.0 - 0.785).abs() < 0.001);
+        assert!(Geometry::from_positions(0.0625, 51, 2).is_err());
+    }
+
+    #[test]
+    fn edge_path_is_flat_in_the_windows() {
+        // Tip of edge k at angle β: y_tip = y_c + R cos β with β = π at the window centre
+        // (DESIGN §6 axes): flat at −R cos(φ_l/2) to < 1 nm across both windows.
+        let g = paper();
+        let t = Trajectory::new(g, 0.0, 250e-6);
+        let omega = 10.47;
+        let flat = -g.radius * (g.phi_l / 2.0).cos();
+        for edge in 0..2 {
+            for n in 0..=1000 {
+                let p = g.phi_l * f64::from(n) / 1000.0 + f64::from(edge) * PI;
+                let r = t.raw(p, omega);
+                let beta = PI + (p - f64::from(edge) * PI) - g.phi_l / 2.0;
+                let tip = r.y + g.radius * beta.cos();
+                assert!(
+                    (tip - flat).abs() < 1e-9,
+                    "edge {edge} p {p}: {tip} vs {flat}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn derivatives_match_finite_differences_and_the_paper() {
+        let g = paper();
+        let t = Trajectory::new(g, 0.3, 250e-6);
+        let omega = 10.47;
+        let dt = 1e-7;
+        for k in 0..200 {
+            let phi = 0.3 + f64::from(k) * 0.00091;
+            let r = t.raw(phi, omega);
+            // Skip the kinks at the half-period boundaries (ÿ switches sign there).
+            let p = (phi - 0.3).rem_euclid(2.0 * g.phi_l);
+            if (p - g.phi_l).abs() < 1e-4 || p < 1e-4 || 2.0 * g.phi_l - p < 1e-4 {
+                continue;
+            }
+            let ahead = t.raw(phi + omega * dt, omega);
+            let behind = t.raw(phi - omega * dt, omega);
+            let v = (ahead.y - behind.y) / (2.0 * dt);
+            let a = (ahead.y - 2.0 * r.y + behind.y) / (dt * dt);
+            assert!((v - r.v).abs() < 1e-6, "{v} {}", r.v);
+            assert!(
+                (a - r.a).abs() < 1e-2 * omega * omega * g.radius,
+                "{a} {}",
+                r.a
+            );
+            if p < g.phi_l {
+                // §3.6 as printed.
+                assert!((r.v - omega * g.radius * (g.phi_l / 2.0 - p).sin()).abs() < 1e-12);
+                assert!((r.a + omega * omega * g.radius * (g.phi_l / 2.0 - p).cos()).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn compensation_leads_and_ramp_scales() {
+        let g = paper();
+        let mut t = Trajectory::new(g, 0.0, 250e-6);
+        let omega = 10.47;
+        t.compensate = true;
+        t.comp = LagCompensation {
+            k1: 2.0,
+            k2: 1.0,
+            k3: 1.0,
+        };
+        t.scale = 1.0;
+        t.target = 1.0;
+        let phi = 0.01;
+        let lead = t.raw(phi + 2.0 * 250e-6 * omega, omega);
+        let r = t.reference(phi, omega);
+        assert!((r.y - lead.y).abs() < 1e-15 && (r.a - lead.a).abs() < 1e-12);
+        t.scale = 0.5;
+        assert!((t.reference(phi, omega).y - 0.5 * lead.y).abs() < 1e-15);
+        t.target = 0.0;
+        t.ramp_time = 0.001;
+        for _ in 0..4 {
+            t.step_ramp();
+        }
+        assert!(t.idle());
+    }
+}
