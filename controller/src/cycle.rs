@@ -404,7 +404,9 @@ impl Controller {
             pred.x,
         ];
         let mut bad = None;
-        let levitated = matches!(self.state, State::Hover | State::Tracking | State::LiftOff);
+        // Innovation checks only once free of the backup bearing (contact makes the
+        // model's prediction poor during lift-off).
+        let levitated = matches!(self.state, State::Hover | State::Tracking);
         for k in 0..5 {
             let v = s.positions[k];
             let out = v.abs() >= range * 0.999;

@@ -1,1 +1,400 @@
-//! placeholder
+//! The controller process: event-driven on sensor sets (no clock of its own beyond the
+//! sensor watchdog). One duty set per complete, new, valid sensor set; telemetry and state
+//! frames; host commands. Sensor and duty frames go through the configured mapping, so the
+//! same process drives the emulator (`amb.dbc`) or real drives (their DBC).
+
+use crate::config::ControllerConfig;
+use crate::cycle::{Command, Controller, Input, State};
+use crate::trajectory::LagCompensation;
+use anyhow::Context;
+use can_protocol::bench::{decode_named, Rejection};
+use can_protocol::e2e::{E2eReceiver, E2eStatus};
+use can_protocol::mapping::{MappedCodec, Received};
+use can_protocol::{
+    Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, MessageEncoder,
+};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// Set by SIGINT/SIGTERM.
+pub static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Install SIGINT/SIGTERM handlers that request a clean stop.
+pub fn install_signal_handlers() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// What a controller run did.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct ControllerReport {
+    /// Complete sensor sets answered.
+    pub cycles: u64,
+    /// Sensor sets that were incomplete, stale or failed their CRC.
+    pub bad_sets: u64,
+    /// Frames rejected: malformed.
+    pub malformed: u64,
+    /// Frames rejected: bad CRC.
+    pub bad_crc: u64,
+    /// Frames rejected: repeated counter.
+    pub repeated: u64,
+    /// Sensor frames lost (E2E counter gaps).
+    pub lost: u64,
+    /// Host commands that could not be used.
+    pub bad_commands: u64,
+    /// Sensor watchdog expiries.
+    pub sensor_timeouts: u64,
+    /// Compute time per cycle (frame in → duties out), p50, s.
+    pub compute_p50_s: f64,
+    /// p99, s.
+    pub compute_p99_s: f64,
+    /// Maximum, s.
+    pub compute_max_s: f64,
+    /// State transitions (state, cause) in order.
+    pub transitions: Vec<(String, String)>,
+    /// Final state.
+    pub state: String,
+    /// Why the run ended.
+    pub end: String,
+}
+
+struct Encoders {
+    tel: MessageEncoder,
+    hb: MessageEncoder,
+}
+
+/// Run the controller until a host shutdown (after landing) or a stop signal.
+pub async fn run(
+    cfg: ControllerConfig,
+    report_path: Option<std::path::PathBuf>,
+) -> anyhow::Result<ControllerReport> {
+    let amb = Catalog::amb();
+    let catalog = match &cfg.dbc {
+        Some(p) => Catalog::from_file(p)?,
+        None => amb.clone(),
+    };
+    let mapping = cfg
+        .mapping
+        .clone()
+        .unwrap_or_else(|| MappedCodec::builtin(cfg.profile));
+    let mut codec = MappedCodec::new(&catalog, &mapping).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut bus = Bus::open(&cfg.bus, BusOptions::default())
+        .await
+        .with_context(|| format!("joining {}", cfg.bus))?;
+    let enc = Encoders {
+        tel: MessageEncoder::new(
+            amb,
+            "TEL_CTL",
+            &[
+                "EstY",
+                "EstZ",
+                "EstX",
+                "EstPsi",
+                "EstTheta",
+                "RefY",
+                "RefYAcc",
+                "ForceYF",
+                "ForceZF",
+                "ForceYR",
+                "ForceZR",
+                "ForceX",
+                "CurRef1",
+                "CurRef2",
+                "CurRef3",
+                "CurRef4",
+                "CurRef5",
+                "CurRef6",
+                "CurRef7",
+                "CurRef8",
+                "CtlState",
+                "ComputeTime",
+                "RefZ",
+            ],
+        )?,
+        hb: MessageEncoder::new(amb, "HB_CTL", &["State", "Cause", "Uptime"])?,
+    };
+    let mut ctl = Controller::new(&cfg.spindle, cfg.tuning, cfg.limits, cfg.trajectory.clone());
+    let mut report = ControllerReport::default();
+    let mut counters = [0u8; 3];
+    let mut host_rx: Vec<(u32, E2eReceiver)> = Vec::new();
+    let mut compute: Vec<f64> = Vec::new();
+    let started = Instant::now();
+    let period = cfg.tuning.period;
+    let dc_nominal = cfg.spindle.drive.dc_link;
+
+    let hb = |ctl: &Controller, c: &mut u8| {
+        let f = enc.hb.encode(
+            &[
+                f64::from(ctl.state() as u8),
+                f64::from(ctl.cause() as u8),
+                ctl.cycles as f64 * period,
+            ],
+            *c,
+        );
+        *c = c.wrapping_add(1);
+        f
+    };
+    let first = hb(&ctl, &mut counters[1]);
+    bus.send(&first).await?;
+    let end: String = loop {
+        if STOP.load(Ordering::SeqCst) {
+            break "stop signal".into();
+        }
+        if ctl.finished() {
+            break "host shutdown".into();
+        }
+        let item = match tokio::time::timeout(cfg.sensor_timeout, bus.recv()).await {
+            Err(_) => {
+                if !matches!(ctl.state(), State::Idle | State::Fault) {
+                    tracing::warn!(
+                        "no sensor set for {:?}: sensor watchdog",
+                        cfg.sensor_timeout
+                    );
+                    report.sensor_timeouts += 1;
+                }
+                ctl.sensor_timeout();
+                announce(&mut ctl, &mut bus, &hb, &mut counters[1], &mut report).await?;
+                continue;
+            }
+            Ok(r) => r?,
+        };
+        let r = match item {
+            BusItem::Frame(r) => r,
+            BusItem::Event(BusEvent::Missed { sender, frames }) => {
+                tracing::warn!(sender, frames, "missed frames");
+                continue;
+            }
+            BusItem::Event(e) => {
+                tracing::warn!(?e, "bus event");
+                continue;
+            }
+        };
+        let t_in = Instant::now();
+        let frame = r.frame;
+        let now = started.elapsed().as_secs_f64();
+        match codec.receive(&frame, now) {
+            Received::Ignored => {}
+            Received::Stored => continue,
+            Received::Malformed => {
+                report.malformed += 1;
+                continue;
+            }
+            Received::BadCrc => {
+                report.bad_crc += 1;
+                report.bad_sets += 1;
+                propagate(&mut ctl, &codec, dc_nominal);
+                continue;
+            }
+            Received::Repeated => {
+                report.repeated += 1;
+                report.bad_sets += 1;
+                propagate(&mut ctl, &codec, dc_nominal);
+                continue;
+            }
+            Received::Incomplete => {
+                report.bad_sets += 1;
+                propagate(&mut ctl, &codec, dc_nominal);
+                continue;
+            }
+            Received::Complete => {
+                let out = ctl.step(&Input {
+                    sensors: *codec.sensors(),
+                    fresh: true,
+                    dc_link: codec.dc_link().unwrap_or(dc_nominal),
+                });
+                report.cycles += 1;
+                let mut frames = Vec::with_capacity(2);
+                codec.encode_duties(&DutySet { duties: out.duties }, counters[0], &mut frames);
+                counters[0] = counters[0].wrapping_add(1);
+                for f in &frames {
+                    bus.send(f).await?;
+                }
+                let dt = t_in.elapsed().as_secs_f64();
+                compute.push(dt);
+                let e = &out.estimate;
+                let tel = enc.tel.encode(
+                    &[
+                        e.pose.y,
+                        e.pose.z,
+                        e.pose.x,
+                        e.pose.psi,
+                        e.pose.theta,
+                        out.ref_y.y,
+                        out.ref_y.a,
+                        out.forces[0],
+                        out.forces[1],
+                        out.forces[2],
+                        out.forces[3],
+                        out.forces[4],
+                        out.current_ref[0],
+                        out.current_ref[1],
+                        out.current_ref[2],
+                        out.current_ref[3],
+                        out.current_ref[4],
+                        out.current_ref[5],
+                        out.current_ref[6],
+                        out.current_ref[7],
+                        f64::from(ctl.state() as u8),
+                        dt,
+                        out.ref_z,
+                    ],
+                    counters[2],
+                );
+                counters[2] = counters[2].wrapping_add(1);
+                bus.send(&tel).await?;
+                announce(&mut ctl, &mut bus, &hb, &mut counters[1], &mut report).await?;
+                if report.cycles % ((0.1 / period).round() as u64).max(1) == 0 {
+                    let f = hb(&ctl, &mut counters[1]);
+                    bus.send(&f).await?;
+                }
+                continue;
+            }
+        }
+        // Not a sensor frame: heartbeats and host commands (always in amb.dbc).
+        let Some(res) = decode_named(amb, &frame) else {
+            continue;
+        };
+        let (m, v) = match res {
+            Ok(x) => x,
+            Err(Rejection::BadCrc) => {
+                report.bad_crc += 1;
+                continue;
+            }
+            Err(_) => {
+                report.malformed += 1;
+                continue;
+            }
+        };
+        let get = |n: &str| m.signal_index(n).map(|i| v[i]).unwrap_or(0.0);
+        match m.name.as_str() {
+            "HB_PLANT" => {
+                // Answer a waiting plant so it knows the controller is here.
+                if get("State") == 1.0 {
+                    let f = hb(&ctl, &mut counters[1]);
+                    bus.send(&f).await?;
+                }
+            }
+            "HOST_MODE" | "HOST_TRAJ" | "HOST_COMP" => {
+                let id = frame.id().raw();
+                let rx = match host_rx.iter().position(|(i, _)| *i == id) {
+                    Some(k) => &mut host_rx[k].1,
+                    None => {
+                        host_rx.push((id, E2eReceiver::new(1e9)));
+                        &mut host_rx.last_mut().expect("just pushed").1
+                    }
+                };
+                if rx.classify(m, &frame, now) == E2eStatus::Repeated {
+                    report.repeated += 1;
+                    continue;
+                }
+                match host_command(&m.name, &get) {
+                    Some(cmd) => {
+                        tracing::info!(?cmd, "host command");
+                        ctl.command(cmd);
+                        announce(&mut ctl, &mut bus, &hb, &mut counters[1], &mut report).await?;
+                    }
+                    None => {
+                        if !(m.name == "HOST_MODE" && get("Command") == 0.0) {
+                            report.bad_commands += 1;
+                            tracing::warn!(message = %m.name, "unusable host command");
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    };
+    report.lost = codec.lost;
+    compute.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    if !compute.is_empty() {
+        let q = |p: f64| compute[((compute.len() as f64 * p) as usize).min(compute.len() - 1)];
+        report.compute_p50_s = q(0.5);
+        report.compute_p99_s = q(0.99);
+        report.compute_max_s = *compute.last().unwrap_or(&0.0);
+    }
+    report.state = format!("{:?}", ctl.state());
+    report.end = end;
+    let last = hb(&ctl, &mut counters[1]);
+    let _ = bus.send(&last).await;
+    if let Some(p) = report_path {
+        std::fs::write(&p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(report)
+}
+
+/// Keep the estimator running over a set that could not be used (no duties are sent: the
+/// protocol answers only complete, valid sets).
+fn propagate(ctl: &mut Controller, codec: &MappedCodec, dc: f64) {
+    let _ = ctl.step(&Input {
+        sensors: *codec.sensors(),
+        fresh: false,
+        dc_link: codec.dc_link().unwrap_or(dc),
+    });
+}
+
+async fn announce(
+    ctl: &mut Controller,
+    bus: &mut Bus,
+    hb: &impl Fn(&Controller, &mut u8) -> CanFrame,
+    counter: &mut u8,
+    report: &mut ControllerReport,
+) -> anyhow::Result<()> {
+    if ctl.transitions.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<_> = ctl.transitions.drain(..).collect();
+    for (s, c) in list {
+        tracing::info!(state = ?s, cause = ?c, "transition");
+        report
+            .transitions
+            .push((format!("{s:?}"), format!("{c:?}")));
+    }
+    let f = hb(ctl, counter);
+    bus.send(&f).await?;
+    Ok(())
+}
+
+/// A host frame's command, if usable.
+fn host_command(message: &str, get: &impl Fn(&str) -> f64) -> Option<Command> {
+    match message {
+        "HOST_MODE" => Some(match get("Command") as u8 {
+            1 => Command::Levitate,
+            2 => Command::Land,
+            3 => Command::TrackOn {
+                compensate: get("LagCompensation") != 0.0,
+                start_angle: get("StartAngle"),
+                ramp_time: get("RampTime"),
+            },
+            4 => Command::TrackOff,
+            5 => Command::ResetFault,
+            6 => Command::Shutdown,
+            _ => return None,
+        }),
+        "HOST_TRAJ" => {
+            let radius = get("ToolRadius");
+            let positions = get("Positions") as u32;
+            let edges = get("Edges") as u32;
+            crate::trajectory::Geometry::from_positions(radius, positions, edges).ok()?;
+            Some(Command::Trajectory {
+                radius,
+                positions,
+                edges,
+                angle_offset: get("AngleOffset"),
+            })
+        }
+        "HOST_COMP" => Some(Command::Compensation(LagCompensation {
+            k1: get("K1"),
+            k2: get("K2"),
+            k3: get("K3"),
+        })),
+        _ => None,
+    }
+}

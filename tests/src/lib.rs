@@ -1,2 +1,101 @@
-//! End-to-end tests of amb-hil across crates and tools (see `tests/`): the bench catalog
-//! against cantools today; plant, controller and runner across processes as they arrive.
+//! End-to-end helpers: an in-process loop of the plant physics and the controller library
+//! joined through real frames (encode → decode in both directions) with the modeled
+//! arrival time of DESIGN §5, for fast closed-loop tests.
+
+use can_protocol::mapping::{MappedCodec, Received};
+use can_protocol::wire;
+use can_protocol::{Catalog, DutySet, Profile, ProfileCodec, SensorSet};
+use controller::{Controller, ControllerConfig, Input, Output};
+use plant_emulator::{Plant, SensorFaults};
+
+/// Plant and controller in one process, frames in between.
+pub struct Loop {
+    /// The plant.
+    pub plant: Plant,
+    /// The controller.
+    pub ctl: Controller,
+    codec: ProfileCodec,
+    mapped: MappedCodec,
+    profile: Profile,
+    counter: u8,
+    /// Modeled compute time, s.
+    pub compute_time: f64,
+    /// Last controller output.
+    pub last: Output,
+}
+
+impl Loop {
+    /// Nominal plant and the default controller for a profile.
+    pub fn new(profile: Profile, seed: u64) -> Loop {
+        let mut cfg = ControllerConfig::default_config();
+        if profile != cfg.profile {
+            let text = controller::config::DEFAULT_TOML.replacen(
+                "profile = \"fd\"",
+                &format!("profile = \"{}\"", profile.name()),
+                1,
+            );
+            cfg = ControllerConfig::from_toml_str(&text, "default", std::path::Path::new("."))
+                .unwrap();
+        }
+        let ctl = Controller::new(&cfg.spindle, cfg.tuning, cfg.limits, cfg.trajectory.clone());
+        let cat = Catalog::amb();
+        Loop {
+            plant: Plant::new(&spindle::Spindle::nominal(), seed),
+            ctl,
+            codec: ProfileCodec::new(cat, profile).unwrap(),
+            mapped: MappedCodec::new(cat, &MappedCodec::builtin(profile)).unwrap(),
+            profile,
+            counter: 0,
+            compute_time: 20e-6,
+            last: Output::default(),
+        }
+    }
+
+    /// One control period.
+    pub fn step(&mut self) {
+        let period = self.profile.period();
+        let mut set: SensorSet = self.plant.sample(&SensorFaults::default());
+        set.bridge_enable = 0xFF;
+        let mut frames = Vec::new();
+        self.codec
+            .encode_sensors(&set, self.counter, &mut frames)
+            .unwrap();
+        let sensor_wire = wire::wire_time(&frames, self.profile.bitrates());
+        let mut fresh = false;
+        for f in &frames {
+            if self.mapped.receive(f, self.plant.t) == Received::Complete {
+                fresh = true;
+            }
+        }
+        let out = self.ctl.step(&Input {
+            sensors: *self.mapped.sensors(),
+            fresh,
+            dc_link: self.plant.inputs.dc_link,
+        });
+        self.last = out;
+        let mut dframes = Vec::new();
+        self.mapped
+            .encode_duties(&DutySet { duties: out.duties }, self.counter, &mut dframes);
+        self.counter = self.counter.wrapping_add(1);
+        let mut d = DutySet::default();
+        let mut s = SensorSet::default();
+        for f in &dframes {
+            self.codec.decode(f, &mut s, &mut d).unwrap();
+        }
+        let delay =
+            sensor_wire + self.compute_time + wire::wire_time(&dframes, self.profile.bitrates());
+        let t0 = self.plant.t;
+        self.plant.advance(delay.min(period));
+        self.plant.inputs.duty = d.duties;
+        self.plant.advance(t0 + period - self.plant.t);
+        self.plant.t = t0 + period;
+    }
+
+    /// Run for `seconds`.
+    pub fn run(&mut self, seconds: f64) {
+        let n = (seconds / self.profile.period()).round() as usize;
+        for _ in 0..n {
+            self.step();
+        }
+    }
+}

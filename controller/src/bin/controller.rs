@@ -1,0 +1,116 @@
+//! `controller`: the flatness-based cascade on a CAN bus, against the emulator or real drives.
+
+use anyhow::Context;
+use can_protocol::BusSpec;
+use clap::Parser;
+use controller::config::ControllerConfig;
+use controller::process;
+use std::path::PathBuf;
+
+/// The controller of amb-hil. Event-driven on sensor sets: one duty set per complete, valid
+/// sensor set; host commands (HOST_MODE/TRAJ/COMP); state changes in HB_CTL; internals in
+/// TEL_CTL.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    /// Controller TOML (bus, profile, DBC and mapping, tuning, trajectory, limits); default:
+    /// the built-in configuration (controller/controller.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Bus, overriding the file: local:NAME or socketcan:IFACE.
+    #[arg(long)]
+    bus: Option<BusSpec>,
+    /// Bus profile, overriding the file: fd or classic.
+    #[arg(long)]
+    profile: Option<can_protocol::Profile>,
+    /// Nominal spindle file, overriding the configuration's.
+    #[arg(long)]
+    spindle: Option<PathBuf>,
+    /// Write the run report (JSON) at the end.
+    #[arg(long)]
+    report: Option<PathBuf>,
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let mut cfg = match &cli.config {
+        Some(p) => ControllerConfig::from_file(p)?,
+        None => ControllerConfig::default_config(),
+    };
+    if let Some(p) = cli.profile {
+        if p != cfg.profile {
+            // Re-read with the other profile's tuning.
+            let text = match &cli.config {
+                Some(f) => {
+                    std::fs::read_to_string(f).with_context(|| format!("{}", f.display()))?
+                }
+                None => controller::config::DEFAULT_TOML.to_string(),
+            };
+            let text = retarget_profile(&text, p);
+            let dir = cli
+                .config
+                .as_ref()
+                .and_then(|f| f.parent().map(|d| d.to_path_buf()))
+                .unwrap_or_else(|| PathBuf::from("."));
+            let name = cli
+                .config
+                .as_ref()
+                .map_or("built-in".to_string(), |f| f.display().to_string());
+            cfg = ControllerConfig::from_toml_str(&text, &name, &dir)?;
+        }
+    }
+    if let Some(b) = cli.bus {
+        cfg.bus = b;
+    }
+    if let Some(s) = &cli.spindle {
+        cfg.spindle = spindle::Spindle::from_file(s)?;
+    }
+    process::install_signal_handlers();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("tokio runtime")?;
+    let r = rt.block_on(process::run(cfg, cli.report))?;
+    eprintln!(
+        "controller: {} cycles, {} bad sets ({} bad CRC, {} repeated, {} malformed, {} lost), \
+         compute p50 {:.1} µs p99 {:.1} µs max {:.1} µs, final state {}, end: {}",
+        r.cycles,
+        r.bad_sets,
+        r.bad_crc,
+        r.repeated,
+        r.malformed,
+        r.lost,
+        r.compute_p50_s * 1e6,
+        r.compute_p99_s * 1e6,
+        r.compute_max_s * 1e6,
+        r.state,
+        r.end
+    );
+    Ok(())
+}
+
+/// The configuration text with `[bus] profile` replaced.
+fn retarget_profile(text: &str, p: can_protocol::Profile) -> String {
+    let mut out = String::new();
+    let mut in_bus = false;
+    for line in text.lines() {
+        let t = line.trim_start();
+        if t.starts_with('[') {
+            in_bus = t.starts_with("[bus]");
+        }
+        if in_bus && t.starts_with("profile") {
+            out.push_str(&format!("profile = \"{}\"\n", p.name()));
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out
+}

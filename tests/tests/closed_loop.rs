@@ -1,0 +1,77 @@
+//! The controller library against the plant physics, in process, through real frames.
+
+use amb_tests::Loop;
+use can_protocol::Profile;
+use controller::{Command, State};
+
+#[test]
+fn lift_off_and_hover() {
+    for profile in [Profile::Fd, Profile::Classic] {
+        let mut l = Loop::new(profile, 1);
+        l.run(0.05);
+        assert_eq!(l.ctl.state(), State::Idle);
+        l.ctl.command(Command::Levitate);
+        let mut max_err: f64 = 0.0;
+        for _ in 0..(1.0 / profile.period()) as usize {
+            l.step();
+        }
+        let y = l.plant.x[1];
+        eprintln!(
+            "{profile:?}: state {:?}, y {:.3} µm, touchdowns {}",
+            l.ctl.state(),
+            y * 1e6,
+            l.plant.touchdowns
+        );
+        for _ in 0..(0.2 / profile.period()) as usize {
+            l.step();
+            max_err = max_err.max(l.plant.x[1].abs());
+        }
+        assert_eq!(l.ctl.state(), State::Hover, "{profile:?}");
+        assert_eq!(l.plant.touchdowns, 0);
+        eprintln!("{profile:?}: hover |y| max {:.3} µm", max_err * 1e6);
+        assert!(max_err < 5e-6, "{profile:?}: {max_err}");
+    }
+}
+
+#[test]
+fn tracking_the_paper_operating_point() {
+    // 100 rpm, N = 50, two edges, R = 62.5 mm: the tool centre follows y_ref; report the
+    // error in the cutting windows without and with lag compensation.
+    for comp in [false, true] {
+        let mut l = Loop::new(Profile::Fd, 1);
+        l.ctl.command(Command::Levitate);
+        l.plant.inputs.speed_setpoint = 100.0 / 60.0 * std::f64::consts::TAU;
+        l.run(1.5);
+        assert_eq!(l.ctl.state(), State::Hover, "{:?}", l.ctl.transitions);
+        l.ctl.command(Command::TrackOn {
+            compensate: comp,
+            start_angle: 0.0,
+            ramp_time: 0.05,
+        });
+        l.run(0.8);
+        assert_eq!(l.ctl.state(), State::Tracking);
+        let (mut e2, mut n, mut emax) = (0.0, 0, 0.0f64);
+        let g = l.ctl.trajectory.geometry;
+        for _ in 0..4000 {
+            l.step();
+            // True tool-centre y vs the uncompensated reference at the true angle.
+            let phi = l.plant.x[10];
+            let traj = controller::trajectory::Trajectory::new(g, 0.0, 250e-6);
+            let r = traj.raw(phi, l.plant.x[11]);
+            let (yt, _) = l.plant.tool_centre();
+            let p = phi.rem_euclid(2.0 * g.phi_l);
+            if p < g.phi_l {
+                let e = yt - r.y;
+                e2 += e * e;
+                n += 1;
+                emax = emax.max(e.abs());
+            }
+        }
+        eprintln!(
+            "compensation {comp}: window error rms {:.2} µm, max {:.2} µm, touchdowns {}",
+            (e2 / n as f64).sqrt() * 1e6,
+            emax * 1e6,
+            l.plant.touchdowns
+        );
+    }
+}
