@@ -140,6 +140,7 @@ pub struct MappedCodec {
     fresh: Vec<bool>,
     set: SensorSet,
     dc_link: Option<f64>,
+    last_counter: Option<u8>,
     /// Frames lost according to E2E counters.
     pub lost: u64,
 }
@@ -271,6 +272,7 @@ impl MappedCodec {
                 ..SensorSet::default()
             },
             dc_link: None,
+            last_counter: None,
             lost: 0,
         })
     }
@@ -299,6 +301,11 @@ impl MappedCodec {
     /// The sensor set assembled so far (complete after [`Received::Complete`]).
     pub fn sensors(&self) -> &SensorSet {
         &self.set
+    }
+
+    /// E2E counter of the last trigger frame, if it is protected: a duty set echoes it.
+    pub fn last_counter(&self) -> Option<u8> {
+        self.last_counter
     }
 
     /// DC-link voltage, if mapped and received, V.
@@ -331,6 +338,9 @@ impl MappedCodec {
                 }
                 E2eStatus::Lost(n) => self.lost += u64::from(n),
                 E2eStatus::Ok => {}
+            }
+            if k == self.trigger {
+                self.last_counter = e2e::verify(msg, frame);
             }
         }
         let d = frame.data();

@@ -201,6 +201,32 @@ pub struct Controller {
     pub cycles: u64,
 }
 
+/// Imposed error dynamics (14) per flat output (x, y, z, ψ, θ) with the corrected eq. (13):
+/// a = a_ref + (λ1 + λ2)(v_ref − v) + λ1 λ2 (q_ref − q), so that
+/// (d/dt + λ1)(d/dt + λ2) e = 0 for e = q_ref − q. (The paper prints
+/// ë = (λ1+λ2) ė − λ1 λ1 e: a sign and an index slip.)
+#[inline]
+pub fn imposed_dynamics(
+    poles: &Poles,
+    q_ref: &[f64; 5],
+    v_ref: &[f64; 5],
+    a_ref: &[f64; 5],
+    q: &[f64; 5],
+    v: &[f64; 5],
+) -> [f64; 5] {
+    let groups = [
+        poles.axial,
+        poles.radial,
+        poles.radial,
+        poles.tilt,
+        poles.tilt,
+    ];
+    std::array::from_fn(|k| {
+        let [l1, l2] = groups[k];
+        a_ref[k] + (l1 + l2) * (v_ref[k] - v[k]) + l1 * l2 * (q_ref[k] - q[k])
+    })
+}
+
 fn flat(p: &Pose) -> [f64; 5] {
     [p.x, p.y, p.z, p.psi, p.theta]
 }
@@ -581,13 +607,9 @@ impl Controller {
         // a = a_ref + (λ1+λ2)(v_ref − v) + λ1λ2 (q_ref − q).
         let q = flat(&est.pose);
         let v = flat(&est.rate);
-        let p = &self.tuning.poles;
-        let poles = [p.axial, p.radial, p.radial, p.tilt, p.tilt];
-        let mut a = [0.0; 5];
-        for k in 0..5 {
-            let [l1, l2] = poles[k];
-            a[k] = a_ref[k] + (l1 + l2) * (v_ref[k] - v[k]) + l1 * l2 * (q_ref[k] - q[k]);
-            if self.limits.disturbance_feedforward {
+        let mut a = imposed_dynamics(&self.tuning.poles, &q_ref, &v_ref, &a_ref, &q, &v);
+        if self.limits.disturbance_feedforward {
+            for k in 0..5 {
                 a[k] -= est.disturbance[k];
             }
         }

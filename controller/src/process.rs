@@ -211,7 +211,9 @@ pub async fn run(
                 });
                 report.cycles += 1;
                 let mut frames = Vec::with_capacity(2);
-                codec.encode_duties(&DutySet { duties: out.duties }, counters[0], &mut frames);
+                // The duty set echoes the sensor set's counter where it has one.
+                let counter = codec.last_counter().unwrap_or(counters[0]);
+                codec.encode_duties(&DutySet { duties: out.duties }, counter, &mut frames);
                 counters[0] = counters[0].wrapping_add(1);
                 for f in &frames {
                     bus.send(f).await?;
