@@ -433,10 +433,9 @@ impl Controller {
         // Innovation checks only once free of the backup bearing (contact makes the
         // model's prediction poor during lift-off).
         let levitated = matches!(self.state, State::Hover | State::Tracking);
-        for k in 0..5 {
-            let v = s.positions[k];
+        for (k, (&v, &e)) in s.positions.iter().zip(&expect).enumerate() {
             let out = v.abs() >= range * 0.999;
-            let jump = levitated && (v - expect[k]).abs() > self.limits.innovation_limit;
+            let jump = levitated && (v - e).abs() > self.limits.innovation_limit;
             if out || jump {
                 self.bad_probe[k] = true;
                 bad = Some(Cause::Implausible);
@@ -509,10 +508,8 @@ impl Controller {
             let u = self
                 .estimator
                 .accelerations(&self.last_current_ref, &self.estimator.pose());
-            for k in 0..5 {
-                let o = &mut self.estimator.axes[k];
-                let pred = o.position() + o.velocity() * t;
-                o.update(pred, u[k]);
+            for (o, uk) in self.estimator.axes.iter_mut().zip(u) {
+                o.predict(uk);
             }
             self.estimator.estimate()
         };
@@ -609,8 +606,8 @@ impl Controller {
         let v = flat(&est.rate);
         let mut a = imposed_dynamics(&self.tuning.poles, &q_ref, &v_ref, &a_ref, &q, &v);
         if self.limits.disturbance_feedforward {
-            for k in 0..5 {
-                a[k] -= est.disturbance[k];
+            for (ak, d) in a.iter_mut().zip(est.disturbance) {
+                *ak -= d;
             }
         }
         if matches!(self.state, State::Hover | State::Tracking)

@@ -73,6 +73,12 @@ impl AxisObserver {
         self.x = pred + self.l * innov;
     }
 
+    /// One period without a measurement: prediction only.
+    #[inline]
+    pub fn predict(&mut self, u: f64) {
+        self.x = self.a * self.x + self.b * u;
+    }
+
     /// Position estimate.
     pub fn position(&self) -> f64 {
         self.x[0]

@@ -276,12 +276,10 @@ pub async fn run(
         };
         let get = |n: &str| m.signal_index(n).map(|i| v[i]).unwrap_or(0.0);
         match m.name.as_str() {
-            "HB_PLANT" => {
-                // Answer a waiting plant so it knows the controller is here.
-                if get("State") == 1.0 {
-                    let f = hb(&ctl, &mut counters[1]);
-                    bus.send(&f).await?;
-                }
+            // Answer a waiting plant so it knows the controller is here.
+            "HB_PLANT" if get("State") == 1.0 => {
+                let f = hb(&ctl, &mut counters[1]);
+                bus.send(&f).await?;
             }
             "HOST_MODE" | "HOST_TRAJ" | "HOST_COMP" => {
                 let id = frame.id().raw();

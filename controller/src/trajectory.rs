@@ -49,7 +49,7 @@ impl Geometry {
                 "N and the number of edges must be ≥ 1".into(),
             ));
         }
-        if n % edges != 0 {
+        if !n.is_multiple_of(edges) {
             return Err(TrajectoryError::Invalid(format!(
                 "N = {n} is not a multiple of the number of edges ({edges}): the edges would \
                  meet different phases of the oscillation"

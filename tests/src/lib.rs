@@ -22,6 +22,8 @@ pub struct Loop {
     pub compute_time: f64,
     /// Last controller output.
     pub last: Output,
+    /// When set, every controller input is appended here.
+    pub recorder: Option<Vec<Input>>,
 }
 
 impl Loop {
@@ -48,6 +50,7 @@ impl Loop {
             counter: 0,
             compute_time: 20e-6,
             last: Output::default(),
+            recorder: None,
         }
     }
 
@@ -67,11 +70,15 @@ impl Loop {
                 fresh = true;
             }
         }
-        let out = self.ctl.step(&Input {
+        let input = Input {
             sensors: *self.mapped.sensors(),
             fresh,
             dc_link: self.plant.inputs.dc_link,
-        });
+        };
+        if let Some(r) = &mut self.recorder {
+            r.push(input);
+        }
+        let out = self.ctl.step(&input);
         self.last = out;
         let mut dframes = Vec::new();
         self.mapped

@@ -1,0 +1,124 @@
+//! Compute per control cycle of the controller (estimate → supervisor → tracking →
+//! allocation → inverse force law → current loop), on real inputs: sensor sets recorded
+//! from the closed loop with the emulated spindle (hovering, and tracking the paper's
+//! operating point). The controller is deterministic, so replaying the recorded inputs into
+//! a snapshot taken before them reproduces the same closed-loop cycles. p50/p99 from
+//! individually timed cycles; criterion's statistics for the mean. Goal: p99 ≤ 3 µs.
+
+use amb_tests::Loop;
+use can_protocol::mapping::{MappedCodec, Received};
+use can_protocol::{Catalog, DutySet, Profile, ProfileCodec};
+use controller::{Command, Controller, Input};
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use std::time::Instant;
+
+/// (controller snapshot, the inputs it then saw).
+fn record(track: bool) -> (Controller, Vec<Input>) {
+    let mut l = Loop::new(Profile::Fd, 1);
+    l.ctl.command(Command::Levitate);
+    l.plant.inputs.speed_setpoint = 100.0 / 60.0 * std::f64::consts::TAU;
+    l.run(1.5);
+    if track {
+        l.ctl.command(Command::TrackOn {
+            compensate: true,
+            start_angle: 0.0,
+            ramp_time: 0.05,
+        });
+        l.run(0.8);
+    }
+    let snapshot = l.ctl.clone();
+    let mut inputs = Vec::new();
+    l.recorder = Some(Vec::new());
+    l.run(1.0);
+    inputs.extend(l.recorder.take().unwrap());
+    (snapshot, inputs)
+}
+
+fn percentiles(name: &str, snap: &Controller, inputs: &[Input]) {
+    let mut t = Vec::with_capacity(inputs.len() * 20);
+    for _ in 0..20 {
+        let mut c = snap.clone();
+        for i in inputs {
+            let t0 = Instant::now();
+            black_box(c.step(black_box(i)));
+            t.push(t0.elapsed().as_nanos() as f64 * 1e-3);
+        }
+        assert_eq!(
+            format!("{:?}", c.state()),
+            if name == "tracking" {
+                "Tracking"
+            } else {
+                "Hover"
+            }
+        );
+    }
+    t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let q = |p: f64| t[((t.len() as f64) * p) as usize];
+    println!(
+        "controller cycle, {name}: {} cycles timed one by one: p50 {:.2} µs, p99 {:.2} µs, max {:.1} µs",
+        t.len(),
+        q(0.5),
+        q(0.99),
+        t[t.len() - 1]
+    );
+}
+
+fn bench(cr: &mut Criterion) {
+    let (hover, hin) = record(false);
+    let (track, tin) = record(true);
+    percentiles("hover", &hover, &hin);
+    percentiles("tracking", &track, &tin);
+    let mut c = track.clone();
+    let mut k = 0;
+    cr.bench_function("controller cycle (tracking, FD)", |b| {
+        b.iter(|| {
+            if k == tin.len() {
+                k = 0;
+                c = track.clone();
+            }
+            let o = c.step(black_box(&tin[k]));
+            k += 1;
+            black_box(o)
+        })
+    });
+    // What the process does per sensor frame: decode via the mapping, cycle, encode duties.
+    let cat = Catalog::amb();
+    let pc = ProfileCodec::new(cat, Profile::Fd).unwrap();
+    let mut mapped = MappedCodec::new(cat, &MappedCodec::builtin(Profile::Fd)).unwrap();
+    let mut frames = Vec::new();
+    let mut out = Vec::new();
+    let mut c = track.clone();
+    let mut k = 0;
+    let mut counter = 0u8;
+    cr.bench_function(
+        "controller sensor frame → duty frame (FD, mapping codec)",
+        |b| {
+            b.iter(|| {
+                if k == tin.len() {
+                    k = 0;
+                    c = track.clone();
+                }
+                counter = counter.wrapping_add(1);
+                frames.clear();
+                pc.encode_sensors(&tin[k].sensors, counter, &mut frames)
+                    .unwrap();
+                let mut fresh = false;
+                for f in &frames {
+                    fresh |= mapped.receive(f, 0.0) == Received::Complete;
+                }
+                let o = c.step(&Input {
+                    sensors: *mapped.sensors(),
+                    fresh,
+                    dc_link: 48.0,
+                });
+                k += 1;
+                out.clear();
+                mapped.encode_duties(&DutySet { duties: o.duties }, counter, &mut out);
+                black_box(&out);
+            })
+        },
+    );
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
