@@ -13,6 +13,7 @@ pub mod e2e;
 pub mod error;
 pub mod frame;
 pub mod mapping;
+pub mod shell;
 pub mod wire;
 
 pub use bench::{DutySet, MessageEncoder, Profile, ProfileCodec, SensorSet};

@@ -15,38 +15,13 @@ use std::path::{Path, PathBuf};
 /// The built-in default configuration (also `controller/controller.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../controller.toml");
 
-/// Configuration errors, naming file and key.
+/// Configuration errors, naming file and key: the same file errors as the spindle
+/// file's (I/O, TOML syntax with line, bad value with its key), or a bad mapping.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    /// Reading failed.
-    #[error("{file}: {source}")]
-    Io {
-        /// File.
-        file: String,
-        /// Cause.
-        source: std::io::Error,
-    },
-    /// Syntax, unknown key, wrong type.
-    #[error("{file}: {message}")]
-    Parse {
-        /// File.
-        file: String,
-        /// Message with line.
-        message: String,
-    },
-    /// A bad value.
-    #[error("{file}: key `{key}`: {message}")]
-    Invalid {
-        /// File.
-        file: String,
-        /// Key.
-        key: String,
-        /// What.
-        message: String,
-    },
-    /// The spindle file.
+    /// Reading, parsing or a bad value (of this file or of the spindle file it names).
     #[error(transparent)]
-    Spindle(#[from] spindle::SpindleError),
+    File(#[from] spindle::SpindleError),
     /// The mapping.
     #[error("{0}")]
     Mapping(String),
@@ -166,7 +141,7 @@ impl ControllerConfig {
 
     /// Read a configuration file (paths inside are relative to it).
     pub fn from_file(path: &Path) -> Result<ControllerConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|e| spindle::SpindleError::Io {
             file: path.display().to_string(),
             source: e,
         })?;
@@ -180,14 +155,16 @@ impl ControllerConfig {
         file: &str,
         dir: &Path,
     ) -> Result<ControllerConfig, ConfigError> {
-        let f: File = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        let f: File = toml::from_str(text).map_err(|e| spindle::SpindleError::Parse {
             file: file.to_string(),
             message: spindle::file::describe_toml_error(text, &e),
         })?;
-        let bad = |key: &str, message: String| ConfigError::Invalid {
-            file: file.to_string(),
-            key: key.to_string(),
-            message,
+        let bad = |key: &str, message: String| {
+            ConfigError::File(spindle::SpindleError::Invalid {
+                file: file.to_string(),
+                key: key.to_string(),
+                message,
+            })
         };
         let spindle = match &f.spindle {
             Some(p) => Spindle::from_file(&dir.join(p))?,

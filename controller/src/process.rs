@@ -13,24 +13,7 @@ use can_protocol::mapping::{MappedCodec, Received};
 use can_protocol::{
     Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, MessageEncoder,
 };
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
-
-/// Set by SIGINT/SIGTERM.
-pub static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-/// Install SIGINT/SIGTERM handlers that request a clean stop.
-pub fn install_signal_handlers() {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
-}
 
 /// What a controller run did.
 #[derive(Clone, Debug, Default, serde::Serialize)]
@@ -144,7 +127,7 @@ pub async fn run(
     let first = hb(&ctl, &mut counters[1]);
     bus.send(&first).await?;
     let end: String = loop {
-        if STOP.load(Ordering::SeqCst) {
+        if can_protocol::shell::stop_requested() {
             break "stop signal".into();
         }
         if ctl.finished() {

@@ -23,24 +23,7 @@ use serde::Deserialize;
 use spindle::{Spindle, COILS};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-
-/// Set by SIGINT/SIGTERM: stop at the end of the current period.
-pub static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-/// Install SIGINT and SIGTERM handlers that request a clean stop.
-pub fn install_signal_handlers() {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
-}
 
 /// The plant's clock.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -1025,7 +1008,7 @@ impl Node {
         let deadline = Instant::now() + self.cfg.wait_controller;
         let mut host_seen = !self.cfg.wait_host;
         let mut last_hb = Instant::now() - Duration::from_secs(1);
-        while Instant::now() < deadline && !STOP.load(Ordering::SeqCst) {
+        while Instant::now() < deadline && !can_protocol::shell::stop_requested() {
             if self.expect_controller && host_seen {
                 return Ok(());
             }
@@ -1064,7 +1047,7 @@ impl Node {
     }
 
     fn done(&self, k: u64) -> Option<&'static str> {
-        if STOP.load(Ordering::SeqCst) {
+        if can_protocol::shell::stop_requested() {
             return Some("stop signal");
         }
         if self.shutdown {
@@ -1116,7 +1099,7 @@ impl Node {
                 };
                 // Arrival offset in lockstep: the modeled compute time.
                 self.handle(item, self.cfg.compute_time);
-                if STOP.load(Ordering::SeqCst) {
+                if can_protocol::shell::stop_requested() {
                     break;
                 }
             }

@@ -3,7 +3,8 @@
 use crate::*;
 use serde::Deserialize;
 
-/// Errors reading a spindle file; each names the file and, for bad values, the key.
+/// Errors reading a spindle file (or any amb-hil TOML file): each names the file and, for
+/// syntax errors, the line; for bad values, the key.
 #[derive(Debug, thiserror::Error)]
 pub enum SpindleError {
     /// The file could not be read.

@@ -8,6 +8,23 @@ use can_protocol::{Catalog, DutySet, Profile, ProfileCodec, SensorSet};
 use controller::{Controller, ControllerConfig, Input, Output};
 use plant_emulator::{Plant, SensorFaults};
 
+/// A workspace binary next to the running test's executable (`cargo test --workspace
+/// --all-targets` builds every binary); a clear failure when it was not built.
+pub fn bin(name: &str) -> std::path::PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target directory");
+    let p = dir.join(name);
+    assert!(
+        p.exists(),
+        "{} not built: run `cargo test --workspace --all-targets` (it builds every binary)",
+        p.display()
+    );
+    p
+}
+
 /// Plant and controller in one process, frames in between.
 pub struct Loop {
     /// The plant.

@@ -3,24 +3,14 @@
 //! translates between the emulator's amb.dbc frames and drive-b's, and the controller,
 //! configured with drive-b.toml, levitates the emulated spindle through it.
 
+use amb_tests::bin;
 use can_protocol::bench::{decode_named, encode_named, Part};
 use can_protocol::{
     Bus, BusItem, BusOptions, BusSpec, Catalog, DutySet, Profile, ProfileCodec, SensorSet,
 };
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let p = exe.parent().and_then(|d| d.parent()).unwrap().join(name);
-    assert!(
-        p.exists(),
-        "{} not built: run `cargo test --workspace --all-targets`",
-        p.display()
-    );
-    p
-}
 
 #[test]
 fn controller_drives_a_foreign_layout_from_its_toml() {

@@ -1,23 +1,11 @@
 //! The plant-emulator and controller processes on one `local:` bus, a host in the test.
 
+use amb_tests::bin;
 use can_protocol::bench::{decode_named, encode_named};
 use can_protocol::{Bus, BusItem, BusOptions, BusSpec, Catalog};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-/// A workspace binary next to this test's executable (cargo test --workspace builds them).
-pub fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(|d| d.parent()).unwrap();
-    let p = dir.join(name);
-    assert!(
-        p.exists(),
-        "{} not built: run `cargo test --workspace --all-targets` (it builds every binary)",
-        p.display()
-    );
-    p
-}
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("amb-e2e-{}", std::process::id()));

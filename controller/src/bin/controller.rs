@@ -32,13 +32,7 @@ struct Cli {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    can_protocol::shell::init_logging();
     let cli = Cli::parse();
     let mut cfg = match &cli.config {
         Some(p) => ControllerConfig::from_file(p)?,
@@ -72,7 +66,7 @@ fn main() -> anyhow::Result<()> {
     if let Some(s) = &cli.spindle {
         cfg.spindle = spindle::Spindle::from_file(s)?;
     }
-    process::install_signal_handlers();
+    can_protocol::shell::install_stop_handlers();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

@@ -79,13 +79,7 @@ struct Cli {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    can_protocol::shell::init_logging();
     let cli = Cli::parse();
     let default_bus: BusSpec = "local:amb".parse().map_err(anyhow::Error::msg)?;
     let mut cfg = match &cli.config {
@@ -147,7 +141,7 @@ fn main() -> anyhow::Result<()> {
     cfg.candump = cli.candump;
     cfg.surface_out = cli.surface_out;
     cfg.report = cli.report;
-    process::install_signal_handlers();
+    can_protocol::shell::install_stop_handlers();
     let clock = cfg.clock;
     let report = match clock {
         // The real-time loop gets a dedicated thread with its own single-threaded runtime.
