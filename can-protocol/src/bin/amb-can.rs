@@ -49,6 +49,22 @@ enum Cmd {
         #[arg(required = true)]
         frames: Vec<String>,
     },
+    /// Send one catalog message by signal name, E2E-protected
+    /// (e.g. `amb-can signal local:bench HOST_MODE Command=1`).
+    Signal {
+        /// Bus to join.
+        bus: BusSpec,
+        /// Message name in the DBC.
+        message: String,
+        /// SIGNAL=VALUE pairs in the DBC's physical units; unnamed signals are 0.
+        values: Vec<String>,
+        /// E2E counter.
+        #[arg(long, default_value_t = 0)]
+        counter: u8,
+        /// DBC file (default: the bench catalog).
+        #[arg(long)]
+        dbc: Option<PathBuf>,
+    },
     /// Replay a candump log onto a bus, keeping its timing unless --fast.
     Play {
         /// Bus to join.
@@ -163,6 +179,32 @@ async fn run(cli: Cli) -> Result<()> {
             for f in &frames {
                 b.send(f).await?;
             }
+        }
+        Cmd::Signal {
+            bus,
+            message,
+            values,
+            counter,
+            dbc,
+        } => {
+            let cat = match &dbc {
+                Some(p) => Catalog::from_file(p)?,
+                None => Catalog::amb().clone(),
+            };
+            let mut pairs = Vec::new();
+            for v in &values {
+                let (name, value) = v
+                    .split_once('=')
+                    .with_context(|| format!("'{v}': expected SIGNAL=VALUE"))?;
+                let value: f64 = value
+                    .parse()
+                    .with_context(|| format!("'{v}': '{value}' is not a number"))?;
+                pairs.push((name, value));
+            }
+            let f = can_protocol::bench::encode_named(&cat, &message, &pairs, counter)?;
+            let mut b = Bus::open(&bus, BusOptions::default()).await?;
+            b.send(&f).await?;
+            println!("{}", can_protocol::candump::format_frame(&f));
         }
         Cmd::Play { bus, log, fast } => {
             let file =
