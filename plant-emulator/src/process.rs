@@ -85,6 +85,9 @@ pub struct PlantConfig {
     pub wait_controller: Duration,
     /// Wait for the host's heartbeat before starting.
     pub wait_host: bool,
+    /// Lockstep: never run ahead of the host's acknowledged time (`HB_HOST.Uptime`) — the
+    /// recorder then never falls behind and host commands land within this interval.
+    pub pace_host: bool,
     /// Initial spin setpoint, rad/s.
     pub speed: f64,
     /// Cutting.
@@ -115,6 +118,7 @@ impl PlantConfig {
             lockstep_timeout: Duration::from_millis(200),
             wait_controller: Duration::from_secs(10),
             wait_host: false,
+            pace_host: false,
             speed: 0.0,
             cut: None,
             faults: Vec::new(),
@@ -507,6 +511,8 @@ struct Node {
     sensor_wire: f64,
     /// Wall-clock instant of the current period's start (real time).
     period_wall: Instant,
+    /// Simulated time the host has acknowledged (pacing), s.
+    host_ack: f64,
 }
 
 const CNT_STATUS: usize = 0;
@@ -744,6 +750,18 @@ impl Node {
                 let t = self.log_time(self.plant.t);
                 self.log_frame(t, &frame);
                 self.host_frame(&frame);
+            }
+            Some("HB_HOST") => {
+                if let Some(Ok((m, v))) = can_protocol::bench::decode_named(Catalog::amb(), &frame)
+                {
+                    let get = |n: &str| m.signal_index(n).map(|i| v[i]).unwrap_or(0.0);
+                    // State 2 = Stopping: the host no longer paces.
+                    self.host_ack = if get("State") == 2.0 {
+                        f64::INFINITY
+                    } else {
+                        self.host_ack.max(get("Uptime"))
+                    };
+                }
             }
             Some("HB_CTL") => {
                 if !self.expect_controller {
@@ -990,6 +1008,7 @@ pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
         period_start: 0.0,
         sensor_wire: 0.0,
         period_wall: Instant::now(),
+        host_ack: 0.0,
         codec,
         cfg,
     };
@@ -1061,12 +1080,36 @@ impl Node {
         None
     }
 
+    /// Pacing: wait until the host has acknowledged time `t`.
+    async fn wait_for_host(&mut self, t: f64) -> anyhow::Result<()> {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while self.host_ack < t - 1e-9 && !can_protocol::shell::stop_requested() {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                tracing::warn!(t, "host stopped acknowledging for 30 s: pacing off");
+                self.cfg.pace_host = false;
+                return Ok(());
+            }
+            match tokio::time::timeout(left.min(Duration::from_millis(100)), self.bus.recv()).await
+            {
+                Ok(item) => {
+                    self.handle(item?, self.cfg.compute_time);
+                }
+                Err(_) => continue,
+            }
+        }
+        Ok(())
+    }
+
     async fn lockstep(&mut self) -> anyhow::Result<&'static str> {
         let period = self.cfg.profile.period();
         let mut k: u64 = 0;
         loop {
             if let Some(why) = self.done(k) {
                 return Ok(why);
+            }
+            if self.cfg.pace_host {
+                self.wait_for_host(k as f64 * period).await?;
             }
             self.update_inputs();
             let reply_due = self.send_period(k).await?;

@@ -1,2 +1,8 @@
-//! amb-hil scenario runner. Orchestration, metrics and Rerun recordings arrive with issue 5;
-//! this crate exists so the workspace layout of DESIGN §2 is in place.
+//! The scenario runner of amb-hil (`hil`): scenario files ([`scenario`]), the metrics of
+//! DESIGN §7 ([`metrics`]), the recording ([`record`], Rerun), and running a scenario with
+//! the plant and controller processes on any bus ([`run`]).
+
+pub mod metrics;
+pub mod record;
+pub mod run;
+pub mod scenario;

@@ -67,6 +67,10 @@ struct Cli {
     /// Wait for the host's heartbeat (HB_HOST) before starting.
     #[arg(long)]
     wait_host: bool,
+    /// Lockstep: never run ahead of the simulated time the host acknowledges in HB_HOST
+    /// (Uptime); the runner uses this so its record is complete.
+    #[arg(long)]
+    pace_host: bool,
     /// Log every frame sent and received, candump -L format (virtual time in lockstep).
     #[arg(long)]
     candump: Option<PathBuf>,
@@ -165,7 +169,8 @@ fn main() -> anyhow::Result<()> {
         "--wait-controller must be ≥ 0"
     );
     cfg.wait_controller = Duration::from_secs_f64(cli.wait_controller);
-    cfg.wait_host = cli.wait_host;
+    cfg.wait_host = cli.wait_host || cli.pace_host;
+    cfg.pace_host = cli.pace_host;
     cfg.candump = cli.candump;
     cfg.surface_out = cli.surface_out;
     cfg.report = cli.report;

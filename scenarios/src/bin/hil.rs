@@ -1,0 +1,154 @@
+//! `hil`: run scenarios (plant + controller processes on a bus), check them, record them.
+
+use anyhow::Context;
+use can_protocol::BusSpec;
+use clap::{Parser, Subcommand};
+use plant_emulator::process::Clock;
+use scenarios::run::{run, summary, RunOptions};
+use scenarios::scenario::Scenario;
+use std::path::{Path, PathBuf};
+
+/// The amb-hil scenario runner.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Run one scenario (or the whole catalog with --all); exit non-zero on a failed check.
+    Run {
+        /// Scenario file.
+        scenario: Option<PathBuf>,
+        /// Run every scenario of the catalog directory.
+        #[arg(long)]
+        all: bool,
+        /// Catalog directory.
+        #[arg(long, default_value = "scenarios/catalog")]
+        catalog: PathBuf,
+        /// Bus (default: a fresh local: bus per run).
+        #[arg(long)]
+        bus: Option<BusSpec>,
+        /// Clock override: lockstep or realtime.
+        #[arg(long)]
+        clock: Option<Clock>,
+        /// Output directory (with --all: one subdirectory per scenario).
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        /// Stream to a live Rerun viewer instead of writing run.rrd.
+        #[arg(long)]
+        spawn: bool,
+    },
+    /// List the catalog, one line per scenario.
+    List {
+        /// Catalog directory.
+        #[arg(long, default_value = "scenarios/catalog")]
+        catalog: PathBuf,
+    },
+}
+
+fn catalog(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading the catalog {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+fn main() -> anyhow::Result<()> {
+    can_protocol::shell::init_logging();
+    can_protocol::shell::install_stop_handlers();
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::List { catalog: dir } => {
+            for p in catalog(&dir)? {
+                let s = Scenario::from_file(&p)?;
+                println!(
+                    "{:<32} {:>7} {:>4.1} s  {}",
+                    s.name,
+                    s.profile.name(),
+                    s.duration,
+                    s.description
+                );
+            }
+            Ok(())
+        }
+        Cmd::Run {
+            scenario,
+            all,
+            catalog: dir,
+            bus,
+            clock,
+            out,
+            spawn,
+        } => {
+            let files = match (scenario, all) {
+                (Some(p), false) => vec![p],
+                (None, true) => catalog(&dir)?,
+                _ => anyhow::bail!("give one SCENARIO file or --all"),
+            };
+            // Read every file first: a bad file fails before anything runs.
+            let scenarios = files
+                .iter()
+                .map(|p| Scenario::from_file(p))
+                .collect::<Result<Vec<_>, _>>()?;
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()?;
+            let mut failed = Vec::new();
+            let n = scenarios.len();
+            let mut total_wall = 0.0;
+            for sc in &scenarios {
+                let dir_out = if n > 1 {
+                    out.join(&sc.name)
+                } else {
+                    out.clone()
+                };
+                let opts = RunOptions {
+                    bus: bus.clone(),
+                    clock,
+                    out: dir_out.clone(),
+                    spawn,
+                    progress: true,
+                };
+                let o = rt
+                    .block_on(run(sc, &opts))
+                    .with_context(|| format!("scenario {}", sc.name))?;
+                total_wall += o.wall_time_s;
+                summary(&o, &mut std::io::stdout())?;
+                println!(
+                    "  outputs: {}/{{run.rrd, bus.log, metrics.json, junit.xml}}",
+                    dir_out.display()
+                );
+                if !o.pass {
+                    failed.push(sc.name.clone());
+                }
+                if can_protocol::shell::stop_requested() {
+                    break;
+                }
+            }
+            if n > 1 {
+                println!(
+                    "{} of {} scenarios passed in {:.1} s{}",
+                    n - failed.len(),
+                    n,
+                    total_wall,
+                    if failed.is_empty() {
+                        String::new()
+                    } else {
+                        format!("; failed: {}", failed.join(", "))
+                    }
+                );
+            }
+            if failed.is_empty() {
+                Ok(())
+            } else {
+                std::process::exit(1)
+            }
+        }
+    }
+}

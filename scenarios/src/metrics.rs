@@ -1,0 +1,208 @@
+//! The metrics of DESIGN §7, each defined once, as plain functions over sampled signals.
+
+use std::f64::consts::{PI, TAU};
+
+/// Every metric a check can name, with its meaning (units in the name).
+pub const METRICS: &[(&str, &str)] = &[
+    ("lag_us", "delay of the true rotor y behind the ideal trajectory: phase of the oscillation's fundamental, µs"),
+    ("lag_deg", "the same delay as an angle of rotation, degrees"),
+    ("overshoot_pct", "peak of the true y beyond the ideal trajectory's peak, % of Δ"),
+    ("window_error_rms_um", "true tool-centre y minus the ideal trajectory inside the cutting windows, rms, µm"),
+    ("window_error_max_um", "the same, largest magnitude, µm"),
+    ("outside_error_rms_um", "the same outside the cutting windows, rms, µm"),
+    ("hover_error_rms_um", "true rotor y and z about the centre, rms, µm"),
+    ("peak_displacement_um", "largest |true y| or |true z| in the window, µm"),
+    ("surface_pv_um", "peak-to-valley waviness of the generated surface, µm"),
+    ("surface_wavelength_mm", "dominant wavelength of the generated surface, mm"),
+    ("touchdowns", "touchdowns on the backup bearings during the window"),
+    ("watchdog_trips", "drive watchdog trips during the run"),
+    ("missed_frames", "frames the recorder missed (a record with holes fails completeness)"),
+    ("bus_load_pct", "measured load of the control frames (exact wire bits of every recorded frame), %"),
+    ("bus_load_model_error_pct", "measured control-frame load minus the wire model's prediction, % of the prediction"),
+    ("latency_mean_us", "modeled loop latency sensor frame → duty applied (plant), mean, µs"),
+    ("detect_time_ms", "from the window start (the fault) to the controller's first state change, ms"),
+    ("final_state", "controller state at the window end (1 Idle, 3 Hover, 4 Tracking, 5 Landing, 6 Fault)"),
+    ("missed_commands", "plant periods without a valid duty set while the controller was expected"),
+    ("duty_sets", "duty sets the plant applied"),
+];
+
+/// Least-squares fit x ≈ c + a cos(ωt) + b sin(ωt): returns (amplitude, phase) with
+/// x ≈ c + A cos(ωt − φ).
+pub fn fundamental(t: &[f64], x: &[f64], omega: f64) -> (f64, f64) {
+    // Normal equations of the 3-parameter fit.
+    let mut m = [[0.0; 3]; 3];
+    let mut r = [0.0; 3];
+    for (&tk, &xk) in t.iter().zip(x) {
+        let v = [1.0, (omega * tk).cos(), (omega * tk).sin()];
+        for (i, row) in m.iter_mut().enumerate() {
+            r[i] += v[i] * xk;
+            for (mij, vj) in row.iter_mut().zip(&v) {
+                *mij += v[i] * vj;
+            }
+        }
+    }
+    let s = solve3(m, r).unwrap_or([0.0; 3]);
+    let (a, b) = (s[1], s[2]);
+    ((a * a + b * b).sqrt(), b.atan2(a))
+}
+
+fn solve3(mut m: [[f64; 3]; 3], mut r: [f64; 3]) -> Option<[f64; 3]> {
+    for c in 0..3 {
+        let p = (c..3).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
+        if m[p][c].abs() < 1e-300 {
+            return None;
+        }
+        m.swap(c, p);
+        r.swap(c, p);
+        for i in 0..3 {
+            if i != c {
+                let f = m[i][c] / m[c][c];
+                for j in 0..3 {
+                    m[i][j] -= f * m[c][j];
+                }
+                r[i] -= f * r[c];
+            }
+        }
+    }
+    Some([r[0] / m[0][0], r[1] / m[1][1], r[2] / m[2][2]])
+}
+
+/// Delay of `actual` behind `reference` at angular frequency ω (phase of the fundamental),
+/// s, in (−T/2, T/2].
+pub fn lag(t: &[f64], reference: &[f64], actual: &[f64], omega: f64) -> f64 {
+    let (_, pr) = fundamental(t, reference, omega);
+    let (_, pa) = fundamental(t, actual, omega);
+    let mut d = pa - pr;
+    while d > PI {
+        d -= TAU;
+    }
+    while d <= -PI {
+        d += TAU;
+    }
+    d / omega
+}
+
+/// Overshoot of `actual` beyond `reference` at both extremes, % of `amplitude`.
+pub fn overshoot(reference: &[f64], actual: &[f64], amplitude: f64) -> f64 {
+    let max = |v: &[f64]| v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let min = |v: &[f64]| v.iter().cloned().fold(f64::INFINITY, f64::min);
+    let up = max(actual) - max(reference);
+    let down = min(reference) - min(actual);
+    100.0 * up.max(down) / amplitude
+}
+
+/// Root mean square.
+pub fn rms(x: &[f64]) -> f64 {
+    if x.is_empty() {
+        return f64::NAN;
+    }
+    (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt()
+}
+
+/// Largest magnitude.
+pub fn max_abs(x: &[f64]) -> f64 {
+    x.iter().fold(
+        f64::NAN,
+        |m, v| if m.is_nan() { v.abs() } else { m.max(v.abs()) },
+    )
+}
+
+/// True when spin angle φ lies in a cutting window: [offset + k·2π/edges,
+/// offset + k·2π/edges + φ_l).
+pub fn in_window(phi: f64, offset: f64, phi_l: f64, edges: u32) -> bool {
+    let pitch = TAU / f64::from(edges);
+    (phi - offset).rem_euclid(pitch) < phi_l
+}
+
+/// Peak-to-valley waviness and dominant wavelength (from the mean crossings) of a surface
+/// profile h(u); (NaN, NaN) for fewer than two points.
+pub fn surface_waviness(u: &[f64], h: &[f64]) -> (f64, f64) {
+    if h.len() < 2 {
+        return (f64::NAN, f64::NAN);
+    }
+    let hi = h.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let lo = h.iter().cloned().fold(f64::INFINITY, f64::min);
+    let mean = h.iter().sum::<f64>() / h.len() as f64;
+    let mut crossings = Vec::new();
+    for k in 1..h.len() {
+        let (a, b) = (h[k - 1] - mean, h[k] - mean);
+        if a < 0.0 && b >= 0.0 {
+            // Upward crossing, interpolated.
+            crossings.push(u[k - 1] + (u[k] - u[k - 1]) * (-a) / (b - a));
+        }
+    }
+    let wavelength = if crossings.len() >= 2 {
+        (crossings[crossings.len() - 1] - crossings[0]) / (crossings.len() - 1) as f64
+    } else {
+        f64::NAN
+    };
+    (hi - lo, wavelength)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(n: usize, dt: f64) -> Vec<f64> {
+        (0..n).map(|k| k as f64 * dt).collect()
+    }
+
+    #[test]
+    fn a_delayed_sine_gives_its_delay() {
+        let w = TAU * 83.3;
+        let t = grid(8000, 250e-6);
+        for delay in [0.0, 120e-6, 400e-6, -300e-6] {
+            let r: Vec<f64> = t.iter().map(|&x| 30e-6 * (w * x).sin()).collect();
+            let a: Vec<f64> = t
+                .iter()
+                .map(|&x| 5e-7 + 28e-6 * (w * (x - delay)).sin())
+                .collect();
+            let d = lag(&t, &r, &a, w);
+            assert!((d - delay).abs() < 1e-9, "{delay}: {d}");
+        }
+        let (amp, _) = fundamental(
+            &t,
+            &t.iter()
+                .map(|&x| 2.0 + 3.0 * (w * x + 0.3).cos())
+                .collect::<Vec<_>>(),
+            w,
+        );
+        assert!((amp - 3.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_known_overshoot() {
+        let t = grid(1000, 1e-4);
+        let r: Vec<f64> = t.iter().map(|&x| 30e-6 * (100.0 * x).sin()).collect();
+        let a: Vec<f64> = r.iter().map(|v| v * 1.2).collect();
+        assert!((overshoot(&r, &a, 30e-6) - 20.0).abs() < 0.01);
+        assert!((overshoot(&r, &r, 30e-6)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_known_surface() {
+        // Scallops of 30.8 µm depth every 3.93 mm: PV and wavelength come back.
+        let u = grid(20_000, 1e-6);
+        let l = 3.93e-3;
+        let h: Vec<f64> = u
+            .iter()
+            .map(|&x| {
+                let p = (x / l).fract() - 0.5;
+                30.8e-6 * 4.0 * p * p // parabola between cusps, 0 .. 30.8 µm
+            })
+            .collect();
+        let (pv, wl) = surface_waviness(&u, &h);
+        assert!((pv - 30.8e-6).abs() < 0.05e-6, "{pv}");
+        assert!((wl - l).abs() < 1e-6, "{wl}");
+    }
+
+    #[test]
+    fn windows_and_basic_statistics() {
+        let phi_l = 3.6f64.to_radians();
+        assert!(in_window(0.01, 0.0, phi_l, 2));
+        assert!(!in_window(0.07, 0.0, phi_l, 2));
+        assert!(in_window(PI + 0.01, 0.0, phi_l, 2));
+        assert!((rms(&[3.0, -4.0]) - (12.5f64).sqrt()).abs() < 1e-12);
+        assert_eq!(max_abs(&[1.0, -7.0, 3.0]), 7.0);
+    }
+}

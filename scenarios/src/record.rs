@@ -1,0 +1,201 @@
+//! What the runner keeps of a run: every decoded frame as columns per message (simulated
+//! time), the bus log, events; and the Rerun recording written from it in columnar chunks
+//! while the run goes on (so an interrupted or failed run is readable to its end).
+
+use rerun::blueprint::{
+    Blueprint, Horizontal, Spatial2DView, TextLogView, TimeSeriesView, Vertical,
+};
+use rerun::{RecordingStream, RecordingStreamBuilder, TimeColumn};
+use std::collections::BTreeMap;
+
+/// One message's decoded values over time.
+#[derive(Clone, Debug, Default)]
+pub struct Table {
+    /// Simulated time of each row, s.
+    pub t: Vec<f64>,
+    /// Signal names.
+    pub names: Vec<String>,
+    /// Values per signal (same length as `t`).
+    pub cols: Vec<Vec<f64>>,
+}
+
+impl Table {
+    /// Column by signal name.
+    pub fn col(&self, name: &str) -> Option<&[f64]> {
+        self.names
+            .iter()
+            .position(|n| n == name)
+            .map(|k| self.cols[k].as_slice())
+    }
+
+    /// Value of a signal at or before time t (last sample ≤ t).
+    pub fn at(&self, name: &str, t: f64) -> Option<f64> {
+        let c = self.col(name)?;
+        let k = self.t.partition_point(|&x| x <= t);
+        (k > 0).then(|| c[k - 1])
+    }
+}
+
+/// A text event of the run.
+#[derive(Clone, Debug)]
+pub struct LogEvent {
+    /// Simulated time, s.
+    pub t: f64,
+    /// Text.
+    pub text: String,
+    /// Rerun level ("INFO", "WARN", "ERROR").
+    pub level: &'static str,
+}
+
+/// A time series for Rerun: entity path, samples, how many were sent.
+#[derive(Default)]
+struct Series {
+    t: Vec<f64>,
+    v: Vec<f64>,
+    sent: usize,
+}
+
+/// The Rerun side of a run.
+pub struct Recording {
+    rec: RecordingStream,
+    series: BTreeMap<String, Series>,
+    logs_sent: usize,
+}
+
+/// The layout a user sees on opening a run: y tracking, cutting-window error, surface and
+/// edge path, currents, timing, events.
+pub fn blueprint() -> Blueprint {
+    Blueprint::new(Vertical::new([
+        Horizontal::new([
+            TimeSeriesView::new("y tracking: ideal, reference, true, estimate (µm)")
+                .with_origin("tracking")
+                .into(),
+            TimeSeriesView::new("tool-centre error in the cutting windows (µm)")
+                .with_origin("error")
+                .into(),
+        ])
+        .into(),
+        Horizontal::new([
+            Spatial2DView::new(
+                "generated surface (orange) and edge tips (blue): x 0.1 mm, height µm",
+            )
+            .with_origin("surface")
+            .into(),
+            TimeSeriesView::new("coil currents: measured and reference (A)")
+                .with_origin("currents")
+                .into(),
+        ])
+        .into(),
+        Horizontal::new([
+            TimeSeriesView::new("timing: controller compute (µs), bus load (%)")
+                .with_origin("timing")
+                .into(),
+            TimeSeriesView::new("forces (N)")
+                .with_origin("forces")
+                .into(),
+            TextLogView::new("states, commands and faults")
+                .with_origin("events")
+                .into(),
+        ])
+        .into(),
+    ]))
+}
+
+impl Recording {
+    /// A recording written to `path` (or streamed to a spawned viewer).
+    pub fn new(name: &str, path: Option<&std::path::Path>) -> anyhow::Result<Recording> {
+        let builder = RecordingStreamBuilder::new("amb-hil")
+            .recording_name(name)
+            .with_blueprint(blueprint());
+        let rec = match path {
+            Some(p) => builder.save(p)?,
+            None => builder.spawn()?,
+        };
+        Ok(Recording {
+            rec,
+            series: BTreeMap::new(),
+            logs_sent: 0,
+        })
+    }
+
+    /// Add one sample to a time series.
+    pub fn push(&mut self, path: &str, t: f64, v: f64) {
+        if !v.is_finite() {
+            return;
+        }
+        let s = self.series.entry(path.to_string()).or_default();
+        s.t.push(t);
+        s.v.push(v);
+    }
+
+    /// Send what was added since the last flush, one columnar chunk per series, and new
+    /// text events.
+    pub fn flush(&mut self, events: &[LogEvent]) -> anyhow::Result<()> {
+        for (path, s) in &mut self.series {
+            if s.sent == s.t.len() {
+                continue;
+            }
+            let times = TimeColumn::new_duration_secs("sim_time", s.t[s.sent..].iter().copied());
+            self.rec.send_columns(
+                path.as_str(),
+                [times],
+                rerun::Scalars::new(s.v[s.sent..].iter().copied()).columns_of_unit_batches()?,
+            )?;
+            s.sent = s.t.len();
+        }
+        for e in &events[self.logs_sent.min(events.len())..] {
+            // Events scheduled ahead are logged at their time; never step back in time.
+            self.rec.set_duration_secs("sim_time", e.t);
+            self.rec.log(
+                "events",
+                &rerun::TextLog::new(e.text.as_str()).with_level(e.level),
+            )?;
+        }
+        self.logs_sent = events.len();
+        Ok(())
+    }
+
+    /// Show a series as points (no lines between samples), e.g. samples inside windows.
+    pub fn as_points(&mut self, path: &str) -> anyhow::Result<()> {
+        self.rec.log_static(path, &rerun::SeriesPoints::new())?;
+        Ok(())
+    }
+
+    /// A static 2-D line (x, y) shown at every time.
+    pub fn static_line(
+        &mut self,
+        path: &str,
+        strips: Vec<Vec<(f32, f32)>>,
+        color: [u8; 3],
+    ) -> anyhow::Result<()> {
+        self.rec.log_static(
+            path,
+            &rerun::LineStrips2D::new(strips)
+                .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
+        )?;
+        Ok(())
+    }
+
+    /// A 2-D line (x, y) at time t.
+    pub fn line(
+        &mut self,
+        path: &str,
+        t: f64,
+        points: &[(f32, f32)],
+        color: [u8; 3],
+    ) -> anyhow::Result<()> {
+        self.rec.set_duration_secs("sim_time", t);
+        self.rec.log(
+            path,
+            &rerun::LineStrips2D::new([points.to_vec()])
+                .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
+        )?;
+        Ok(())
+    }
+
+    /// Flush to disk and close.
+    pub fn finish(self) -> anyhow::Result<()> {
+        self.rec.flush_blocking()?;
+        Ok(())
+    }
+}

@@ -1,0 +1,1118 @@
+//! Running a scenario: start `controller` and `plant-emulator` on a bus, join it as passive
+//! recorder and host, play the timeline, stop everything cleanly, compute metrics, check,
+//! and write the outputs (Rerun recording, candump log, metrics JSON, JUnit XML, summary).
+
+use crate::metrics;
+use crate::record::{LogEvent, Recording, Table};
+use crate::scenario::{Action, Check, Process, Scenario};
+use anyhow::{bail, Context};
+use can_protocol::bench::{decode_named, encode_named};
+use can_protocol::candump::LogWriter;
+use can_protocol::{
+    wire, Bus, BusEvent, BusItem, BusOptions, BusSpec, CanFrame, Catalog, DutySet, Profile,
+    ProfileCodec, SensorSet,
+};
+use controller::trajectory::Geometry;
+use plant_emulator::process::Clock;
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// How the runner paces a lockstep plant: the host acknowledges this much simulated time
+/// ahead (HB_HOST.Uptime); commands land within it.
+pub const PACE: f64 = 0.005;
+
+/// Options of one run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Bus (default: a fresh `local:` name).
+    pub bus: Option<BusSpec>,
+    /// Clock override.
+    pub clock: Option<Clock>,
+    /// Output directory.
+    pub out: PathBuf,
+    /// Stream to a live viewer instead of writing `run.rrd`.
+    pub spawn: bool,
+    /// Print a progress line.
+    pub progress: bool,
+}
+
+/// The result of one check.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CheckResult {
+    /// Metric.
+    pub metric: String,
+    /// Window start, s.
+    pub from_s: f64,
+    /// Window end, s.
+    pub to_s: f64,
+    /// Value.
+    pub value: f64,
+    /// Bound as text.
+    pub bound: String,
+    /// Passed.
+    pub pass: bool,
+}
+
+/// What a run produced.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RunOutcome {
+    /// Scenario name.
+    pub scenario: String,
+    /// Description.
+    pub description: String,
+    /// Bus used.
+    pub bus: String,
+    /// Simulated time reached, s.
+    pub sim_time_s: f64,
+    /// Wall time, s.
+    pub wall_time_s: f64,
+    /// Simulated / wall.
+    pub real_time_factor: f64,
+    /// Metrics over the whole run.
+    pub metrics: BTreeMap<String, f64>,
+    /// Checks.
+    pub checks: Vec<CheckResult>,
+    /// Frames recorded.
+    pub frames: u64,
+    /// Why the run ended.
+    pub end: String,
+    /// All checks passed and the run ended as planned.
+    pub pass: bool,
+}
+
+/// Directory of the workspace binaries: next to the running executable, or `AMB_BIN_DIR`.
+pub fn bin_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("AMB_BIN_DIR") {
+        return PathBuf::from(d);
+    }
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+struct Children {
+    args: [Vec<String>; 2],
+    procs: [Option<Child>; 2],
+    logs: [PathBuf; 2],
+    killed: [bool; 2],
+}
+
+impl Children {
+    fn idx(p: Process) -> usize {
+        match p {
+            Process::Controller => 0,
+            Process::Plant => 1,
+        }
+    }
+    fn spawn(&mut self, p: Process) -> anyhow::Result<()> {
+        let k = Self::idx(p);
+        let exe = bin_dir().join(if k == 0 {
+            "controller"
+        } else {
+            "plant-emulator"
+        });
+        if !exe.exists() {
+            bail!(
+                "{} not found (build the workspace binaries: cargo build --bins)",
+                exe.display()
+            );
+        }
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.logs[k])
+            .with_context(|| format!("{}", self.logs[k].display()))?;
+        let child = Command::new(&exe)
+            .args(&self.args[k])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("starting {}", exe.display()))?;
+        self.procs[k] = Some(child);
+        self.killed[k] = false;
+        Ok(())
+    }
+    fn kill(&mut self, p: Process) {
+        let k = Self::idx(p);
+        if let Some(c) = &mut self.procs[k] {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.procs[k] = None;
+        self.killed[k] = true;
+    }
+    fn terminate(&mut self, p: Process) -> Option<std::process::ExitStatus> {
+        let k = Self::idx(p);
+        let c = self.procs[k].as_mut()?;
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe {
+            libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            if let Ok(Some(s)) = c.try_wait() {
+                return Some(s);
+            }
+            if Instant::now() > deadline {
+                let _ = c.kill();
+                return c.wait().ok();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    /// A child that exited on its own (not killed by the timeline): its status.
+    fn died(&mut self, p: Process) -> Option<std::process::ExitStatus> {
+        let k = Self::idx(p);
+        let c = self.procs[k].as_mut()?;
+        match c.try_wait() {
+            Ok(Some(s)) => {
+                self.procs[k] = None;
+                Some(s)
+            }
+            _ => None,
+        }
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for c in self.procs.iter_mut().flatten() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Run one scenario.
+pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome> {
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
+    let bus: BusSpec = match &opts.bus {
+        Some(b) => b.clone(),
+        None => format!("local:hil-{}-{}", std::process::id(), sc.name)
+            .parse()
+            .map_err(|e| anyhow::anyhow!("{e}"))?,
+    };
+    let clock = opts.clock.unwrap_or(sc.clock);
+    let out = &opts.out;
+    let cat = Catalog::amb();
+    let mut host = Bus::open(&bus, BusOptions::default())
+        .await
+        .with_context(|| format!("joining {bus}"))?;
+    let rrd = out.join("run.rrd");
+    let mut rec = Recording::new(
+        &sc.name,
+        if opts.spawn {
+            None
+        } else {
+            Some(rrd.as_path())
+        },
+    )?;
+    rec.as_points("error/in_window")?;
+    let mut log = LogWriter::new(std::io::BufWriter::new(
+        std::fs::File::create(out.join("bus.log")).context("bus.log")?,
+    ));
+    let iface = bus.iface_name().to_string();
+
+    // Processes.
+    let profile = sc.profile.name().to_string();
+    let mut ctl_args = vec![
+        "--bus".into(),
+        bus.to_string(),
+        "--profile".into(),
+        profile.clone(),
+    ];
+    if let Some(c) = &sc.controller {
+        ctl_args.extend(["--config".into(), c.display().to_string()]);
+    }
+    if let Some(s) = &sc.controller_spindle {
+        ctl_args.extend(["--spindle".into(), s.display().to_string()]);
+    }
+    ctl_args.extend([
+        "--report".into(),
+        out.join("controller.json").display().to_string(),
+    ]);
+    let mut plant_args: Vec<String> = vec![
+        "--bus".into(),
+        bus.to_string(),
+        "--profile".into(),
+        profile,
+        "--clock".into(),
+        match clock {
+            Clock::Lockstep => "lockstep".into(),
+            Clock::Realtime => "realtime".into(),
+        },
+        "--seed".into(),
+        sc.seed.to_string(),
+        "--duration".into(),
+        sc.duration.to_string(),
+        "--report".into(),
+        out.join("plant.json").display().to_string(),
+        "--wait-host".into(),
+    ];
+    if clock == Clock::Lockstep {
+        plant_args.push("--pace-host".into());
+    }
+    if let Some(s) = &sc.spindle {
+        plant_args.extend(["--spindle".into(), s.display().to_string()]);
+    }
+    if let Some(n) = sc.watchdog_periods {
+        plant_args.extend(["--watchdog-periods".into(), n.to_string()]);
+    }
+    if let Some(c) = sc.compute_time_us {
+        plant_args.extend(["--compute-time-us".into(), c.to_string()]);
+    }
+    if let Some((start, feed)) = sc.cut {
+        plant_args.extend([
+            "--cut-at".into(),
+            start.to_string(),
+            "--feed-m-per-min".into(),
+            feed.to_string(),
+            "--surface-out".into(),
+            out.join("surface.csv").display().to_string(),
+        ]);
+    }
+    for f in sc.plant_faults() {
+        let mut s = format!("{}:{}:{}@{}", f.class, f.target, f.param, f.start);
+        if let Some(d) = f.duration {
+            s.push_str(&format!("+{d}"));
+        }
+        plant_args.extend(["--fault".into(), s]);
+    }
+    let _ = std::fs::remove_file(out.join("surface.csv"));
+    let mut kids = Children {
+        args: [ctl_args, plant_args],
+        procs: [None, None],
+        logs: [
+            out.join("controller.stderr.log"),
+            out.join("plant.stderr.log"),
+        ],
+        killed: [false, false],
+    };
+    for l in &kids.logs {
+        let _ = std::fs::remove_file(l);
+    }
+    kids.spawn(Process::Controller)?;
+    kids.spawn(Process::Plant)?;
+
+    let wall0 = Instant::now();
+    let mut tables: BTreeMap<String, Table> = BTreeMap::new();
+    let mut events: Vec<LogEvent> = Vec::new();
+    let mut sim = 0.0f64;
+    let mut ack = 0.0f64;
+    let mut next_event = 0;
+    let mut counters: BTreeMap<&'static str, u8> = BTreeMap::new();
+    let mut frames: u64 = 0;
+    let mut missed: u64 = 0;
+    let mut control_frames: Vec<(f64, CanFrame)> = Vec::new();
+    let mut last_sensor_ns: u64 = 0;
+    let mut load_mark = (0usize, 0.0f64);
+    let codec = ProfileCodec::new(cat, sc.profile)?;
+    let mut last_flush = 0.0;
+    let mut last_progress = Instant::now();
+    let mut last_state: Option<f64> = None;
+    let hb_host = |state: f64, uptime: f64, c: u8| {
+        encode_named(cat, "HB_HOST", &[("State", state), ("Uptime", uptime)], c)
+    };
+    let mut hb_counter = 0u8;
+    // Let the plant run the first interval.
+    ack += PACE;
+    let end: String;
+    let mut idle_since = Instant::now();
+    let mut started = false;
+    loop {
+        if can_protocol::shell::stop_requested() {
+            end = "interrupted".into();
+            break;
+        }
+        if let Some(s) = kids.died(Process::Plant) {
+            end = if s.success() {
+                "plant finished".into()
+            } else {
+                format!("plant exited with {s}")
+            };
+            break;
+        }
+        if !kids.killed[0] {
+            if let Some(s) = kids.died(Process::Controller) {
+                events.push(LogEvent {
+                    t: sim,
+                    text: format!("controller exited with {s}"),
+                    level: "ERROR",
+                });
+            }
+        }
+        // Heartbeat with the acknowledged time (pacing), also while waiting for the start.
+        if !started || idle_since.elapsed() > Duration::from_millis(50) {
+            let f = hb_host(1.0, ack, hb_counter)?;
+            hb_counter = hb_counter.wrapping_add(1);
+            host.send(&f).await?;
+            idle_since = Instant::now();
+        }
+        let item = match tokio::time::timeout(Duration::from_millis(50), host.recv()).await {
+            Ok(r) => r?,
+            Err(_) => {
+                if wall0.elapsed() > Duration::from_secs(30) && !started {
+                    end = "the plant never started".into();
+                    break;
+                }
+                continue;
+            }
+        };
+        let r = match item {
+            BusItem::Frame(r) => r,
+            BusItem::Event(BusEvent::Missed { frames: n, .. }) => {
+                missed += n;
+                events.push(LogEvent {
+                    t: sim,
+                    text: format!("recorder missed {n} frames"),
+                    level: "ERROR",
+                });
+                continue;
+            }
+            BusItem::Event(e) => {
+                events.push(LogEvent {
+                    t: sim,
+                    text: format!("bus event {e:?}"),
+                    level: "WARN",
+                });
+                continue;
+            }
+        };
+        frames += 1;
+        let f = r.frame;
+        if let Err(e) = log.write_frame(r.timestamp_ns, &iface, &f) {
+            bail!("writing bus.log: {e}");
+        }
+        if codec.message_of(&f).is_some() {
+            control_frames.push((sim, f));
+            if codec.is_sensor_frame(&f) {
+                last_sensor_ns = r.timestamp_ns;
+            } else if last_sensor_ns > 0 && r.timestamp_ns >= last_sensor_ns {
+                rec.push(
+                    "timing/round_trip_us",
+                    sim,
+                    (r.timestamp_ns - last_sensor_ns) as f64 * 1e-3,
+                );
+                last_sensor_ns = 0;
+            }
+        }
+        let Some(Ok((m, v))) = decode_named(cat, &f) else {
+            continue;
+        };
+        let name = m.name.as_str();
+        if name == "TEL_PLANT" {
+            started = true;
+            sim = v[m.signal_index("SimTime").unwrap_or(0)];
+        }
+        let tab = tables.entry(m.name.clone()).or_insert_with(|| Table {
+            names: m.signals.iter().map(|s| s.name.clone()).collect(),
+            cols: vec![Vec::new(); m.signals.len()],
+            ..Table::default()
+        });
+        tab.t.push(sim);
+        for (c, x) in tab.cols.iter_mut().zip(&v) {
+            c.push(*x);
+        }
+        match name {
+            "HB_CTL" => {
+                let st = v[m.signal_index("State").unwrap_or(0)];
+                let cause = v[m.signal_index("Cause").unwrap_or(0)];
+                if last_state != Some(st) {
+                    let s = m
+                        .signal("State")
+                        .ok()
+                        .and_then(|s| s.label(st as i64))
+                        .unwrap_or("?")
+                        .to_string();
+                    let c = m
+                        .signal("Cause")
+                        .ok()
+                        .and_then(|s| s.label(cause as i64))
+                        .unwrap_or("?")
+                        .to_string();
+                    let level = if st == 6.0 { "ERROR" } else { "INFO" };
+                    events.push(LogEvent {
+                        t: sim,
+                        text: format!("controller → {s} ({c})"),
+                        level,
+                    });
+                    last_state = Some(st);
+                }
+            }
+            "HB_PLANT" if v[m.signal_index("State").unwrap_or(0)] == 4.0 && started => {
+                end = "plant finished".into();
+                break;
+            }
+            "TEL_PLANT" => {
+                // Timeline events due within the next pacing interval.
+                while next_event < sc.events.len() && sc.events[next_event].at <= sim + PACE {
+                    let e = sc.events[next_event].clone();
+                    next_event += 1;
+                    do_event(
+                        &e.action,
+                        e.at,
+                        &mut host,
+                        &mut kids,
+                        &mut counters,
+                        &mut events,
+                    )
+                    .await?;
+                }
+                if sim + PACE >= ack - 1e-9 {
+                    ack = (ack + PACE).max(sim + PACE);
+                    let f = hb_host(1.0, ack, hb_counter)?;
+                    hb_counter = hb_counter.wrapping_add(1);
+                    host.send(&f).await?;
+                    idle_since = Instant::now();
+                }
+                if sim - load_mark.1 >= 0.05 {
+                    let frames: Vec<CanFrame> = control_frames[load_mark.0..]
+                        .iter()
+                        .map(|(_, f)| *f)
+                        .collect();
+                    let load =
+                        wire::wire_time(&frames, sc.profile.bitrates()) / (sim - load_mark.1);
+                    rec.push("timing/bus_load_pct", sim, load * 100.0);
+                    load_mark = (control_frames.len(), sim);
+                }
+                if sim - last_flush >= 0.1 {
+                    feed_recording(&mut rec, &tables, sc, last_flush, sim);
+                    rec.flush(&events)?;
+                    last_flush = sim;
+                }
+                if opts.progress && last_progress.elapsed() > Duration::from_millis(500) {
+                    last_progress = Instant::now();
+                    let wall = wall0.elapsed().as_secs_f64();
+                    eprint!(
+                        "\r{}: t = {:.2}/{:.2} s  {}  {:.1}× real time   ",
+                        sc.name,
+                        sim,
+                        sc.duration,
+                        events
+                            .iter()
+                            .rev()
+                            .find(|e| e.text.starts_with("controller"))
+                            .map_or("", |e| e.text.as_str()),
+                        sim / wall.max(1e-9)
+                    );
+                }
+            }
+            _ => {}
+        }
+    }
+    let wall = wall0.elapsed().as_secs_f64();
+    if opts.progress {
+        eprintln!();
+    }
+    // Stop: release the plant's pacing, stop the controller, wait for the plant.
+    if let Ok(f) = hb_host(2.0, f64::MAX.min(4e6), hb_counter) {
+        let _ = host.send(&f).await;
+    }
+    let ctl_status = kids.terminate(Process::Controller);
+    let plant_status = kids.terminate(Process::Plant);
+    // Drain what is still queued for the record.
+    while let Ok(Some(BusItem::Frame(r))) = host.try_recv() {
+        frames += 1;
+        let _ = log.write_frame(r.timestamp_ns, &iface, &r.frame);
+    }
+    log.flush().context("bus.log")?;
+    missed += host.stats().rx_missed;
+    feed_recording(&mut rec, &tables, sc, last_flush, f64::INFINITY);
+    events.push(LogEvent {
+        t: sim,
+        text: format!("run ended: {end}"),
+        level: "INFO",
+    });
+
+    let plant_report: serde_json::Value = std::fs::read_to_string(out.join("plant.json"))
+        .ok()
+        .and_then(|s| serde_json::from_str(&s).ok())
+        .unwrap_or(serde_json::Value::Null);
+    let surface = read_surface(&out.join("surface.csv"));
+    let radius = sc.trajectory.radius;
+    if let Some((u, h)) = &surface {
+        // The cut part, height above the centred tool's lowest tip (−R), x in 0.1 mm.
+        let top = h.first().copied().unwrap_or(0.0);
+        let last = h.iter().rposition(|&v| v < top - 1e-9).unwrap_or(0);
+        let pts: Vec<(f32, f32)> = u[..=last]
+            .iter()
+            .zip(&h[..=last])
+            .step_by(2)
+            .map(|(&u, &h)| ((u * 1e4) as f32, ((h + radius) * 1e6) as f32))
+            .collect();
+        rec.static_line("surface/generated", vec![pts], [230, 160, 40])?;
+    }
+    if let Some(strips) = edge_path(&tables, sc, &out.join("plant.json")) {
+        rec.static_line("surface/edge_tips", strips, [80, 160, 255])?;
+    }
+    rec.flush(&events)?;
+    rec.finish()?;
+
+    // Metrics and checks.
+    let ctx = MetricContext {
+        sc,
+        tables: &tables,
+        surface: surface.as_ref(),
+        plant: &plant_report,
+        missed,
+        control_frames: &control_frames,
+    };
+    let mut metrics_all = BTreeMap::new();
+    for (m, _) in metrics::METRICS {
+        metrics_all.insert(m.to_string(), ctx.value(m, 0.0, sc.duration));
+    }
+    let mut checks = Vec::new();
+    for c in &sc.checks {
+        checks.push(evaluate(c, ctx.value(&c.metric, c.from, c.to)));
+    }
+    let ended_ok = end == "plant finished"
+        && plant_status.is_none_or(|s| s.success())
+        && (kids.killed[0] || ctl_status.is_none_or(|s| s.success()));
+    let pass = ended_ok && checks.iter().all(|c| c.pass);
+    let outcome = RunOutcome {
+        scenario: sc.name.clone(),
+        description: sc.description.clone(),
+        bus: bus.to_string(),
+        sim_time_s: sim,
+        wall_time_s: wall,
+        real_time_factor: sim / wall.max(1e-9),
+        metrics: metrics_all,
+        checks,
+        frames,
+        end,
+        pass,
+    };
+    std::fs::write(
+        out.join("metrics.json"),
+        serde_json::to_string_pretty(&outcome)?,
+    )?;
+    std::fs::write(out.join("junit.xml"), junit(&outcome))?;
+    Ok(outcome)
+}
+
+async fn do_event(
+    action: &Action,
+    at: f64,
+    host: &mut Bus,
+    kids: &mut Children,
+    counters: &mut BTreeMap<&'static str, u8>,
+    events: &mut Vec<LogEvent>,
+) -> anyhow::Result<()> {
+    let cat = Catalog::amb();
+    let mut send =
+        |msg: &'static str, values: Vec<(&'static str, f64)>| -> anyhow::Result<CanFrame> {
+            let c = counters.entry(msg).or_insert(0);
+            let f = encode_named(cat, msg, &values, *c)?;
+            *c = c.wrapping_add(1);
+            Ok(f)
+        };
+    let (frames, text): (Vec<CanFrame>, String) = match action {
+        Action::Levitate => (
+            vec![send("HOST_MODE", vec![("Command", 1.0)])?],
+            "levitate".into(),
+        ),
+        Action::Land => (
+            vec![send("HOST_MODE", vec![("Command", 2.0)])?],
+            "land".into(),
+        ),
+        Action::TrackOn {
+            compensate,
+            start_angle,
+            ramp_time,
+        } => (
+            vec![send(
+                "HOST_MODE",
+                vec![
+                    ("Command", 3.0),
+                    ("LagCompensation", f64::from(u8::from(*compensate))),
+                    ("StartAngle", *start_angle),
+                    ("RampTime", *ramp_time),
+                ],
+            )?],
+            format!(
+                "tracking on (lag compensation {})",
+                if *compensate { "on" } else { "off" }
+            ),
+        ),
+        Action::TrackOff => (
+            vec![send("HOST_MODE", vec![("Command", 4.0)])?],
+            "tracking off".into(),
+        ),
+        Action::ResetFault => (
+            vec![send("HOST_MODE", vec![("Command", 5.0)])?],
+            "reset fault".into(),
+        ),
+        Action::Speed { omega, accel } => (
+            vec![send(
+                "HOST_SPEED",
+                vec![("SpeedSetpoint", *omega), ("AccelLimit", *accel)],
+            )?],
+            format!("speed {:.0} rpm", omega * 60.0 / std::f64::consts::TAU),
+        ),
+        Action::Compensation { k1, k2, k3 } => (
+            vec![send(
+                "HOST_COMP",
+                vec![("K1", *k1), ("K2", *k2), ("K3", *k3)],
+            )?],
+            format!("compensation k1 {k1} k2 {k2} k3 {k3}"),
+        ),
+        Action::Fault(f) => (
+            Vec::new(),
+            format!(
+                "fault {} target {} param {}{}",
+                f.class,
+                f.target,
+                f.param,
+                f.duration.map_or(String::new(), |d| format!(" for {d} s"))
+            ),
+        ),
+        Action::Kill(p) => {
+            kids.kill(*p);
+            (Vec::new(), format!("killed {p:?}"))
+        }
+        Action::Restart(p) => {
+            kids.spawn(*p)?;
+            (Vec::new(), format!("restarted {p:?}"))
+        }
+    };
+    for f in &frames {
+        host.send(f).await?;
+    }
+    let level = if matches!(action, Action::Fault(_) | Action::Kill(_)) {
+        "WARN"
+    } else {
+        "INFO"
+    };
+    events.push(LogEvent { t: at, text, level });
+    Ok(())
+}
+
+/// Time series for Rerun from the decoded tables, samples with t in [from, to).
+fn feed_recording(
+    rec: &mut Recording,
+    tables: &BTreeMap<String, Table>,
+    sc: &Scenario,
+    from: f64,
+    to: f64,
+) {
+    let geom = geometry(sc);
+    let tracking = |t: f64| {
+        tables
+            .get("TEL_CTL")
+            .and_then(|c| c.at("CtlState", t))
+            .is_some_and(|s| s == 4.0)
+    };
+    if let Some(p) = tables.get("TEL_PLANT") {
+        let col = |n: &str| p.col(n).unwrap_or(&[]);
+        let (ty, y, z, phi, w) = (
+            col("ToolY"),
+            col("TrueY"),
+            col("TrueZ"),
+            col("SpinAngle"),
+            col("SpinSpeed"),
+        );
+        for k in p.t.partition_point(|&t| t < from)..p.t.partition_point(|&t| t < to) {
+            let t = p.t[k];
+            rec.push("tracking/true", t, y[k] * 1e6);
+            rec.push("tracking/true_z", t, z[k] * 1e6);
+            if tracking(t) {
+                let ideal = ideal_y(&geom, sc, phi[k]);
+                rec.push("tracking/ideal", t, ideal * 1e6);
+                let e = (ty[k] - ideal) * 1e6;
+                rec.push("error/tool_centre", t, e);
+                if metrics::in_window(phi[k], sc.trajectory.angle_offset, geom.phi_l, geom.edges) {
+                    rec.push("error/in_window", t, e);
+                }
+            }
+            rec.push("forces/cut_y", t, col("CutForceY")[k]);
+            rec.push("forces/bearing_front_y", t, col("BearingForceYF")[k]);
+            rec.push("forces/bearing_rear_y", t, col("BearingForceYR")[k]);
+            rec.push("timing/spin_rpm", t, w[k] * 60.0 / std::f64::consts::TAU);
+        }
+    }
+    if let Some(c) = tables.get("TEL_CTL") {
+        let col = |n: &str| c.col(n).unwrap_or(&[]);
+        for k in c.t.partition_point(|&t| t < from)..c.t.partition_point(|&t| t < to) {
+            let t = c.t[k];
+            rec.push("tracking/reference", t, col("RefY")[k] * 1e6);
+            rec.push("tracking/estimate", t, col("EstY")[k] * 1e6);
+            rec.push("timing/compute_us", t, col("ComputeTime")[k] * 1e6);
+            for j in 1..=8 {
+                let n = format!("CurRef{j}");
+                rec.push(&format!("currents/ref/coil{j}"), t, col(&n)[k]);
+            }
+        }
+    }
+    for msg in ["FD_SENS", "CL_SENS_CUR_A", "CL_SENS_CUR_B"] {
+        if let Some(s) = tables.get(msg) {
+            for j in 1..=8 {
+                let n = format!("CoilCur{j}");
+                if let Some(c) = s.col(&n) {
+                    let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
+                    for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
+                        rec.push(&format!("currents/measured/coil{j}"), *t, *v);
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn geometry(sc: &Scenario) -> Geometry {
+    let t = &sc.trajectory;
+    Geometry::from_positions(t.radius, t.positions, t.edges).unwrap_or(Geometry {
+        radius: t.radius,
+        phi_l: std::f64::consts::PI / f64::from(t.positions.max(1)),
+        edges: t.edges,
+    })
+}
+
+/// The path of the edge tips near the bottom (|β − π| ≤ φ_l) in board coordinates while the
+/// board feeds: (u in 0.1 mm, height above −R in µm), one strip per pass.
+fn edge_path(
+    tables: &BTreeMap<String, Table>,
+    sc: &Scenario,
+    _plant: &Path,
+) -> Option<Vec<Vec<(f32, f32)>>> {
+    let (start, feed) = sc.cut?;
+    let p = tables.get("TEL_PLANT")?;
+    let spindle = match &sc.spindle {
+        Some(f) => spindle::Spindle::from_file(f).ok()?,
+        None => spindle::Spindle::nominal(),
+    };
+    let board = plant_emulator::workpiece::Board::new(&spindle, feed / 60.0, start);
+    let edges = plant_emulator::workpiece::Edges::new(&spindle.tool);
+    let geom = geometry(sc);
+    let (ty, tz, phi) = (p.col("ToolY")?, p.col("ToolZ")?, p.col("SpinAngle")?);
+    let mut strips: Vec<Vec<(f32, f32)>> = Vec::new();
+    let mut open = false;
+    for k in 0..p.t.len() {
+        let t = p.t[k];
+        if t < start {
+            continue;
+        }
+        let mut near = false;
+        for e in 0..edges.count() {
+            let beta = edges.beta(e, phi[k]).rem_euclid(std::f64::consts::TAU);
+            if (beta - std::f64::consts::PI).abs() <= geom.phi_l {
+                let (y, z) = edges.tip(e, phi[k], ty[k], tz[k]);
+                let u = board.u_of(z, t);
+                if u >= 0.0 {
+                    if !open {
+                        strips.push(Vec::new());
+                        open = true;
+                    }
+                    if let Some(s) = strips.last_mut() {
+                        s.push(((u * 1e4) as f32, ((y + spindle.tool.radius) * 1e6) as f32));
+                    }
+                    near = true;
+                }
+            }
+        }
+        if !near {
+            open = false;
+        }
+    }
+    (!strips.is_empty()).then_some(strips)
+}
+
+/// The ideal (uncompensated, full amplitude) trajectory at spin angle φ.
+fn ideal_y(g: &Geometry, sc: &Scenario, phi: f64) -> f64 {
+    g.shape(phi - sc.trajectory.angle_offset).0
+}
+
+fn read_surface(p: &Path) -> Option<(Vec<f64>, Vec<f64>)> {
+    let text = std::fs::read_to_string(p).ok()?;
+    let mut u = Vec::new();
+    let mut h = Vec::new();
+    for line in text.lines().skip(1) {
+        let (a, b) = line.split_once(',')?;
+        u.push(a.parse().ok()?);
+        h.push(b.parse().ok()?);
+    }
+    Some((u, h))
+}
+
+struct MetricContext<'a> {
+    sc: &'a Scenario,
+    tables: &'a BTreeMap<String, Table>,
+    surface: Option<&'a (Vec<f64>, Vec<f64>)>,
+    plant: &'a serde_json::Value,
+    missed: u64,
+    control_frames: &'a [(f64, CanFrame)],
+}
+
+impl MetricContext<'_> {
+    fn value(&self, metric: &str, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let plant = self.tables.get("TEL_PLANT");
+        let rows =
+            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let geom = geometry(self.sc);
+        let num = |k: &str| self.plant[k].as_f64().unwrap_or(nan);
+        match metric {
+            "lag_us"
+            | "lag_deg"
+            | "overshoot_pct"
+            | "window_error_rms_um"
+            | "window_error_max_um"
+            | "outside_error_rms_um" => {
+                let Some(p) = plant else { return nan };
+                let (t, y, ty, phi, w) = (
+                    &p.t,
+                    p.col("TrueY").unwrap_or(&[]),
+                    p.col("ToolY").unwrap_or(&[]),
+                    p.col("SpinAngle").unwrap_or(&[]),
+                    p.col("SpinSpeed").unwrap_or(&[]),
+                );
+                let r = rows(p);
+                if r.is_empty() {
+                    return nan;
+                }
+                let ideal: Vec<f64> = r.clone().map(|k| ideal_y(&geom, self.sc, phi[k])).collect();
+                let tt = &t[r.clone()];
+                let yy = &y[r.clone()];
+                let omega = w[r.clone()].iter().sum::<f64>() / r.len() as f64;
+                let osc = geom.n() * omega;
+                match metric {
+                    "lag_us" => metrics::lag(tt, &ideal, yy, osc) * 1e6,
+                    "lag_deg" => (metrics::lag(tt, &ideal, yy, osc) * omega).to_degrees(),
+                    "overshoot_pct" => metrics::overshoot(&ideal, yy, geom.amplitude()),
+                    _ => {
+                        let want_in = metric != "outside_error_rms_um";
+                        let e: Vec<f64> = r
+                            .clone()
+                            .zip(&ideal)
+                            .filter(|(k, _)| {
+                                metrics::in_window(
+                                    phi[*k],
+                                    self.sc.trajectory.angle_offset,
+                                    geom.phi_l,
+                                    geom.edges,
+                                ) == want_in
+                            })
+                            .map(|(k, id)| ty[k] - id)
+                            .collect();
+                        1e6 * if metric == "window_error_max_um" {
+                            metrics::max_abs(&e)
+                        } else {
+                            metrics::rms(&e)
+                        }
+                    }
+                }
+            }
+            "hover_error_rms_um" | "peak_displacement_um" => {
+                let Some(p) = plant else { return nan };
+                let (y, z) = (p.col("TrueY").unwrap_or(&[]), p.col("TrueZ").unwrap_or(&[]));
+                let r: Vec<f64> = rows(p)
+                    .map(|k| (y[k] * y[k] + z[k] * z[k]).sqrt())
+                    .collect();
+                1e6 * if metric == "peak_displacement_um" {
+                    rows(p)
+                        .map(|k| y[k].abs().max(z[k].abs()))
+                        .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) })
+                } else {
+                    metrics::rms(&r)
+                }
+            }
+            "surface_pv_um" | "surface_wavelength_mm" => {
+                let Some((u, h)) = self.surface else {
+                    return nan;
+                };
+                let Some((start, feed)) = self.sc.cut else {
+                    return nan;
+                };
+                // The finished surface: board positions the tool centre passed, by more than
+                // one chord L, during the window (and 1 mm in from the board's edge).
+                let spindle = match &self.sc.spindle {
+                    Some(f) => match spindle::Spindle::from_file(f) {
+                        Ok(s) => s,
+                        Err(_) => return nan,
+                    },
+                    None => spindle::Spindle::nominal(),
+                };
+                let board = plant_emulator::workpiece::Board::new(&spindle, feed / 60.0, start);
+                let chord = geom.chord();
+                let u0 = board.u_of(0.0, from.max(start)).max(0.0) + 1e-3;
+                let u1 = board.u_of(0.0, to) - chord;
+                if u1 <= u0 {
+                    return nan;
+                }
+                let sel: Vec<usize> = (0..h.len()).filter(|&k| u[k] >= u0 && u[k] <= u1).collect();
+                let uu: Vec<f64> = sel.iter().map(|&k| u[k]).collect();
+                let hh: Vec<f64> = sel.iter().map(|&k| h[k]).collect();
+                let (pv, wl) = metrics::surface_waviness(&uu, &hh);
+                if metric == "surface_pv_um" {
+                    pv * 1e6
+                } else {
+                    wl * 1e3
+                }
+            }
+            "touchdowns" => {
+                let Some(p) = plant else { return nan };
+                let a = if from <= 0.0 {
+                    0.0
+                } else {
+                    p.at("Touchdowns", from).unwrap_or(0.0)
+                };
+                p.at("Touchdowns", to).unwrap_or(nan) - a
+            }
+            "watchdog_trips" => num("watchdog_trips"),
+            "missed_commands" => num("missed_commands"),
+            "duty_sets" => num("duty_sets"),
+            "latency_mean_us" => num("latency_mean_s") * 1e6,
+            "missed_frames" => self.missed as f64,
+            "bus_load_pct" | "bus_load_model_error_pct" => {
+                let rates = self.sc.profile.bitrates();
+                let frames: Vec<CanFrame> = self
+                    .control_frames
+                    .iter()
+                    .filter(|(t, _)| *t >= from && *t <= to)
+                    .map(|(_, f)| *f)
+                    .collect();
+                if frames.is_empty() {
+                    return nan;
+                }
+                let measured = wire::wire_time(&frames, rates) / (to - from);
+                if metric == "bus_load_pct" {
+                    return measured * 100.0;
+                }
+                let Ok(codec) = ProfileCodec::new(Catalog::amb(), self.sc.profile) else {
+                    return nan;
+                };
+                let model = codec
+                    .control_load(&SensorSet::hovering(), &DutySet::default())
+                    .unwrap_or(nan);
+                (measured - model) / model * 100.0
+            }
+            "detect_time_ms" => {
+                let Some(h) = self.tables.get("HB_CTL") else {
+                    return nan;
+                };
+                let st = h.col("State").unwrap_or(&[]);
+                let before = h.at("State", from);
+                for k in rows(h) {
+                    if Some(st[k]) != before && h.t[k] >= from {
+                        return (h.t[k] - from) * 1e3;
+                    }
+                }
+                nan
+            }
+            "final_state" => self
+                .tables
+                .get("TEL_CTL")
+                .and_then(|c| c.at("CtlState", to))
+                .or_else(|| self.tables.get("HB_CTL").and_then(|h| h.at("State", to)))
+                .unwrap_or(nan),
+            _ => nan,
+        }
+    }
+}
+
+fn evaluate(c: &Check, value: f64) -> CheckResult {
+    let mut pass = value.is_finite();
+    let mut bound = Vec::new();
+    if let Some(m) = c.min {
+        pass &= value >= m;
+        bound.push(format!("≥ {m}"));
+    }
+    if let Some(m) = c.max {
+        pass &= value <= m;
+        bound.push(format!("≤ {m}"));
+    }
+    if let Some(e) = c.equals {
+        pass &= (value - e).abs() < 1e-9;
+        bound.push(format!("= {e}"));
+    }
+    CheckResult {
+        metric: c.metric.clone(),
+        from_s: c.from,
+        to_s: c.to,
+        value,
+        bound: bound.join(", "),
+        pass,
+    }
+}
+
+fn xml(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// JUnit XML of one run: one test case per check, plus one for the run itself.
+pub fn junit(o: &RunOutcome) -> String {
+    let mut out = String::new();
+    let failures =
+        o.checks.iter().filter(|c| !c.pass).count() + usize::from(o.end != "plant finished");
+    out.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+    out.push_str(&format!(
+        "<testsuite name=\"{}\" tests=\"{}\" failures=\"{}\" time=\"{:.3}\">\n",
+        xml(&o.scenario),
+        o.checks.len() + 1,
+        failures,
+        o.wall_time_s
+    ));
+    out.push_str(&format!(
+        "  <testcase classname=\"{}\" name=\"run completes\">",
+        xml(&o.scenario)
+    ));
+    if o.end != "plant finished" {
+        out.push_str(&format!("<failure message=\"{}\"/>", xml(&o.end)));
+    }
+    out.push_str("</testcase>\n");
+    for c in &o.checks {
+        out.push_str(&format!(
+            "  <testcase classname=\"{}\" name=\"{} in [{}, {}] s {}\">",
+            xml(&o.scenario),
+            xml(&c.metric),
+            c.from_s,
+            c.to_s,
+            xml(&c.bound)
+        ));
+        if !c.pass {
+            out.push_str(&format!(
+                "<failure message=\"value {} not {}\"/>",
+                c.value,
+                xml(&c.bound)
+            ));
+        }
+        out.push_str("</testcase>\n");
+    }
+    out.push_str("</testsuite>\n");
+    out
+}
+
+/// The one-screen summary.
+pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
+    writeln!(w, "{} — {}", o.scenario, o.description)?;
+    writeln!(
+        w,
+        "  {:.2} s simulated in {:.2} s ({:.1}× real time), {} frames on {}, end: {}",
+        o.sim_time_s, o.wall_time_s, o.real_time_factor, o.frames, o.bus, o.end
+    )?;
+    for c in &o.checks {
+        writeln!(
+            w,
+            "  {} {:<26} [{:>5.2}, {:>5.2}] s  {:>12.4}  {}",
+            if c.pass { "PASS" } else { "FAIL" },
+            c.metric,
+            c.from_s,
+            c.to_s,
+            c.value,
+            c.bound
+        )?;
+    }
+    writeln!(w, "  => {}", if o.pass { "PASS" } else { "FAIL" })
+}
+
+/// Silence an unused-import lint for the profile type used in signatures elsewhere.
+#[allow(dead_code)]
+fn _profile(_: Profile) {}

@@ -1,0 +1,500 @@
+//! Scenario files: what to run (profile, clock, seed, duration, spindle and controller
+//! files), a timeline of events, and checks. Unknown keys and bad values are errors naming
+//! the file and line (syntax) or key (values).
+
+use plant_emulator::faults::{parse_target, Fault, FaultClass};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Scenario errors (the same file errors as every amb-hil TOML file).
+pub type ScenarioError = spindle::SpindleError;
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct File {
+    description: String,
+    #[serde(default = "fd")]
+    profile: String,
+    #[serde(default = "lockstep")]
+    clock: String,
+    #[serde(default = "one")]
+    seed: u64,
+    duration_s: f64,
+    spindle: Option<PathBuf>,
+    controller_spindle: Option<PathBuf>,
+    controller: Option<PathBuf>,
+    #[serde(default)]
+    plant: PlantFile,
+    cut: Option<CutFile>,
+    #[serde(default)]
+    trajectory: Option<TrajectoryFile>,
+    #[serde(default)]
+    event: Vec<EventFile>,
+    #[serde(default)]
+    check: Vec<CheckFile>,
+}
+
+fn fd() -> String {
+    "fd".into()
+}
+fn lockstep() -> String {
+    "lockstep".into()
+}
+fn one() -> u64 {
+    1
+}
+
+#[derive(Deserialize, Debug, Default)]
+#[serde(deny_unknown_fields)]
+struct PlantFile {
+    watchdog_periods: Option<u32>,
+    compute_time_us: Option<f64>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct CutFile {
+    start_s: f64,
+    feed_m_per_min: f64,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct TrajectoryFile {
+    tool_radius_mm: f64,
+    positions: u32,
+    edges: u32,
+    #[serde(default)]
+    angle_offset_deg: f64,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct EventFile {
+    at_s: f64,
+    action: String,
+    rpm: Option<f64>,
+    accel_rad_s2: Option<f64>,
+    compensate: Option<bool>,
+    start_angle_deg: Option<f64>,
+    ramp_time_s: Option<f64>,
+    class: Option<String>,
+    target: Option<toml::Value>,
+    param: Option<f64>,
+    duration_s: Option<f64>,
+    process: Option<String>,
+    k1: Option<f64>,
+    k2: Option<f64>,
+    k3: Option<f64>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct CheckFile {
+    metric: String,
+    from_s: Option<f64>,
+    to_s: Option<f64>,
+    min: Option<f64>,
+    max: Option<f64>,
+    equals: Option<f64>,
+}
+
+/// A process the runner starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Process {
+    /// `controller`.
+    Controller,
+    /// `plant-emulator`.
+    Plant,
+}
+
+/// What happens at an event.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Action {
+    /// HOST_MODE Levitate.
+    Levitate,
+    /// HOST_MODE Land.
+    Land,
+    /// HOST_SPEED to rpm (rad/s here) with an acceleration limit.
+    Speed {
+        /// rad/s.
+        omega: f64,
+        /// rad/s² (0: the motor's).
+        accel: f64,
+    },
+    /// HOST_MODE TrackOn.
+    TrackOn {
+        /// Lag compensation on.
+        compensate: bool,
+        /// rad.
+        start_angle: f64,
+        /// s.
+        ramp_time: f64,
+    },
+    /// HOST_MODE TrackOff.
+    TrackOff,
+    /// HOST_COMP.
+    Compensation {
+        /// k1.
+        k1: f64,
+        /// k2.
+        k2: f64,
+        /// k3.
+        k3: f64,
+    },
+    /// HOST_MODE ResetFault (to controller and plant).
+    ResetFault,
+    /// A plant fault (scheduled in the plant: deterministic).
+    Fault(Fault),
+    /// Kill a process (SIGKILL).
+    Kill(Process),
+    /// Start a killed process again.
+    Restart(Process),
+}
+
+/// One timeline event.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Event {
+    /// Simulated time, s.
+    pub at: f64,
+    /// Action.
+    pub action: Action,
+}
+
+/// One check: a metric over a time window against bounds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Check {
+    /// Metric name (see `metrics::METRICS`).
+    pub metric: String,
+    /// Window start, s.
+    pub from: f64,
+    /// Window end, s.
+    pub to: f64,
+    /// Lower bound.
+    pub min: Option<f64>,
+    /// Upper bound.
+    pub max: Option<f64>,
+    /// Exact value.
+    pub equals: Option<f64>,
+}
+
+/// Trajectory geometry the metrics compare against (the controller's).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrajectorySpec {
+    /// m.
+    pub radius: f64,
+    /// N.
+    pub positions: u32,
+    /// Edges.
+    pub edges: u32,
+    /// rad.
+    pub angle_offset: f64,
+}
+
+/// A loaded scenario.
+#[derive(Clone, Debug)]
+pub struct Scenario {
+    /// File it came from.
+    pub path: PathBuf,
+    /// Name (file stem).
+    pub name: String,
+    /// One line.
+    pub description: String,
+    /// Bus profile.
+    pub profile: can_protocol::Profile,
+    /// Clock ("lockstep" or "realtime").
+    pub clock: plant_emulator::process::Clock,
+    /// Seed.
+    pub seed: u64,
+    /// Simulated duration, s.
+    pub duration: f64,
+    /// Plant spindle file.
+    pub spindle: Option<PathBuf>,
+    /// Controller nominal spindle file.
+    pub controller_spindle: Option<PathBuf>,
+    /// Controller configuration file.
+    pub controller: Option<PathBuf>,
+    /// Plant watchdog periods.
+    pub watchdog_periods: Option<u32>,
+    /// Plant modeled compute time, µs.
+    pub compute_time_us: Option<f64>,
+    /// Cut: (start s, feed m/min).
+    pub cut: Option<(f64, f64)>,
+    /// Trajectory for metrics.
+    pub trajectory: TrajectorySpec,
+    /// Events by time.
+    pub events: Vec<Event>,
+    /// Checks.
+    pub checks: Vec<Check>,
+}
+
+impl Scenario {
+    /// Read a scenario file.
+    pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
+            file: path.display().to_string(),
+            source: e,
+        })?;
+        Scenario::from_toml_str(&text, path)
+    }
+
+    /// Parse scenario text; `path` names it and anchors relative paths.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Scenario, ScenarioError> {
+        let file = path.display().to_string();
+        let f: File = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            file: file.clone(),
+            message: spindle::file::describe_toml_error(text, &e),
+        })?;
+        let bad = |key: &str, message: String| ScenarioError::Invalid {
+            file: file.clone(),
+            key: key.to_string(),
+            message,
+        };
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let rel = |p: &Option<PathBuf>| p.as_ref().map(|p| dir.join(p));
+        let profile = f.profile.parse().map_err(|e: String| bad("profile", e))?;
+        let clock = f.clock.parse().map_err(|e: String| bad("clock", e))?;
+        if !(f.duration_s.is_finite() && f.duration_s > 0.0 && f.duration_s <= 3600.0) {
+            return Err(bad(
+                "duration_s",
+                format!("must be in (0, 3600] s, got {}", f.duration_s),
+            ));
+        }
+        let trajectory = match &f.trajectory {
+            Some(t) => {
+                controller::trajectory::Geometry::from_positions(
+                    t.tool_radius_mm * 1e-3,
+                    t.positions,
+                    t.edges,
+                )
+                .map_err(|e| bad("trajectory", e.to_string()))?;
+                TrajectorySpec {
+                    radius: t.tool_radius_mm * 1e-3,
+                    positions: t.positions,
+                    edges: t.edges,
+                    angle_offset: t.angle_offset_deg.to_radians(),
+                }
+            }
+            None => TrajectorySpec {
+                radius: 0.0625,
+                positions: 50,
+                edges: 2,
+                angle_offset: 0.0,
+            },
+        };
+        let mut events = Vec::new();
+        for (n, e) in f.event.iter().enumerate() {
+            let key = |k: &str| format!("event[{n}].{k}");
+            if !(e.at_s.is_finite() && e.at_s >= 0.0) {
+                return Err(bad(&key("at_s"), format!("must be ≥ 0, got {}", e.at_s)));
+            }
+            let need = |v: Option<f64>, k: &str| {
+                v.ok_or_else(|| bad(&key(k), format!("'{}' needs {k}", e.action)))
+            };
+            let process = |e: &EventFile| -> Result<Process, ScenarioError> {
+                match e.process.as_deref() {
+                    Some("controller") => Ok(Process::Controller),
+                    Some("plant") => Ok(Process::Plant),
+                    other => Err(bad(
+                        &key("process"),
+                        format!("expected \"controller\" or \"plant\", got {other:?}"),
+                    )),
+                }
+            };
+            let action = match e.action.as_str() {
+                "levitate" => Action::Levitate,
+                "land" => Action::Land,
+                "speed" => Action::Speed {
+                    omega: plant_emulator::process::rpm(need(e.rpm, "rpm")?),
+                    accel: e.accel_rad_s2.unwrap_or(0.0),
+                },
+                "track_on" => Action::TrackOn {
+                    compensate: e.compensate.unwrap_or(false),
+                    start_angle: e.start_angle_deg.unwrap_or(0.0).to_radians(),
+                    ramp_time: e.ramp_time_s.unwrap_or(0.05),
+                },
+                "track_off" => Action::TrackOff,
+                "compensation" => Action::Compensation {
+                    k1: need(e.k1, "k1")?,
+                    k2: need(e.k2, "k2")?,
+                    k3: need(e.k3, "k3")?,
+                },
+                "reset_fault" => Action::ResetFault,
+                "fault" => {
+                    let class: FaultClass = e
+                        .class
+                        .as_deref()
+                        .ok_or_else(|| bad(&key("class"), "a fault needs a class".into()))?
+                        .parse()
+                        .map_err(|m: String| bad(&key("class"), m))?;
+                    let target = match &e.target {
+                        None => 0,
+                        Some(toml::Value::String(s)) => {
+                            parse_target(class, s).map_err(|m| bad(&key("target"), m))?
+                        }
+                        Some(toml::Value::Integer(i)) => parse_target(class, &i.to_string())
+                            .map_err(|m| bad(&key("target"), m))?,
+                        Some(v) => {
+                            return Err(bad(&key("target"), format!("a name or a number, got {v}")))
+                        }
+                    };
+                    let param = e.param.unwrap_or(0.0);
+                    class
+                        .check_param(param)
+                        .map_err(|m| bad(&key("param"), m))?;
+                    if let Some(d) = e.duration_s {
+                        if !(d.is_finite() && d > 0.0) {
+                            return Err(bad(&key("duration_s"), format!("must be > 0, got {d}")));
+                        }
+                    }
+                    Action::Fault(Fault {
+                        class,
+                        target,
+                        param,
+                        start: e.at_s,
+                        duration: e.duration_s,
+                    })
+                }
+                "kill" => Action::Kill(process(e)?),
+                "restart" => Action::Restart(process(e)?),
+                other => {
+                    return Err(bad(
+                        &key("action"),
+                        format!(
+                            "unknown action '{other}' (levitate, land, speed, track_on, track_off, \
+                             compensation, reset_fault, fault, kill, restart)"
+                        ),
+                    ))
+                }
+            };
+            events.push(Event { at: e.at_s, action });
+        }
+        events.sort_by(|a, b| a.at.partial_cmp(&b.at).unwrap_or(std::cmp::Ordering::Equal));
+        let mut checks = Vec::new();
+        for (n, c) in f.check.iter().enumerate() {
+            let key = |k: &str| format!("check[{n}].{k}");
+            if !crate::metrics::METRICS.iter().any(|(m, _)| *m == c.metric) {
+                return Err(bad(
+                    &key("metric"),
+                    format!(
+                        "unknown metric '{}' (one of: {})",
+                        c.metric,
+                        crate::metrics::METRICS
+                            .iter()
+                            .map(|(m, _)| *m)
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                ));
+            }
+            if c.min.is_none() && c.max.is_none() && c.equals.is_none() {
+                return Err(bad(&key("max"), "a check needs min, max or equals".into()));
+            }
+            let from = c.from_s.unwrap_or(0.0);
+            let to = c.to_s.unwrap_or(f.duration_s);
+            if from >= to || from.is_nan() || to.is_nan() {
+                return Err(bad(&key("to_s"), format!("window [{from}, {to}] is empty")));
+            }
+            checks.push(Check {
+                metric: c.metric.clone(),
+                from,
+                to,
+                min: c.min,
+                max: c.max,
+                equals: c.equals,
+            });
+        }
+        Ok(Scenario {
+            name: path
+                .file_stem()
+                .map_or("scenario".into(), |s| s.to_string_lossy().into_owned()),
+            path: path.to_path_buf(),
+            description: f.description,
+            profile,
+            clock,
+            seed: f.seed,
+            duration: f.duration_s,
+            spindle: rel(&f.spindle),
+            controller_spindle: rel(&f.controller_spindle),
+            controller: rel(&f.controller),
+            watchdog_periods: f.plant.watchdog_periods,
+            compute_time_us: f.plant.compute_time_us,
+            cut: f.cut.map(|c| (c.start_s, c.feed_m_per_min)),
+            trajectory,
+            events,
+            checks,
+        })
+    }
+
+    /// Plant faults of the timeline (scheduled in the plant).
+    pub fn plant_faults(&self) -> Vec<Fault> {
+        self.events
+            .iter()
+            .filter_map(|e| match &e.action {
+                Action::Fault(f) => Some(f.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const OK: &str = r#"
+description = "x"
+duration_s = 1.0
+[[event]]
+at_s = 0.1
+action = "levitate"
+[[event]]
+at_s = 0.5
+action = "fault"
+class = "sensor_stuck"
+target = "front_y"
+duration_s = 0.1
+[[check]]
+metric = "touchdowns"
+equals = 0
+"#;
+
+    #[test]
+    fn parses_and_rejects_with_location() {
+        let s = Scenario::from_toml_str(OK, Path::new("dir/x.toml")).unwrap();
+        assert_eq!(s.events.len(), 2);
+        assert_eq!(s.plant_faults().len(), 1);
+        assert_eq!(s.checks[0].to, 1.0);
+        let e = Scenario::from_toml_str(
+            &OK.replace("action = \"levitate\"", "action = \"levitat\""),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("x.toml") && e.contains("event[0].action") && e.contains("levitat"),
+            "{e}"
+        );
+        let e = Scenario::from_toml_str(
+            &OK.replace("duration_s = 1.0", "duration_s = 1.0\ncolour = 3"),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("line 4") && e.contains("colour"), "{e}");
+        let e = Scenario::from_toml_str(
+            &OK.replace("metric = \"touchdowns\"", "metric = \"touchdown\""),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("check[0].metric"), "{e}");
+        let e = Scenario::from_toml_str(
+            &OK.replace("target = \"front_y\"", "target = \"coil3\""),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("event[1].target"), "{e}");
+    }
+}
