@@ -199,21 +199,31 @@ impl FromStr for FaultClass {
 
 /// Parse a target given by name or number for a class.
 pub fn parse_target(class: FaultClass, s: &str) -> Result<u8, String> {
-    let named = match s {
-        "both" => Some(0),
-        "to_controller" | "sensors" => Some(1),
-        "to_plant" | "duties" => Some(2),
-        _ => spindle::file::PROBE_NAMES
-            .iter()
-            .position(|p| *p == s)
-            .map(|k| k as u8)
-            .or_else(|| {
-                s.strip_prefix("coil")
-                    .and_then(|n| n.parse::<u8>().ok())
-                    .filter(|n| (1..=COILS as u8).contains(n))
-                    .map(|n| n - 1)
-            }),
+    use FaultClass::*;
+    // Names belong to the classes they make sense for.
+    let named = match class {
+        LossRandom | LossBurst | CorruptCrc | Duplicate | Stale => match s {
+            "both" => Some(0),
+            "to_controller" | "sensors" => Some(1),
+            "to_plant" | "duties" => Some(2),
+            _ => None,
+        },
+        SensorStuck | SensorDead | SensorNoisy | SensorOffset | SensorSaturated => {
+            spindle::file::PROBE_NAMES
+                .iter()
+                .position(|p| *p == s)
+                .map(|k| k as u8)
+        }
+        CoilOpen | BridgeFailure => s
+            .strip_prefix("coil")
+            .and_then(|n| n.parse::<u8>().ok())
+            .filter(|n| (1..=COILS as u8).contains(n))
+            .map(|n| n - 1),
+        _ => None,
     };
+    if named.is_none() && s.parse::<u8>().is_err() {
+        return Err(format!("bad fault target '{s}' for {class}"));
+    }
     let t = match named {
         Some(t) => t,
         None => s

@@ -46,6 +46,8 @@ pub fn fundamental(t: &[f64], x: &[f64], omega: f64) -> (f64, f64) {
     ((a * a + b * b).sqrt(), b.atan2(a))
 }
 
+// Gauss–Jordan with partial pivoting reads clearest with indices.
+#[allow(clippy::needless_range_loop)]
 fn solve3(mut m: [[f64; 3]; 3], mut r: [f64; 3]) -> Option<[f64; 3]> {
     for c in 0..3 {
         let p = (c..3).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
