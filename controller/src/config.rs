@@ -92,6 +92,7 @@ struct SupervisorFile {
     current_mismatch_a: f64,
     current_mismatch_periods: u32,
     disturbance_feedforward: bool,
+    stuck_samples: u32,
 }
 
 /// A resolved controller configuration.
@@ -255,6 +256,7 @@ impl ControllerConfig {
             current_mismatch: s.current_mismatch_a,
             current_mismatch_periods: s.current_mismatch_periods,
             disturbance_feedforward: s.disturbance_feedforward,
+            stuck_samples: s.stuck_samples.max(2),
         };
         if !(f.bus.sensor_timeout_ms.is_finite() && f.bus.sensor_timeout_ms > 0.0) {
             return Err(bad("bus.sensor_timeout_ms", "must be > 0".into()));

@@ -121,6 +121,8 @@ pub struct Limits {
     pub current_mismatch_periods: u32,
     /// Subtract the observers' disturbance estimate from the demanded accelerations.
     pub disturbance_feedforward: bool,
+    /// Identical probe readings in a row that mean a stuck probe.
+    pub stuck_samples: u32,
 }
 
 /// Controller tuning for one bus profile.
@@ -193,6 +195,8 @@ pub struct Controller {
     bad_sets: u32,
     mismatch: u32,
     bad_probe: [bool; 5],
+    /// Per probe: last reading and how many samples in a row it was exactly the same.
+    repeats: [(f64, u32); 5],
     fault_after_landing: Option<Cause>,
     shutdown: bool,
     last_current_ref: [f64; COILS],
@@ -261,6 +265,7 @@ impl Controller {
             bad_sets: 0,
             mismatch: 0,
             bad_probe: [false; 5],
+            repeats: [(f64::NAN, 0); 5],
             fault_after_landing: None,
             shutdown: false,
             last_current_ref: [0.0; COILS],
@@ -436,7 +441,16 @@ impl Controller {
         for (k, (&v, &e)) in s.positions.iter().zip(&expect).enumerate() {
             let out = v.abs() >= range * 0.999;
             let jump = levitated && (v - e).abs() > self.limits.innovation_limit;
-            if out || jump {
+            // A live probe always shows noise: the same reading many samples in a row is a
+            // stuck probe (or a frozen value upstream).
+            let r = &mut self.repeats[k];
+            if v == r.0 {
+                r.1 += 1;
+            } else {
+                *r = (v, 0);
+            }
+            let stuck = levitated && r.1 >= self.limits.stuck_samples;
+            if out || jump || stuck {
                 self.bad_probe[k] = true;
                 bad = Some(Cause::Implausible);
             }

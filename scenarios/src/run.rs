@@ -325,7 +325,14 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let end: String;
     let mut idle_since = Instant::now();
     let mut started = false;
+    let mut sim_moved = (0.0f64, Instant::now());
     loop {
+        if sim != sim_moved.0 {
+            sim_moved = (sim, Instant::now());
+        } else if sim_moved.1.elapsed() > Duration::from_secs(20) {
+            end = format!("stalled: simulated time stuck at {sim:.4} s for 20 s");
+            break;
+        }
         if can_protocol::shell::stop_requested() {
             end = "interrupted".into();
             break;
@@ -996,10 +1003,15 @@ impl MetricContext<'_> {
                     return nan;
                 };
                 let st = h.col("State").unwrap_or(&[]);
-                let before = h.at("State", from);
-                for k in rows(h) {
-                    if Some(st[k]) != before && h.t[k] >= from {
-                        return (h.t[k] - from) * 1e3;
+                // The state just before the window. The recorder stamps a frame with the
+                // last plant time it saw, and a reaction in the fault's own period can reach
+                // it before that period's telemetry: allow one millisecond of skew.
+                let skew = 1e-3;
+                let before = h.at("State", from - skew);
+                let first = h.t.partition_point(|&x| x < from - skew);
+                for k in first..h.t.partition_point(|&x| x <= to) {
+                    if Some(st[k]) != before {
+                        return ((h.t[k] - from) * 1e3).max(0.0);
                     }
                 }
                 nan

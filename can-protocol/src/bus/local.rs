@@ -122,13 +122,26 @@ fn seqpacket() -> io::Result<OwnedFd> {
 }
 
 fn listen_at(path: &Path) -> io::Result<OwnedFd> {
+    // Bind and listen under a private name, then give the socket its public name with
+    // link(2): a peer scanning the directory never finds a socket that is bound but not yet
+    // listening (it would be refused and taken for a dead node's leftover).
+    let tmp = path.with_extension("binding");
+    let _ = std::fs::remove_file(&tmp);
     let fd = seqpacket()?;
-    let (a, len) = sockaddr(path)?;
+    let (a, len) = sockaddr(&tmp)?;
     // SAFETY: a is a valid sockaddr_un of length len.
     cvt(unsafe { libc::bind(fd.as_raw_fd(), &a as *const _ as *const libc::sockaddr, len) })?;
     // SAFETY: valid listening-capable fd.
-    cvt(unsafe { libc::listen(fd.as_raw_fd(), 128) })?;
-    Ok(fd)
+    let listened = cvt(unsafe { libc::listen(fd.as_raw_fd(), 128) });
+    let linked = listened.and_then(|_| std::fs::hard_link(&tmp, path));
+    let _ = std::fs::remove_file(&tmp);
+    match linked {
+        Ok(()) => Ok(fd),
+        Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {
+            Err(io::Error::from(io::ErrorKind::AddrInUse))
+        }
+        Err(e) => Err(e),
+    }
 }
 
 fn connect_to(path: &Path) -> io::Result<OwnedFd> {
