@@ -18,3 +18,15 @@ else
   echo "vcan suite: no vcan0 here (kernel without CAN): running inside the VM"
   tests/vcan-vm/run.sh env AMB_REQUIRE_VCAN=1 "$bin" --test-threads=1
 fi
+
+# The compensated paper scenario over real SocketCAN: hil, controller and plant-emulator as
+# separate processes on the kernel's vcan0, all of its checks must pass.
+target=$(cargo metadata --format-version 1 --no-deps | python3 -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')
+cargo build -q --bins
+hil="$target/debug/hil"
+[[ -x $hil ]] || { echo "vcan suite: $hil not built" >&2; exit 1; }
+if [[ -e /sys/class/net/vcan0 ]]; then
+  "$hil" run scenarios/catalog/paper_compensated.toml --bus socketcan:vcan0 --out "${TMPDIR:-/tmp}/hil-vcan"
+else
+  tests/vcan-vm/run.sh bash -c "$hil run scenarios/catalog/paper_compensated.toml --bus socketcan:vcan0 --out \$TMPDIR/hil-vcan"
+fi
