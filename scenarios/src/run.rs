@@ -1009,9 +1009,10 @@ impl MetricContext<'_> {
                 let skew = 1e-3;
                 let before = h.at("State", from - skew);
                 let first = h.t.partition_point(|&x| x < from - skew);
-                for k in first..h.t.partition_point(|&x| x <= to) {
-                    if Some(st[k]) != before {
-                        return ((h.t[k] - from) * 1e3).max(0.0);
+                let last = h.t.partition_point(|&x| x <= to);
+                for (t, s) in h.t[first..last].iter().zip(&st[first..last]) {
+                    if Some(*s) != before {
+                        return ((t - from) * 1e3).max(0.0);
                     }
                 }
                 nan
