@@ -84,6 +84,9 @@ pub fn blueprint() -> Blueprint {
             TimeSeriesView::new("coil currents: measured and reference (A)")
                 .with_origin("currents")
                 .into(),
+            TimeSeriesView::new("bridge duties")
+                .with_origin("duties")
+                .into(),
         ])
         .into(),
         Horizontal::new([

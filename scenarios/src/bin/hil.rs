@@ -41,6 +41,18 @@ enum Cmd {
         #[arg(long)]
         spawn: bool,
     },
+    /// Record a bus without starting anything (e.g. a real bench on socketcan:can0).
+    Observe {
+        /// Bus to record.
+        #[arg(long)]
+        bus: BusSpec,
+        /// Output directory.
+        #[arg(long, default_value = "out/observe")]
+        out: PathBuf,
+        /// Stop after this many seconds (default: Ctrl-C).
+        #[arg(long)]
+        duration: Option<f64>,
+    },
     /// List the catalog, one line per scenario.
     List {
         /// Catalog directory.
@@ -64,6 +76,25 @@ fn main() -> anyhow::Result<()> {
     can_protocol::shell::install_stop_handlers();
     let cli = Cli::parse();
     match cli.cmd {
+        Cmd::Observe { bus, out, duration } => {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()?;
+            let o = rt.block_on(scenarios::run::observe(&bus, &out, duration))?;
+            println!(
+                "observed {}: {} frames, {:.2} s, {} missed; outputs in {}/{{run.rrd, bus.log, metrics.json}}",
+                o.bus,
+                o.frames,
+                o.wall_time_s,
+                o.metrics.get("missed_frames").copied().unwrap_or(0.0),
+                out.display()
+            );
+            if o.pass {
+                Ok(())
+            } else {
+                std::process::exit(1)
+            }
+        }
         Cmd::List { catalog: dir } => {
             for p in catalog(&dir)? {
                 let s = Scenario::from_file(&p)?;

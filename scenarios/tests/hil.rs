@@ -1,0 +1,146 @@
+//! `hil` as a user runs it: outputs of a run, a failing check's exit status, bad files,
+//! and `hil observe` of a bus it did not start.
+
+use can_protocol::candump::read_log;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn out(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("amb-hil-test-{}-{name}", std::process::id()))
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+#[test]
+fn a_run_writes_every_output_and_a_failed_check_fails_the_run() {
+    let dir = out("liftoff");
+    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
+        .current_dir(root())
+        .args([
+            "run",
+            "scenarios/catalog/liftoff.toml",
+            "--out",
+            dir.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.contains("PASS final_state"), "{stdout}");
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(m["pass"], true);
+    // The bus log is a complete candump file: as many records as frames recorded.
+    let recs = read_log(
+        std::io::BufReader::new(std::fs::File::open(dir.join("bus.log")).unwrap()),
+        "bus.log",
+    )
+    .unwrap();
+    assert_eq!(recs.len() as u64, m["frames"].as_u64().unwrap());
+    let junit = std::fs::read_to_string(dir.join("junit.xml")).unwrap();
+    assert!(
+        junit.contains("<testsuite name=\"liftoff\"") && junit.matches("<testcase").count() == 6,
+        "{junit}"
+    );
+    assert!(std::fs::metadata(dir.join("run.rrd")).unwrap().len() > 10_000);
+
+    // The same scenario with an impossible bound: exit status 1 and a JUnit failure.
+    let text = std::fs::read_to_string(root().join("scenarios/catalog/liftoff.toml")).unwrap();
+    let bad = out("impossible.toml");
+    std::fs::write(&bad, text.replace("max = 5.0", "max = 0.0")).unwrap();
+    let dir2 = out("impossible");
+    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
+        .current_dir(root())
+        .args([
+            "run",
+            bad.to_str().unwrap(),
+            "--out",
+            dir2.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(std::fs::read_to_string(dir2.join("junit.xml"))
+        .unwrap()
+        .contains("<failure"));
+}
+
+#[test]
+fn bad_scenario_files_name_file_and_place() {
+    let bad = out("bad.toml");
+    std::fs::write(
+        &bad,
+        "description = \"x\"\nduration_s = 1.0\n[[event]]\nat_s = 0.1\naction = \"levitat\"\n",
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
+        .args(["run", bad.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("bad.toml") && e.contains("event[0].action"),
+        "{e}"
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
+        .current_dir(root())
+        .args(["list"])
+        .output()
+        .unwrap();
+    let list = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        list.lines().count() >= 20 && list.contains("paper_compensated"),
+        "{list}"
+    );
+}
+
+#[test]
+fn observe_records_a_bus_it_did_not_start() {
+    let bus = format!("local:observe-{}", std::process::id());
+    let dir = out("observe");
+    let mut obs = Command::new(env!("CARGO_BIN_EXE_hil"))
+        .args([
+            "observe",
+            "--bus",
+            &bus,
+            "--out",
+            dir.to_str().unwrap(),
+            "--duration",
+            "3",
+        ])
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let bin = std::env::current_exe()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    let plant = Command::new(bin.join("plant-emulator"))
+        .args(["--bus", &bus, "--duration", "0.2", "--wait-controller", "0"])
+        .output()
+        .unwrap();
+    assert!(
+        plant.status.success(),
+        "{}",
+        String::from_utf8_lossy(&plant.stderr)
+    );
+    assert!(obs.wait().unwrap().success());
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    // 800 periods of FD: at least the 800 sensor frames and 800 telemetry frames.
+    assert!(m["frames"].as_u64().unwrap() >= 1600, "{m}");
+    assert_eq!(m["metrics"]["missed_frames"], 0.0);
+    assert!(dir.join("run.rrd").exists() && dir.join("bus.log").exists());
+}
