@@ -417,15 +417,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             started = true;
             sim = v[m.signal_index("SimTime").unwrap_or(0)];
         }
-        let tab = tables.entry(m.name.clone()).or_insert_with(|| Table {
-            names: m.signals.iter().map(|s| s.name.clone()).collect(),
-            cols: vec![Vec::new(); m.signals.len()],
-            ..Table::default()
-        });
-        tab.t.push(sim);
-        for (c, x) in tab.cols.iter_mut().zip(&v) {
-            c.push(*x);
-        }
+        record_row(&mut tables, m, &v, sim);
         match name {
             "HB_CTL" => {
                 let st = v[m.signal_index("State").unwrap_or(0)];
@@ -698,6 +690,24 @@ async fn do_event(
     };
     events.push(LogEvent { t: at, text, level });
     Ok(())
+}
+
+/// Append one decoded frame to its message's table at simulated time `sim`.
+fn record_row(
+    tables: &mut BTreeMap<String, Table>,
+    m: &can_protocol::MessageDef,
+    v: &[f64],
+    sim: f64,
+) {
+    let tab = tables.entry(m.name.clone()).or_insert_with(|| Table {
+        names: m.signals.iter().map(|s| s.name.clone()).collect(),
+        cols: vec![Vec::new(); m.signals.len()],
+        ..Table::default()
+    });
+    tab.t.push(sim);
+    for (c, x) in tab.cols.iter_mut().zip(v) {
+        c.push(*x);
+    }
 }
 
 /// Time series for Rerun from the decoded tables, samples with t in [from, to).
@@ -1204,15 +1214,7 @@ pub async fn observe(
                 level: "INFO",
             });
         }
-        let tab = tables.entry(m.name.clone()).or_insert_with(|| Table {
-            names: m.signals.iter().map(|s| s.name.clone()).collect(),
-            cols: vec![Vec::new(); m.signals.len()],
-            ..Table::default()
-        });
-        tab.t.push(sim);
-        for (c, x) in tab.cols.iter_mut().zip(&v) {
-            c.push(*x);
-        }
+        record_row(&mut tables, m, &v, sim);
         if sim - last_flush >= 0.2 {
             feed_recording(&mut rec, &tables, &sc, last_flush, sim);
             rec.flush(&events)?;
