@@ -67,7 +67,7 @@ pub struct Recording {
 pub fn blueprint() -> Blueprint {
     Blueprint::new(Vertical::new([
         Horizontal::new([
-            TimeSeriesView::new("y tracking: ideal, reference, true, estimate (µm)")
+            TimeSeriesView::new("y tracking: ideal, reference, true, estimate, probes (µm)")
                 .with_origin("tracking")
                 .into(),
             TimeSeriesView::new("tool-centre error in the cutting windows (µm)")

@@ -766,6 +766,22 @@ fn feed_recording(
             }
         }
     }
+    // Measured: the vertical probes as the controller receives them.
+    for msg in ["FD_SENS", "CL_SENS_POS_A"] {
+        if let Some(s) = tables.get(msg) {
+            for (sig, path) in [
+                ("PosFrontY", "tracking/probe_front_y"),
+                ("PosRearY", "tracking/probe_rear_y"),
+            ] {
+                if let Some(c) = s.col(sig) {
+                    let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
+                    for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
+                        rec.push(path, *t, v * 1e6);
+                    }
+                }
+            }
+        }
+    }
     for msg in ["FD_DUTY", "CL_DUTY_A", "CL_DUTY_B"] {
         if let Some(s) = tables.get(msg) {
             for j in 1..=8 {
