@@ -186,6 +186,29 @@ impl E2eReceiver {
     }
 }
 
+/// Receivers for several messages, one [`E2eReceiver`] per CAN id, created on first sight
+/// (for sporadic frames such as host commands).
+#[derive(Clone, Debug, Default)]
+pub struct E2eReceivers {
+    by_id: Vec<(u32, E2eReceiver)>,
+}
+
+impl E2eReceivers {
+    /// Classify a protected frame of `msg` received at `now`.
+    pub fn classify(&mut self, msg: &MessageDef, frame: &CanFrame, now: f64) -> E2eStatus {
+        let id = frame.id().raw();
+        let k = match self.by_id.iter().position(|(i, _)| *i == id) {
+            Some(k) => k,
+            None => {
+                // Sporadic messages never go stale.
+                self.by_id.push((id, E2eReceiver::new(f64::INFINITY)));
+                self.by_id.len() - 1
+            }
+        };
+        self.by_id[k].1.classify(msg, frame, now)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

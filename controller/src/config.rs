@@ -135,19 +135,34 @@ fn hz(v: f64) -> f64 {
 impl ControllerConfig {
     /// The built-in defaults.
     pub fn default_config() -> ControllerConfig {
-        // The embedded file is validated by a unit test.
-        ControllerConfig::from_toml_str(DEFAULT_TOML, "controller/controller.toml", Path::new("."))
-            .expect("the built-in controller configuration is valid")
+        Self::default_for(None)
     }
 
-    /// Read a configuration file (paths inside are relative to it).
-    pub fn from_file(path: &Path) -> Result<ControllerConfig, ConfigError> {
+    /// The built-in defaults, for another bus profile than the file's if given (its tuning
+    /// and period).
+    pub fn default_for(profile: Option<Profile>) -> ControllerConfig {
+        // The embedded file is validated by a unit test.
+        ControllerConfig::parse(
+            DEFAULT_TOML,
+            "controller/controller.toml",
+            Path::new("."),
+            profile,
+        )
+        .expect("the built-in controller configuration is valid")
+    }
+
+    /// Read a configuration file (paths inside are relative to it); `profile` overrides its
+    /// `[bus] profile`.
+    pub fn from_file(
+        path: &Path,
+        profile: Option<Profile>,
+    ) -> Result<ControllerConfig, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|e| spindle::SpindleError::Io {
             file: path.display().to_string(),
             source: e,
         })?;
         let dir = path.parent().unwrap_or(Path::new("."));
-        ControllerConfig::from_toml_str(&text, &path.display().to_string(), dir)
+        ControllerConfig::parse(&text, &path.display().to_string(), dir, profile)
     }
 
     /// Parse configuration text; relative paths resolve against `dir`.
@@ -156,10 +171,17 @@ impl ControllerConfig {
         file: &str,
         dir: &Path,
     ) -> Result<ControllerConfig, ConfigError> {
-        let f: File = toml::from_str(text).map_err(|e| spindle::SpindleError::Parse {
-            file: file.to_string(),
-            message: spindle::file::describe_toml_error(text, &e),
-        })?;
+        Self::parse(text, file, dir, None)
+    }
+
+    /// Parse configuration text, with `profile` (if given) in place of `[bus] profile`.
+    pub fn parse(
+        text: &str,
+        file: &str,
+        dir: &Path,
+        profile: Option<Profile>,
+    ) -> Result<ControllerConfig, ConfigError> {
+        let f: File = spindle::file::parse_toml(text, file)?;
         let bad = |key: &str, message: String| {
             ConfigError::File(spindle::SpindleError::Invalid {
                 file: file.to_string(),
@@ -171,11 +193,14 @@ impl ControllerConfig {
             Some(p) => Spindle::from_file(&dir.join(p))?,
             None => Spindle::nominal(),
         };
-        let profile: Profile = f
-            .bus
-            .profile
-            .parse()
-            .map_err(|e: String| bad("bus.profile", e))?;
+        let profile: Profile = match profile {
+            Some(p) => p,
+            None => f
+                .bus
+                .profile
+                .parse()
+                .map_err(|e: String| bad("bus.profile", e))?,
+        };
         let tf = match profile {
             Profile::Fd => (&f.tuning.fd, "tuning.fd"),
             Profile::Classic => (&f.tuning.classic, "tuning.classic"),

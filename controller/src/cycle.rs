@@ -252,7 +252,7 @@ impl Controller {
             trajectory: traj,
             tuning,
             limits,
-            state: State::Init,
+            state: State::Idle,
             cause: Cause::Startup,
             transitions: vec![(State::Idle, Cause::Startup)],
             ramp_from: [0.0; 5],
@@ -272,12 +272,6 @@ impl Controller {
             last_sensors: SensorSet::default(),
             cycles: 0,
         }
-        .idle()
-    }
-
-    fn idle(mut self) -> Controller {
-        self.state = State::Idle;
-        self
     }
 
     /// State now.

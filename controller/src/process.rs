@@ -8,7 +8,7 @@ use crate::cycle::{Command, Controller, Input, State};
 use crate::trajectory::LagCompensation;
 use anyhow::Context;
 use can_protocol::bench::{decode_named, Rejection};
-use can_protocol::e2e::{E2eReceiver, E2eStatus};
+use can_protocol::e2e::{E2eReceivers, E2eStatus};
 use can_protocol::mapping::{MappedCodec, Received};
 use can_protocol::{
     Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, MessageEncoder,
@@ -106,7 +106,7 @@ pub async fn run(
     let mut ctl = Controller::new(&cfg.spindle, cfg.tuning, cfg.limits, cfg.trajectory.clone());
     let mut report = ControllerReport::default();
     let mut counters = [0u8; 3];
-    let mut host_rx: Vec<(u32, E2eReceiver)> = Vec::new();
+    let mut host_rx = E2eReceivers::default();
     let mut compute: Vec<f64> = Vec::new();
     let started = Instant::now();
     let period = cfg.tuning.period;
@@ -265,15 +265,7 @@ pub async fn run(
                 bus.send(&f).await?;
             }
             "HOST_MODE" | "HOST_TRAJ" | "HOST_COMP" => {
-                let id = frame.id().raw();
-                let rx = match host_rx.iter().position(|(i, _)| *i == id) {
-                    Some(k) => &mut host_rx[k].1,
-                    None => {
-                        host_rx.push((id, E2eReceiver::new(1e9)));
-                        &mut host_rx.last_mut().expect("just pushed").1
-                    }
-                };
-                if rx.classify(m, &frame, now) == E2eStatus::Repeated {
+                if host_rx.classify(m, &frame, now) == E2eStatus::Repeated {
                     report.repeated += 1;
                     continue;
                 }

@@ -10,14 +10,8 @@ use spindle::{Magnets, Pose, G};
 
 #[test]
 fn closed_loop_has_the_configured_poles() {
-    for profile in ["fd", "classic"] {
-        let text = controller::config::DEFAULT_TOML.replacen(
-            "profile = \"fd\"",
-            &format!("profile = \"{profile}\""),
-            1,
-        );
-        let cfg =
-            ControllerConfig::from_toml_str(&text, "default", std::path::Path::new(".")).unwrap();
+    for profile in [can_protocol::Profile::Fd, can_protocol::Profile::Classic] {
+        let cfg = ControllerConfig::default_for(Some(profile));
         let s = &cfg.spindle;
         let model = RigidModel::new(s);
         let magnets = s.magnets();
@@ -101,9 +95,9 @@ fn closed_loop_has_the_configured_poles() {
         for (e, w) in eig.iter().zip(&want) {
             assert!(
                 (e - w).abs() < 1e-3 * w.abs(),
-                "{profile}: {eig:?} vs {want:?}"
+                "{profile:?}: {eig:?} vs {want:?}"
             );
         }
-        eprintln!("{profile}: closed-loop poles {eig:?} rad/s");
+        eprintln!("{profile:?}: closed-loop poles {eig:?} rad/s");
     }
 }

@@ -5,7 +5,7 @@
 use crate::model::{current_index, rk4_step, Forces, Inputs, Model, NX};
 use crate::rng::Rng;
 use crate::workpiece::{Board, CutForce};
-use can_protocol::bench::{SensorSet, PROBES};
+use can_protocol::bench::{DutySet, SensorSet, PROBES};
 use spindle::{Spindle, COILS};
 use std::f64::consts::TAU;
 
@@ -202,6 +202,23 @@ impl Plant {
             }
             self.in_contact = contact;
         }
+    }
+
+    /// Integrate to `t_end`, applying each duty set of `arrivals` (time, set) that arrives
+    /// by then at its time (if `apply`; the drive ignores them with its bridges off); those
+    /// are removed, later ones stay. `t` ends exactly at `t_end`.
+    pub fn run_period(&mut self, t_end: f64, arrivals: &mut Vec<(f64, DutySet)>, apply: bool) {
+        arrivals.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let due = arrivals.partition_point(|a| a.0 <= t_end);
+        for (ta, set) in arrivals.drain(..due) {
+            self.advance(ta - self.t);
+            if apply {
+                self.inputs.duty = set.duties;
+            }
+        }
+        self.advance(t_end - self.t);
+        // Hold exact period boundaries despite rounding.
+        self.t = t_end;
     }
 
     /// Sample every sensor at the current time.

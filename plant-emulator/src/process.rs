@@ -13,7 +13,7 @@ use crate::plant::Plant;
 use anyhow::{bail, Context};
 use can_protocol::bench::{Part, Rejection, SensorSet};
 use can_protocol::candump::LogWriter;
-use can_protocol::e2e::{E2eReceiver, E2eStatus};
+use can_protocol::e2e::{E2eReceiver, E2eReceivers, E2eStatus};
 use can_protocol::wire;
 use can_protocol::{
     Bus, BusEvent, BusItem, BusOptions, BusSpec, CanFrame, Catalog, DutySet, MessageEncoder,
@@ -221,13 +221,7 @@ impl FaultFile {
 /// Read a plant TOML file into a config (the spindle path is relative to the file).
 pub fn load_plant_file(path: &Path, bus: BusSpec) -> anyhow::Result<PlantConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-    let f: PlantFile = toml::from_str(&text).map_err(|e| {
-        anyhow::anyhow!(
-            "{}: {}",
-            path.display(),
-            spindle::file::describe_toml_error(&text, &e)
-        )
-    })?;
+    let f: PlantFile = spindle::file::parse_toml(&text, &path.display().to_string())?;
     let dir = path.parent().unwrap_or(Path::new("."));
     let spindle = match &f.spindle {
         Some(p) => Spindle::from_file(&dir.join(p))?,
@@ -291,6 +285,11 @@ pub fn load_plant_file(path: &Path, bus: BusSpec) -> anyhow::Result<PlantConfig>
 /// rpm → rad/s.
 pub fn rpm(r: f64) -> f64 {
     r * std::f64::consts::TAU / 60.0
+}
+
+/// rad/s → rpm.
+pub fn to_rpm(omega: f64) -> f64 {
+    omega * 60.0 / std::f64::consts::TAU
 }
 
 /// Frames the plant rejected, by reason.
@@ -441,6 +440,8 @@ struct DutyAssembler {
     set: DutySet,
     have: Vec<bool>,
     counter: Option<u8>,
+    /// Wire time of the set's frames received so far, s.
+    wire: f64,
 }
 
 impl DutyAssembler {
@@ -449,23 +450,26 @@ impl DutyAssembler {
             set: DutySet::default(),
             have: vec![false; of],
             counter: None,
+            wire: 0.0,
         }
     }
 
-    /// Note frame `k` of a set with `counter` (its values already decoded into `set`);
-    /// true when the set is complete.
-    fn add(&mut self, k: usize, counter: u8) -> bool {
+    /// Note frame `k` of a set with `counter` (its values already decoded into `set`) that
+    /// took `wire` seconds on the wire; the set's total wire time when it is complete.
+    fn add(&mut self, k: usize, counter: u8, wire: f64) -> Option<f64> {
         if self.counter != Some(counter) {
             self.have.fill(false);
             self.counter = Some(counter);
+            self.wire = 0.0;
         }
         self.have[k] = true;
+        self.wire += wire;
         if self.have.iter().all(|&h| h) {
             self.have.fill(false);
             self.counter = None;
-            true
+            Some(std::mem::take(&mut self.wire))
         } else {
-            false
+            None
         }
     }
 }
@@ -481,7 +485,7 @@ struct Node {
     faults: FaultState,
     duty_rx: Vec<E2eReceiver>,
     /// E2E state per host message id.
-    host_rx: Vec<(u32, E2eReceiver)>,
+    host_rx: E2eReceivers,
     assembler: DutyAssembler,
     scratch_sensors: SensorSet,
     /// Duty sets waiting for their arrival time: (time, set).
@@ -492,6 +496,8 @@ struct Node {
     report: RunReport,
     bridges_latched_off: bool,
     drive_fault: u8,
+    /// Coils with an open circuit or a failed bridge (DRV_STATUS.FaultCoilMask).
+    fault_coil_mask: u8,
     since_duty: u32,
     ever_duty: bool,
     expect_controller: bool,
@@ -593,6 +599,9 @@ impl Node {
             drive_fault::NONE
         };
         self.drive_fault = fault;
+        self.fault_coil_mask = (0..COILS)
+            .filter(|&c| d.coil_open[c] || d.bridge_failed[c])
+            .fold(0u8, |m, c| m | (1 << c));
         if let Some(cut) = self.cfg.cut {
             if self.plant.board.is_none() && t >= cut.start - 1e-12 {
                 self.plant.start_cut(cut.feed);
@@ -614,19 +623,6 @@ impl Node {
             .iter()
             .enumerate()
             .fold(0u8, |m, (c, &on)| if on { m | (1 << c) } else { m })
-    }
-
-    fn fault_coil_mask(&self) -> u8 {
-        let d = self
-            .faults
-            .drive_faults(self.plant.t, self.cfg.spindle.workpiece.radial_force_ratio);
-        (0..COILS).fold(0u8, |m, c| {
-            if d.coil_open[c] || d.bridge_failed[c] {
-                m | (1 << c)
-            } else {
-                m
-            }
-        })
     }
 
     /// Sample, encode, fault and send this period's frames. Returns whether a reply is due.
@@ -656,7 +652,7 @@ impl Node {
                 &[
                     f64::from(status.0),
                     f64::from(status.1),
-                    f64::from(self.fault_coil_mask()),
+                    f64::from(self.fault_coil_mask),
                     self.plant.inputs.dc_link,
                     self.report.watchdog_trips as f64,
                 ],
@@ -804,9 +800,9 @@ impl Node {
         self.assembler.set = duties;
         let t = self.log_time(self.period_start + rx_offset);
         self.log_frame(t, &f);
-        if self.assembler.add(k, counter) {
+        let wire = wire::frame_bits(&f).duration(self.cfg.profile.bitrates());
+        if let Some(duty_wire) = self.assembler.add(k, counter, wire) {
             let set = self.assembler.set;
-            let duty_wire = self.duty_wire(&set);
             let extra = self.faults.extra_latency(self.plant.t);
             let arrival = self.period_start + self.sensor_wire + rx_offset + duty_wire + extra;
             self.latency_sum += arrival - self.period_start;
@@ -819,14 +815,6 @@ impl Node {
             self.ever_duty = true;
             self.expect_controller = true;
         }
-    }
-
-    fn duty_wire(&self, set: &DutySet) -> f64 {
-        let mut frames = Vec::with_capacity(2);
-        if self.codec.encode_duties(set, 0, &mut frames).is_err() {
-            return 0.0;
-        }
-        wire::wire_time(&frames, self.cfg.profile.bitrates())
     }
 
     fn host_frame(&mut self, frame: &CanFrame) {
@@ -845,15 +833,7 @@ impl Node {
                 return;
             }
         };
-        let id = frame.id().raw();
-        let rx = match self.host_rx.iter().position(|(i, _)| *i == id) {
-            Some(k) => &mut self.host_rx[k].1,
-            None => {
-                self.host_rx.push((id, E2eReceiver::new(1e9)));
-                &mut self.host_rx.last_mut().expect("just pushed").1
-            }
-        };
-        if rx.classify(m, frame, self.plant.t) == E2eStatus::Repeated {
+        if self.host_rx.classify(m, frame, self.plant.t) == E2eStatus::Repeated {
             self.report.rejected.repeated += 1;
             return;
         }
@@ -905,27 +885,8 @@ impl Node {
 
     /// Integrate the period [t_k, t_k + T], applying duty sets at their arrival times.
     fn integrate(&mut self, t_end: f64) {
-        self.pending
-            .sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap_or(std::cmp::Ordering::Equal));
-        while let Some(&(ta, set)) = self.pending.first() {
-            if ta > t_end {
-                break;
-            }
-            self.pending.remove(0);
-            let dt = ta - self.plant.t;
-            if dt > 0.0 {
-                self.plant.advance(dt);
-            }
-            if !self.bridges_latched_off {
-                self.plant.inputs.duty = set.duties;
-            }
-        }
-        let dt = t_end - self.plant.t;
-        if dt > 0.0 {
-            self.plant.advance(dt);
-        }
-        // Hold exact period boundaries despite rounding.
-        self.plant.t = t_end;
+        let apply = !self.bridges_latched_off;
+        self.plant.run_period(t_end, &mut self.pending, apply);
     }
 
     /// Watchdog bookkeeping at the end of a period.
@@ -980,7 +941,7 @@ pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
         plant,
         faults: FaultState::new(cfg.faults.clone(), cfg.seed),
         duty_rx: (0..n_duty).map(|_| E2eReceiver::new(1.0)).collect(),
-        host_rx: Vec::new(),
+        host_rx: E2eReceivers::default(),
         assembler: DutyAssembler::new(n_duty),
         scratch_sensors: SensorSet::default(),
         pending: Vec::new(),
@@ -994,6 +955,7 @@ pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
         },
         bridges_latched_off: false,
         drive_fault: 0,
+        fault_coil_mask: 0,
         since_duty: 0,
         ever_duty: false,
         expect_controller: false,

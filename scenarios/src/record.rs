@@ -179,23 +179,6 @@ impl Recording {
         Ok(())
     }
 
-    /// A 2-D line (x, y) at time t.
-    pub fn line(
-        &mut self,
-        path: &str,
-        t: f64,
-        points: &[(f32, f32)],
-        color: [u8; 3],
-    ) -> anyhow::Result<()> {
-        self.rec.set_duration_secs("sim_time", t);
-        self.rec.log(
-            path,
-            &rerun::LineStrips2D::new([points.to_vec()])
-                .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
-        )?;
-        Ok(())
-    }
-
     /// Flush to disk and close.
     pub fn finish(self) -> anyhow::Result<()> {
         self.rec.flush_blocking()?;

@@ -9,8 +9,8 @@ use anyhow::{bail, Context};
 use can_protocol::bench::{decode_named, encode_named};
 use can_protocol::candump::LogWriter;
 use can_protocol::{
-    wire, Bus, BusEvent, BusItem, BusOptions, BusSpec, CanFrame, Catalog, DutySet, Profile,
-    ProfileCodec, SensorSet,
+    wire, Bus, BusEvent, BusItem, BusOptions, BusSpec, CanFrame, Catalog, DutySet, ProfileCodec,
+    SensorSet,
 };
 use controller::trajectory::Geometry;
 use plant_emulator::process::Clock;
@@ -199,6 +199,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             .map_err(|e| anyhow::anyhow!("{e}"))?,
     };
     let clock = opts.clock.unwrap_or(sc.clock);
+    let plant_spindle = sc.plant_spindle()?;
     let out = &opts.out;
     let cat = Catalog::amb();
     let mut host = Bus::open(&bus, BusOptions::default())
@@ -547,7 +548,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             .collect();
         rec.static_line("surface/generated", vec![pts], [230, 160, 40])?;
     }
-    if let Some(strips) = edge_path(&tables, sc, &out.join("plant.json")) {
+    if let Some(strips) = edge_path(&tables, sc, &plant_spindle) {
         rec.static_line("surface/edge_tips", strips, [80, 160, 255])?;
     }
     rec.flush(&events)?;
@@ -556,6 +557,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     // Metrics and checks.
     let ctx = MetricContext {
         sc,
+        spindle: &plant_spindle,
         tables: &tables,
         surface: surface.as_ref(),
         plant: &plant_report,
@@ -652,7 +654,7 @@ async fn do_event(
                 "HOST_SPEED",
                 vec![("SpeedSetpoint", *omega), ("AccelLimit", *accel)],
             )?],
-            format!("speed {:.0} rpm", omega * 60.0 / std::f64::consts::TAU),
+            format!("speed {:.0} rpm", plant_emulator::process::to_rpm(*omega)),
         ),
         Action::Compensation { k1, k2, k3 } => (
             vec![send(
@@ -750,7 +752,7 @@ fn feed_recording(
             rec.push("forces/cut_y", t, col("CutForceY")[k]);
             rec.push("forces/bearing_front_y", t, col("BearingForceYF")[k]);
             rec.push("forces/bearing_rear_y", t, col("BearingForceYR")[k]);
-            rec.push("timing/spin_rpm", t, w[k] * 60.0 / std::f64::consts::TAU);
+            rec.push("timing/spin_rpm", t, plant_emulator::process::to_rpm(w[k]));
         }
     }
     if let Some(c) = tables.get("TEL_CTL") {
@@ -823,15 +825,11 @@ fn geometry(sc: &Scenario) -> Geometry {
 fn edge_path(
     tables: &BTreeMap<String, Table>,
     sc: &Scenario,
-    _plant: &Path,
+    spindle: &spindle::Spindle,
 ) -> Option<Vec<Vec<(f32, f32)>>> {
     let (start, feed) = sc.cut?;
     let p = tables.get("TEL_PLANT")?;
-    let spindle = match &sc.spindle {
-        Some(f) => spindle::Spindle::from_file(f).ok()?,
-        None => spindle::Spindle::nominal(),
-    };
-    let board = plant_emulator::workpiece::Board::new(&spindle, feed / 60.0, start);
+    let board = plant_emulator::workpiece::Board::new(spindle, feed / 60.0, start);
     let edges = plant_emulator::workpiece::Edges::new(&spindle.tool);
     let geom = geometry(sc);
     let (ty, tz, phi) = (p.col("ToolY")?, p.col("ToolZ")?, p.col("SpinAngle")?);
@@ -886,6 +884,7 @@ fn read_surface(p: &Path) -> Option<(Vec<f64>, Vec<f64>)> {
 
 struct MetricContext<'a> {
     sc: &'a Scenario,
+    spindle: &'a spindle::Spindle,
     tables: &'a BTreeMap<String, Table>,
     surface: Option<&'a (Vec<f64>, Vec<f64>)>,
     plant: &'a serde_json::Value,
@@ -975,14 +974,7 @@ impl MetricContext<'_> {
                 };
                 // The finished surface: board positions the tool centre passed, by more than
                 // one chord L, during the window (and 1 mm in from the board's edge).
-                let spindle = match &self.sc.spindle {
-                    Some(f) => match spindle::Spindle::from_file(f) {
-                        Ok(s) => s,
-                        Err(_) => return nan,
-                    },
-                    None => spindle::Spindle::nominal(),
-                };
-                let board = plant_emulator::workpiece::Board::new(&spindle, feed / 60.0, start);
+                let board = plant_emulator::workpiece::Board::new(self.spindle, feed / 60.0, start);
                 let chord = geom.chord();
                 let u0 = board.u_of(0.0, from.max(start)).max(0.0) + 1e-3;
                 let u1 = board.u_of(0.0, to) - chord;
@@ -1164,10 +1156,6 @@ pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
     writeln!(w, "  => {}", if o.pass { "PASS" } else { "FAIL" })
 }
 
-/// Silence an unused-import lint for the profile type used in signatures elsewhere.
-#[allow(dead_code)]
-fn _profile(_: Profile) {}
-
 /// Record a bus without starting anything (a real bench): bus log, decoded tables, Rerun
 /// recording and the run-wide metrics, until Ctrl-C or `duration` seconds of wall time.
 pub async fn observe(
@@ -1243,8 +1231,10 @@ pub async fn observe(
     rec.finish()?;
     let wall = wall0.elapsed().as_secs_f64();
     let null = serde_json::Value::Null;
+    let nominal = spindle::Spindle::nominal();
     let ctx = MetricContext {
         sc: &sc,
+        spindle: &nominal,
         tables: &tables,
         surface: None,
         plant: &null,

@@ -241,10 +241,7 @@ impl Scenario {
     /// Parse scenario text; `path` names it and anchors relative paths.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Scenario, ScenarioError> {
         let file = path.display().to_string();
-        let f: File = toml::from_str(text).map_err(|e| ScenarioError::Parse {
-            file: file.clone(),
-            message: spindle::file::describe_toml_error(text, &e),
-        })?;
+        let f: File = spindle::file::parse_toml(text, &file)?;
         let bad = |key: &str, message: String| ScenarioError::Invalid {
             file: file.clone(),
             key: key.to_string(),
@@ -424,6 +421,14 @@ impl Scenario {
             events,
             checks,
         })
+    }
+
+    /// The plant's (true) spindle: the scenario's file or the nominal one.
+    pub fn plant_spindle(&self) -> Result<spindle::Spindle, ScenarioError> {
+        match &self.spindle {
+            Some(f) => spindle::Spindle::from_file(f),
+            None => Ok(spindle::Spindle::nominal()),
+        }
     }
 
     /// Plant faults of the timeline (scheduled in the plant).

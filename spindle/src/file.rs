@@ -35,6 +35,18 @@ pub enum SpindleError {
     },
 }
 
+/// Parse TOML text into `T`; syntax errors, unknown keys and wrong types become
+/// [`SpindleError::Parse`] naming `file`, line and column.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    file: &str,
+) -> Result<T, SpindleError> {
+    toml::from_str(text).map_err(|e| SpindleError::Parse {
+        file: file.to_string(),
+        message: describe_toml_error(text, &e),
+    })
+}
+
 /// A toml error with its line and column spelled out.
 pub fn describe_toml_error(text: &str, e: &toml::de::Error) -> String {
     let msg = e.message().to_string();

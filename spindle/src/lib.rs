@@ -247,10 +247,7 @@ impl Spindle {
 
     /// Parse and validate spindle TOML; `source` names it in errors.
     pub fn from_toml_str(text: &str, source: &str) -> Result<Spindle, SpindleError> {
-        let raw: file::SpindleFile = toml::from_str(text).map_err(|e| SpindleError::Parse {
-            file: source.to_string(),
-            message: file::describe_toml_error(text, &e),
-        })?;
+        let raw: file::SpindleFile = file::parse_toml(text, source)?;
         raw.into_spindle(source)
     }
 

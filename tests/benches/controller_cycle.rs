@@ -16,7 +16,7 @@ use std::time::Instant;
 fn record(track: bool) -> (Controller, Vec<Input>) {
     let mut l = Loop::new(Profile::Fd, 1);
     l.ctl.command(Command::Levitate);
-    l.plant.inputs.speed_setpoint = 100.0 / 60.0 * std::f64::consts::TAU;
+    l.plant.inputs.speed_setpoint = plant_emulator::process::rpm(100.0);
     l.run(1.5);
     if track {
         l.ctl.command(Command::TrackOn {

@@ -46,16 +46,7 @@ pub struct Loop {
 impl Loop {
     /// Nominal plant and the default controller for a profile.
     pub fn new(profile: Profile, seed: u64) -> Loop {
-        let mut cfg = ControllerConfig::default_config();
-        if profile != cfg.profile {
-            let text = controller::config::DEFAULT_TOML.replacen(
-                "profile = \"fd\"",
-                &format!("profile = \"{}\"", profile.name()),
-                1,
-            );
-            cfg = ControllerConfig::from_toml_str(&text, "default", std::path::Path::new("."))
-                .unwrap();
-        }
+        let cfg = ControllerConfig::default_for(Some(profile));
         let ctl = Controller::new(&cfg.spindle, cfg.tuning, cfg.limits, cfg.trajectory.clone());
         let cat = Catalog::amb();
         Loop {
@@ -109,10 +100,8 @@ impl Loop {
         let delay =
             sensor_wire + self.compute_time + wire::wire_time(&dframes, self.profile.bitrates());
         let t0 = self.plant.t;
-        self.plant.advance(delay.min(period));
-        self.plant.inputs.duty = d.duties;
-        self.plant.advance(t0 + period - self.plant.t);
-        self.plant.t = t0 + period;
+        let mut arrival = vec![(t0 + delay.min(period), d)];
+        self.plant.run_period(t0 + period, &mut arrival, true);
     }
 
     /// Run for `seconds`.

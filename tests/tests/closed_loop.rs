@@ -40,7 +40,7 @@ fn tracking_the_paper_operating_point() {
     for comp in [false, true] {
         let mut l = Loop::new(Profile::Fd, 1);
         l.ctl.command(Command::Levitate);
-        l.plant.inputs.speed_setpoint = 100.0 / 60.0 * std::f64::consts::TAU;
+        l.plant.inputs.speed_setpoint = plant_emulator::process::rpm(100.0);
         l.run(1.5);
         assert_eq!(l.ctl.state(), State::Hover, "{:?}", l.ctl.transitions);
         l.ctl.command(Command::TrackOn {

@@ -35,31 +35,9 @@ fn main() -> anyhow::Result<()> {
     can_protocol::shell::init_logging();
     let cli = Cli::parse();
     let mut cfg = match &cli.config {
-        Some(p) => ControllerConfig::from_file(p)?,
-        None => ControllerConfig::default_config(),
+        Some(p) => ControllerConfig::from_file(p, cli.profile)?,
+        None => ControllerConfig::default_for(cli.profile),
     };
-    if let Some(p) = cli.profile {
-        if p != cfg.profile {
-            // Re-read with the other profile's tuning.
-            let text = match &cli.config {
-                Some(f) => {
-                    std::fs::read_to_string(f).with_context(|| format!("{}", f.display()))?
-                }
-                None => controller::config::DEFAULT_TOML.to_string(),
-            };
-            let text = retarget_profile(&text, p);
-            let dir = cli
-                .config
-                .as_ref()
-                .and_then(|f| f.parent().map(|d| d.to_path_buf()))
-                .unwrap_or_else(|| PathBuf::from("."));
-            let name = cli
-                .config
-                .as_ref()
-                .map_or("built-in".to_string(), |f| f.display().to_string());
-            cfg = ControllerConfig::from_toml_str(&text, &name, &dir)?;
-        }
-    }
     if let Some(b) = cli.bus {
         cfg.bus = b;
     }
@@ -88,23 +66,4 @@ fn main() -> anyhow::Result<()> {
         r.end
     );
     Ok(())
-}
-
-/// The configuration text with `[bus] profile` replaced.
-fn retarget_profile(text: &str, p: can_protocol::Profile) -> String {
-    let mut out = String::new();
-    let mut in_bus = false;
-    for line in text.lines() {
-        let t = line.trim_start();
-        if t.starts_with('[') {
-            in_bus = t.starts_with("[bus]");
-        }
-        if in_bus && t.starts_with("profile") {
-            out.push_str(&format!("profile = \"{}\"\n", p.name()));
-        } else {
-            out.push_str(line);
-            out.push('\n');
-        }
-    }
-    out
 }
