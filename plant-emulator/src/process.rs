@@ -1099,6 +1099,12 @@ impl Node {
                 let Some(item) = item else {
                     if waiting {
                         tracing::debug!(k, "lockstep timeout waiting for the duty set");
+                        if self.bridges_latched_off {
+                            // The watchdog already tripped and the controller is still
+                            // silent: stop waiting for it (its heartbeat brings it back).
+                            tracing::info!(k, "controller silent after the watchdog: running on");
+                            self.expect_controller = false;
+                        }
                     }
                     break;
                 };
