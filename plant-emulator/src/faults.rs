@@ -261,6 +261,22 @@ impl Fault {
     }
 }
 
+impl fmt::Display for Fault {
+    /// The syntax [`Fault::from_str`] reads (`loss_random:2:0.05@1+0.5`): a fault given to the
+    /// plant on its command line reads back as the same fault.
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        write!(
+            f,
+            "{}:{}:{}@{}",
+            self.class, self.target, self.param, self.start
+        )?;
+        if let Some(d) = self.duration {
+            write!(f, "+{d}")?;
+        }
+        Ok(())
+    }
+}
+
 impl FromStr for Fault {
     type Err = String;
     /// `CLASS[:TARGET[:PARAM]]@START[+DURATION]`, e.g. `sensor_stuck:front_y@0.5+0.1`,
@@ -325,7 +341,7 @@ pub struct Outgoing {
 }
 
 /// Counters of what the fault layer did.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct FaultCounts {
     /// Frames dropped, plant → controller.
     pub dropped_tx: u64,
@@ -337,6 +353,12 @@ pub struct FaultCounts {
     pub duplicated: u64,
     /// Stale sets substituted.
     pub stale: u64,
+    /// Duty sets given extra latency.
+    pub delayed: u64,
+    /// The extra latency given to them, summed, s.
+    pub delay_total_s: f64,
+    /// Encoder counts missed (the physics' encoder, counted by the plant).
+    pub encoder_counts_missed: u64,
 }
 
 /// The fault layer's state: scheduled faults, host-injected faults, held values.
@@ -572,12 +594,17 @@ impl FaultState {
         let jitter = self
             .any(t, FaultClass::LatencyJitter)
             .map_or(0.0, |f| f.param);
-        fixed
+        let extra = fixed
             + if jitter > 0.0 {
                 jitter * self.rng.uniform()
             } else {
                 0.0
-            }
+            };
+        if extra > 0.0 {
+            self.counts.delayed += 1;
+            self.counts.delay_total_s += extra;
+        }
+        extra
     }
 }
 
@@ -621,6 +648,15 @@ mod tests {
             (f.class, f.target, f.param, f.start, f.duration),
             (FaultClass::LossRandom, 2, 0.05, 1.0, Some(0.5))
         );
+        // Display writes what FromStr reads (the runner passes faults to the plant so).
+        for text in [
+            "loss_random:to_plant:0.05@1.0+0.5",
+            "sensor_offset:front_z:2e-5@0.6+0.25",
+            "dc_link_sag::0.6@0.8",
+        ] {
+            let f: Fault = text.parse().unwrap();
+            assert_eq!(f.to_string().parse::<Fault>().unwrap(), f, "{text} → {f}");
+        }
         let f: Fault = "coil_open:coil3@0.2".parse().unwrap();
         assert_eq!((f.target, f.duration), (2, None));
         let f: Fault = "sensor_stuck:rear_z@0".parse().unwrap();

@@ -58,6 +58,7 @@ pub struct Plant {
     in_contact: bool,
     last_contact_end: Option<f64>,
     enc_lost: i64,
+    enc_missed: u64,
     enc_prev: i64,
     tips: Vec<(f64, f64)>,
 }
@@ -81,6 +82,7 @@ impl Plant {
             in_contact: true,
             last_contact_end: Some(0.0),
             enc_lost: 0,
+            enc_missed: 0,
             enc_prev: 0,
             tips: vec![(0.0, 0.0); s.tool.edges as usize],
             model,
@@ -264,6 +266,7 @@ impl Plant {
             for _ in 0..passed.unsigned_abs().min(1_000_000) {
                 if self.rng.chance(faults.encoder_miss) {
                     self.enc_lost += passed.signum();
+                    self.enc_missed += 1;
                 }
             }
         }
@@ -308,6 +311,11 @@ impl Plant {
                 b.force(&self.model.edges, self.t, self.x[10], self.x[11], yt, zt)
             }
         }
+    }
+
+    /// Encoder counts the encoder-missing-counts fault swallowed so far.
+    pub fn encoder_counts_missed(&self) -> u64 {
+        self.enc_missed
     }
 
     /// Current probe readings after the probe filter, before noise and faults, m.

@@ -1213,6 +1213,7 @@ impl Node {
         r.wall_time_s = wall;
         r.real_time_factor = if wall > 0.0 { self.plant.t / wall } else { 0.0 };
         r.faults = self.faults.counts;
+        r.faults.encoder_counts_missed = self.plant.encoder_counts_missed();
         r.touchdowns = self.plant.touchdowns;
         r.latency_mean_s = if r.duty_sets > 0 {
             self.latency_sum / r.duty_sets as f64

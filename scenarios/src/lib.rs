@@ -2,6 +2,7 @@
 //! docs/architecture.md §7 ([`metrics`]), the Rerun recording ([`record`]), and a run with
 //! the plant and controller processes on any bus ([`run`]).
 
+pub mod evaluate;
 pub mod metrics;
 pub mod plot;
 pub mod record;

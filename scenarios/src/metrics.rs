@@ -2,40 +2,129 @@
 
 use std::f64::consts::{PI, TAU};
 
-/// Every metric a check can name, with its meaning (units in the name).
-pub const METRICS: &[(&str, &str)] = &[
-    ("lag_us", "delay of the true rotor y behind the ideal trajectory: phase of the oscillation's fundamental, µs"),
-    ("lag_deg", "the same delay as an angle of rotation, degrees"),
-    ("overshoot_pct", "peak of the true y beyond the ideal trajectory's peak, % of Δ"),
-    ("window_error_rms_um", "true tool-centre y minus the ideal trajectory inside the cutting windows, rms, µm"),
-    ("window_error_max_um", "the same, largest magnitude, µm"),
-    ("outside_error_rms_um", "the same outside the cutting windows, rms, µm"),
-    ("hover_error_rms_um", "true rotor y and z about the centre, rms, µm"),
-    ("peak_displacement_um", "largest |true y| or |true z| in the window, µm"),
-    ("surface_pv_um", "peak-to-valley waviness of the generated surface, µm"),
-    ("surface_wavelength_mm", "dominant wavelength of the generated surface, mm"),
-    ("bearing_force_ac_rms_n", "the four radial bearing forces about their window means, rms, in quadrature, N"),
-    ("coil_current_ac_rms_a", "measured radial coil currents (coils 1–6) about their window means, rms, in quadrature, A"),
-    ("copper_loss_w", "mean copper loss Σ R i² of the eight coils (measured currents), W"),
-    ("duty_peak_pct", "largest |duty| of the eight bridges as the plant received it, % of full voltage"),
-    ("duty_saturated_pct", "duty samples at the bridge's full voltage (|duty| ≥ 99.9 %), % of all"),
-    ("current_peak_a", "largest measured coil current, A (the drive limits it at current_limit_a)"),
-    ("runout_id_error_pct", "identified probe-target runout (controller) against the plant's true runout, orders identified: |R̂ − R| / |R| over all probes and orders, %"),
-    ("learned_revolutions", "revolutions the learning compensation learned in its last tracking phase"),
-    ("sensitivity_peak", "ISO 14839-3: largest sensitivity |G_s| = |(sensor + excitation) / excitation| over the swept probes and frequencies"),
-    ("sensitivity_peak_db", "the same in dB (20 log10)"),
-    ("sensitivity_zone", "ISO 14839-3 zone of the peak: 1 A (< 3), 2 B (< 4), 3 C (< 5), 4 D"),
-    ("touchdowns", "touchdowns on the backup bearings during the window"),
-    ("watchdog_trips", "drive watchdog trips during the run"),
-    ("missed_frames", "frames the recorder missed (a record with holes fails completeness)"),
-    ("bus_load_pct", "measured load of the control frames (exact wire bits of every recorded frame), %"),
-    ("bus_load_model_error_pct", "measured control-frame load minus the wire model's prediction, % of the prediction"),
-    ("latency_mean_us", "modeled loop latency sensor frame → duty applied (plant), mean, µs"),
-    ("detect_time_ms", "from the window start (the fault) to the controller's first state change, ms"),
-    ("final_state", "controller state at the window end (1 Idle, 3 Hover, 4 Tracking, 5 Landing, 6 Fault)"),
-    ("missed_commands", "plant periods without a valid duty set while the controller was expected"),
-    ("duty_sets", "duty sets the plant applied"),
-];
+/// Declares [`Metric`]: one variant per metric, with its name in scenario files and its
+/// meaning (units in the name) — the one place both are written.
+macro_rules! metrics {
+    ($($variant:ident = $name:literal: $meaning:literal,)*) => {
+        /// Every metric a check can name.
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+        pub enum Metric {
+            $(#[doc = $meaning] $variant,)*
+        }
+
+        impl Metric {
+            /// All metrics, in the order of the reports.
+            pub const ALL: &'static [Metric] = &[$(Metric::$variant),*];
+
+            /// The name scenario files and reports use (`lag_us`, …).
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(Metric::$variant => $name,)*
+                }
+            }
+
+            /// What it measures, with its unit.
+            pub fn meaning(self) -> &'static str {
+                match self {
+                    $(Metric::$variant => $meaning,)*
+                }
+            }
+        }
+    };
+}
+
+metrics! {
+    LagUs = "lag_us": "delay of the true rotor y behind the ideal trajectory: phase of the oscillation's fundamental, µs",
+    LagDeg = "lag_deg": "the same delay as an angle of rotation, degrees",
+    OvershootPct = "overshoot_pct": "peak of the true y beyond the ideal trajectory's peak, % of Δ",
+    WindowErrorRmsUm = "window_error_rms_um": "true tool-centre y minus the ideal trajectory inside the cutting windows, rms, µm",
+    WindowErrorMaxUm = "window_error_max_um": "the same, largest magnitude, µm",
+    OutsideErrorRmsUm = "outside_error_rms_um": "the same outside the cutting windows, rms, µm",
+    HoverErrorRmsUm = "hover_error_rms_um": "true rotor y and z about the centre, rms, µm",
+    PeakDisplacementUm = "peak_displacement_um": "largest |true y| or |true z| in the window, µm",
+    SurfacePvUm = "surface_pv_um": "peak-to-valley waviness of the generated surface, µm",
+    SurfaceWavelengthMm = "surface_wavelength_mm": "dominant wavelength of the generated surface, mm",
+    BearingForceAcRmsN = "bearing_force_ac_rms_n": "the four radial bearing forces about their window means, rms, in quadrature, N",
+    CoilCurrentAcRmsA = "coil_current_ac_rms_a": "measured radial coil currents (coils 1–6) about their window means, rms, in quadrature, A",
+    CopperLossW = "copper_loss_w": "mean copper loss Σ R i² of the eight coils (measured currents), W",
+    DutyPeakPct = "duty_peak_pct": "largest |duty| of the eight bridges as the plant received it, % of full voltage",
+    DutySaturatedPct = "duty_saturated_pct": "duty samples at the bridge's full voltage (|duty| ≥ 99.9 %), % of all",
+    CurrentPeakA = "current_peak_a": "largest measured coil current, A (the drive limits it at current_limit_a)",
+    RunoutIdErrorPct = "runout_id_error_pct": "identified probe-target runout (controller) against the plant's true runout, orders identified: |R̂ − R| / |R| over all probes and orders, %",
+    LearnedRevolutions = "learned_revolutions": "revolutions the learning compensation learned in its last tracking phase",
+    SensitivityPeak = "sensitivity_peak": "ISO 14839-3: largest sensitivity |G_s| = |(sensor + excitation) / excitation| over the swept probes and frequencies",
+    SensitivityPeakDb = "sensitivity_peak_db": "the same in dB (20 log10)",
+    SensitivityZone = "sensitivity_zone": "ISO 14839-3 zone of the peak: 1 A (< 3), 2 B (< 4), 3 C (< 5), 4 D",
+    Touchdowns = "touchdowns": "touchdowns on the backup bearings during the window",
+    WatchdogTrips = "watchdog_trips": "drive watchdog trips during the run",
+    MissedFrames = "missed_frames": "frames the recorder missed (a record with holes fails completeness)",
+    BusLoadPct = "bus_load_pct": "measured load of the control frames (exact wire bits of every recorded frame), %",
+    BusLoadModelErrorPct = "bus_load_model_error_pct": "measured control-frame load minus the wire model's prediction, % of the prediction",
+    LatencyMeanUs = "latency_mean_us": "modeled loop latency sensor frame → duty applied (plant), mean, µs",
+    DetectTimeMs = "detect_time_ms": "from the window start (the fault) to the controller's first state change, ms",
+    FinalState = "final_state": "controller state at the window end (1 Idle, 3 Hover, 4 Tracking, 5 Landing, 6 Fault)",
+    MissedCommands = "missed_commands": "plant periods without a valid duty set while the controller was expected",
+    DutySets = "duty_sets": "duty sets the plant applied",
+    SpinSpeedRpm = "spin_speed_rpm": "true spin speed, mean over the window, rpm",
+    NetBearingForce1xN = "net_bearing_force_1x_n": "amplitude of the net bearing force (front plus rear) at the spin frequency, mean of y and z, N: a force F rotating with the rotor gives F",
+    CutForcePeakN = "cut_force_peak_n": "largest magnitude of the force on the tool in the plant telemetry (the cutting force plus a knot or load fault), N",
+    ProbeErrorMeanUm = "probe_error_mean_um": "the probe's reading as the controller receives it minus the true rotor displacement at the probe's plane (plant telemetry), mean, µm (needs `probe`)",
+    ProbeErrorRmsUm = "probe_error_rms_um": "the same difference about its window mean, rms, µm (needs `probe`)",
+    ProbeReadingPeakUm = "probe_reading_peak_um": "largest |reading| of the probe as the controller receives it, µm (needs `probe`)",
+    ProbeTrueMeanUm = "probe_true_mean_um": "true rotor displacement at the probe's plane (plant telemetry), mean, µm (needs `probe`)",
+    ProbeTruePeakUm = "probe_true_peak_um": "largest |true rotor displacement| at the probe's plane, µm (needs `probe`)",
+    FramesCorrupted = "frames_corrupted": "frames the plant's fault layer corrupted during the run (both directions)",
+    FramesDropped = "frames_dropped": "frames the plant's fault layer dropped during the run (both directions)",
+    FramesDuplicated = "frames_duplicated": "frames the plant's fault layer sent twice during the run (both directions)",
+    SetsStale = "sets_stale": "sensor sets or duty frames the plant's fault layer replaced by the previous one during the run",
+    DutySetsDelayed = "duty_sets_delayed": "duty sets the plant's fault layer delayed during the run",
+    AddedLatencyMeanUs = "added_latency_mean_us": "extra latency the plant's fault layer added to the delayed duty sets, mean, µs",
+    EncoderCountsMissed = "encoder_counts_missed": "encoder counts the plant's fault layer dropped during the run",
+    RejectedBadCrc = "rejected_bad_crc": "frames both receivers (controller and plant) rejected for a bad E2E CRC during the run",
+    RejectedRepeated = "rejected_repeated": "frames both receivers rejected for a repeated E2E counter during the run",
+    FramesLost = "frames_lost": "frames both receivers counted as lost (E2E counter gaps) during the run",
+    SensorTimeouts = "sensor_timeouts": "expiries of the controller's sensor watchdog during the run",
+}
+
+impl Metric {
+    /// Whether the metric is about one probe (a check must then name it: `probe = "front_y"`).
+    pub fn needs_probe(self) -> bool {
+        matches!(
+            self,
+            Metric::ProbeErrorMeanUm
+                | Metric::ProbeErrorRmsUm
+                | Metric::ProbeReadingPeakUm
+                | Metric::ProbeTrueMeanUm
+                | Metric::ProbeTruePeakUm
+        )
+    }
+}
+
+impl std::fmt::Display for Metric {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Metric {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Metric, String> {
+        Metric::ALL
+            .iter()
+            .copied()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Metric::ALL.iter().map(|m| m.name()).collect();
+                format!("unknown metric '{s}' (one of: {})", names.join(", "))
+            })
+    }
+}
+
+impl serde::Serialize for Metric {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
 
 /// Least-squares fit x ≈ c + a cos(ωt) + b sin(ωt): returns (amplitude, phase) with
 /// x ≈ c + A cos(ωt − φ).

@@ -86,7 +86,7 @@ impl Runs {
         let (_, o) = self.get(name)?;
         o.checks
             .iter()
-            .find(|c| c.metric == metric && (c.from_s - from).abs() < 1e-9)
+            .find(|c| c.metric.name() == metric && (c.from_s - from).abs() < 1e-9)
             .map(|c| c.value)
             .with_context(|| format!("scenario {name} has no check of {metric} from {from} s"))
     }
@@ -462,10 +462,11 @@ fn draw(runs: &Runs, ceilings: &[(&str, CeilingResult)], dir: &Path) -> anyhow::
         let check = sc
             .checks
             .iter()
-            .find(|c| c.metric == "surface_pv_um")
+            .find(|c| c.metric == crate::metrics::Metric::SurfacePvUm)
             .context("a surface check")?;
-        let (u0, u1) = crate::run::finished_region(sc, &sc.plant_spindle()?, check.from, check.to)
-            .with_context(|| format!("{name}: no finished surface in its check window"))?;
+        let (u0, u1) =
+            crate::evaluate::finished_region(sc, &sc.plant_spindle()?, check.from, check.to)
+                .with_context(|| format!("{name}: no finished surface in its check window"))?;
         let pts = u
             .iter()
             .zip(h)

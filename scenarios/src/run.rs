@@ -2,22 +2,31 @@
 //! recorder and host, play the timeline, stop everything cleanly, compute metrics, check,
 //! and write the outputs (Rerun recording, candump log, metrics JSON, JUnit XML, summary).
 
+mod children;
+mod observe;
+mod outputs;
+
+pub use children::bin_dir;
+pub use observe::observe;
+pub use outputs::{junit, summary};
+
+use crate::evaluate::{
+    ideal_y, read_surface, sensitivity_curve, CheckResult, RunData, SensitivityPoint, DUTY_MSGS,
+    SENSOR_CURRENT_MSGS, SENSOR_POSITION_MSGS,
+};
 use crate::metrics;
 use crate::record::{LogEvent, Recording, Table};
-use crate::scenario::{Action, Check, Process, Scenario};
+use crate::scenario::{Action, Process, Scenario};
 use anyhow::{bail, Context};
 use can_protocol::bench::{decode_named, encode_named};
 use can_protocol::candump::LogWriter;
 use can_protocol::{
-    wire, Bus, BusEvent, BusItem, BusOptions, BusSpec, CanFrame, Catalog, DutySet, ProfileCodec,
-    SensorSet,
+    wire, Bus, BusEvent, BusItem, BusOptions, BusSpec, CanFrame, Catalog, ProfileCodec,
 };
+use children::{exited, Children};
 use plant_emulator::process::Clock;
 use std::collections::BTreeMap;
-use std::io::Write;
-use std::os::unix::process::CommandExt;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// How the runner paces a lockstep plant: the host acknowledges this much simulated time
@@ -56,23 +65,6 @@ pub struct RunOptions {
     pub progress: bool,
 }
 
-/// The result of one check.
-#[derive(Clone, Debug, serde::Serialize)]
-pub struct CheckResult {
-    /// Metric.
-    pub metric: String,
-    /// Window start, s.
-    pub from_s: f64,
-    /// Window end, s.
-    pub to_s: f64,
-    /// Value.
-    pub value: f64,
-    /// Bound as text.
-    pub bound: String,
-    /// Passed.
-    pub pass: bool,
-}
-
 /// The simulated time of recorded frames: that of the latest plant telemetry *sent* before
 /// them. A frame that reaches the recorder after a later telemetry frame (its sender was
 /// descheduled between peers) still gets its own period, so the record is repeatable.
@@ -99,19 +91,6 @@ impl SimStamps {
             .or(self.recent.front())
             .map_or(0.0, |(_, s)| *s)
     }
-}
-
-/// One point of a measured sensitivity function.
-#[derive(Clone, Debug, serde::Serialize)]
-pub struct SensitivityPoint {
-    /// Probe name.
-    pub probe: String,
-    /// Frequency, Hz.
-    pub freq_hz: f64,
-    /// |G_s|.
-    pub magnitude: f64,
-    /// Step start (simulated), s.
-    pub at_s: f64,
 }
 
 /// Time series of a run kept for reports (not serialised).
@@ -171,133 +150,6 @@ pub struct RunOutcome {
     pub traces: Traces,
 }
 
-/// Directory of the workspace binaries: next to the running executable, or `AMB_BIN_DIR`.
-pub fn bin_dir() -> PathBuf {
-    if let Some(d) = std::env::var_os("AMB_BIN_DIR") {
-        return PathBuf::from(d);
-    }
-    std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf))
-        .unwrap_or_else(|| PathBuf::from("."))
-}
-
-struct Children {
-    args: [Vec<String>; 2],
-    procs: [Option<Child>; 2],
-    logs: [PathBuf; 2],
-    killed: [bool; 2],
-}
-
-impl Children {
-    fn idx(p: Process) -> usize {
-        match p {
-            Process::Controller => 0,
-            Process::Plant => 1,
-        }
-    }
-    fn spawn(&mut self, p: Process) -> anyhow::Result<()> {
-        let k = Self::idx(p);
-        let exe = bin_dir().join(if k == 0 {
-            "controller"
-        } else {
-            "plant-emulator"
-        });
-        if !exe.exists() {
-            bail!(
-                "{} not found (build the workspace binaries: cargo build --bins)",
-                exe.display()
-            );
-        }
-        let log = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&self.logs[k])
-            .with_context(|| format!("{}", self.logs[k].display()))?;
-        let mut cmd = Command::new(&exe);
-        cmd.args(&self.args[k])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(log);
-        // Children die with the runner, even a SIGKILLed one (no Drop runs then): orphans
-        // would live on and a later run on the same bus would take them in. The kernel sends
-        // the signal when the thread that forked exits; `run` is driven on the caller's
-        // thread, which outlives its children (Drop kills them first). Our pid is taken
-        // before the fork: if the runner died before prctl took effect, the child has been
-        // reparented and nothing would ever signal it, so it exits at once.
-        let parent = std::process::id() as libc::pid_t;
-        // SAFETY: the closure runs in the forked child before exec, where only
-        // async-signal-safe calls are allowed: prctl(2), getppid(2) and _exit(2) are plain
-        // system calls, and `last_os_error` only reads errno (no allocation, no lock).
-        unsafe {
-            cmd.pre_exec(move || {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                if libc::getppid() != parent {
-                    libc::_exit(1);
-                }
-                Ok(())
-            });
-        }
-        let child = cmd
-            .spawn()
-            .with_context(|| format!("starting {}", exe.display()))?;
-        self.procs[k] = Some(child);
-        self.killed[k] = false;
-        Ok(())
-    }
-    fn kill(&mut self, p: Process) {
-        let k = Self::idx(p);
-        if let Some(c) = &mut self.procs[k] {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        self.procs[k] = None;
-        self.killed[k] = true;
-    }
-    fn terminate(&mut self, p: Process) -> Option<std::process::ExitStatus> {
-        let k = Self::idx(p);
-        let c = self.procs[k].as_mut()?;
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe {
-            libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
-        }
-        let deadline = Instant::now() + Duration::from_secs(5);
-        loop {
-            if let Ok(Some(s)) = c.try_wait() {
-                return Some(s);
-            }
-            if Instant::now() > deadline {
-                let _ = c.kill();
-                return c.wait().ok();
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-    /// A child that exited on its own (not killed by the timeline): its status.
-    fn died(&mut self, p: Process) -> Option<std::process::ExitStatus> {
-        let k = Self::idx(p);
-        let c = self.procs[k].as_mut()?;
-        match c.try_wait() {
-            Ok(Some(s)) => {
-                self.procs[k] = None;
-                Some(s)
-            }
-            _ => None,
-        }
-    }
-}
-
-impl Drop for Children {
-    fn drop(&mut self) {
-        for c in self.procs.iter_mut().flatten() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
 /// The bus of a run without `--bus`: `hil-<pid>-<scenario>`, private to this runner process.
 /// The scenario name comes from a file name ("my liftoff.toml", "lift:off.toml"), so every
 /// character a bus name does not accept becomes '-', and the name is cut to `max` bytes (the
@@ -354,93 +206,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     ));
     let iface = bus.iface_name().to_string();
 
-    // Processes.
-    let profile = sc.profile.name().to_string();
-    let mut ctl_args = vec![
-        "--bus".into(),
-        bus.to_string(),
-        "--profile".into(),
-        profile.clone(),
-    ];
-    if let Some(c) = &sc.controller {
-        ctl_args.extend(["--config".into(), c.display().to_string()]);
-    }
-    for s in &sc.controller_settings {
-        ctl_args.extend(["--set".into(), s.to_string()]);
-    }
-    if let Some(s) = &sc.controller_spindle {
-        ctl_args.extend(["--spindle".into(), s.display().to_string()]);
-    }
-    ctl_args.extend([
-        "--report".into(),
-        out.join("controller.json").display().to_string(),
-    ]);
-    let mut plant_args: Vec<String> = vec![
-        "--bus".into(),
-        bus.to_string(),
-        "--profile".into(),
-        profile,
-        "--clock".into(),
-        match clock {
-            Clock::Lockstep => "lockstep".into(),
-            Clock::Realtime => "realtime".into(),
-        },
-        "--seed".into(),
-        sc.seed.to_string(),
-        "--duration".into(),
-        sc.duration.to_string(),
-        "--report".into(),
-        out.join("plant.json").display().to_string(),
-        "--wait-host".into(),
-    ];
-    if clock == Clock::Lockstep {
-        plant_args.push("--pace-host".into());
-    }
-    if let Some(sw) = &sc.sensitivity {
-        plant_args.extend(["--sweep".into(), sw.to_string()]);
-    }
-    if let Some(s) = &sc.spindle {
-        plant_args.extend(["--spindle".into(), s.display().to_string()]);
-    }
-    for s in &sc.spindle_settings {
-        plant_args.extend(["--spindle-set".into(), s.to_string()]);
-    }
-    if let Some(n) = sc.watchdog_periods {
-        plant_args.extend(["--watchdog-periods".into(), n.to_string()]);
-    }
-    if let Some(c) = sc.compute_time_us {
-        plant_args.extend(["--compute-time-us".into(), c.to_string()]);
-    }
-    if let Some((start, feed)) = sc.cut {
-        plant_args.extend([
-            "--cut-at".into(),
-            start.to_string(),
-            "--feed-m-per-min".into(),
-            feed.to_string(),
-            "--surface-out".into(),
-            out.join("surface.csv").display().to_string(),
-        ]);
-    }
-    for f in sc.plant_faults() {
-        let mut s = format!("{}:{}:{}@{}", f.class, f.target, f.param, f.start);
-        if let Some(d) = f.duration {
-            s.push_str(&format!("+{d}"));
-        }
-        plant_args.extend(["--fault".into(), s]);
-    }
-    let _ = std::fs::remove_file(out.join("surface.csv"));
-    let mut kids = Children {
-        args: [ctl_args, plant_args],
-        procs: [None, None],
-        logs: [
-            out.join("controller.stderr.log"),
-            out.join("plant.stderr.log"),
-        ],
-        killed: [false, false],
-    };
-    for l in &kids.logs {
-        let _ = std::fs::remove_file(l);
-    }
+    let mut kids = Children::for_run(sc, &bus, out, clock);
     kids.spawn(Process::Controller)?;
     kids.spawn(Process::Plant)?;
 
@@ -496,7 +262,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             };
             break;
         }
-        if !kids.killed[0] {
+        if !kids.killed(Process::Controller) {
             if let Some(s) = kids.died(Process::Controller) {
                 // Not the timeline's doing: the run is over (a plant still waiting for its
                 // controller would wait forever), and the crash is its end.
@@ -736,7 +502,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         }
         std::fs::write(out.join("sensitivity.csv"), csv).context("sensitivity.csv")?;
     }
-    let ctx = MetricContext {
+    let data = RunData {
         sensitivity: &sensitivity,
         sc,
         spindle: &plant_spindle,
@@ -747,20 +513,16 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         missed,
         control_frames: &control_frames,
     };
-    let mut metrics_all = BTreeMap::new();
-    for (m, _) in metrics::METRICS {
-        metrics_all.insert(m.to_string(), ctx.value(m, 0.0, sc.duration));
-    }
-    let mut checks = Vec::new();
-    for c in &sc.checks {
-        checks.push(evaluate(c, ctx.value(&c.metric, c.from, c.to)));
-    }
+    let metrics_all = data.run_wide(sc.duration);
+    let checks: Vec<CheckResult> = sc.checks.iter().map(|c| data.check(c)).collect();
     // A run that reached its end with a child that failed is named by that child's failure
     // (metrics.json `end`, the JUnit "run completes" case, the summary), not "plant finished".
     let end = match (plant_status, ctl_status) {
         _ if end != "plant finished" => end,
         (Some(s), _) if !s.success() => exited("plant", s),
-        (_, Some(s)) if !s.success() && !kids.killed[0] => exited("controller", s),
+        (_, Some(s)) if !s.success() && !kids.killed(Process::Controller) => {
+            exited("controller", s)
+        }
         _ => end,
     };
     let ended_ok = end == "plant finished";
@@ -787,11 +549,6 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     )?;
     std::fs::write(out.join("junit.xml"), junit(&outcome))?;
     Ok(outcome)
-}
-
-/// How a run ends when one of its children failed: the child, its status and its log.
-fn exited(child: &str, status: std::process::ExitStatus) -> String {
-    format!("{child} exited with {status} ({child}.stderr.log)")
 }
 
 async fn do_event(
@@ -1072,67 +829,6 @@ fn edge_path(
     (!strips.is_empty()).then_some(strips)
 }
 
-/// The finished part of the generated surface for a time window, board positions u (m):
-/// those the tool centre passed, by more than one chord L, during the window (and 1 mm in
-/// from the board's edge). None without a cut or when the window finished nothing.
-pub fn finished_region(
-    sc: &Scenario,
-    spindle: &spindle::Spindle,
-    from: f64,
-    to: f64,
-) -> Option<(f64, f64)> {
-    let (start, feed) = sc.cut?;
-    let board = plant_emulator::workpiece::Board::new(spindle, feed / 60.0, start);
-    let u0 = board.u_of(0.0, from.max(start)).max(0.0) + 1e-3;
-    let u1 = board.u_of(0.0, to) - sc.trajectory.geometry.chord();
-    (u1 > u0).then_some((u0, u1))
-}
-
-/// Messages that carry the probe positions, the coil currents, the duties (either profile).
-const SENSOR_POSITION_MSGS: [&str; 3] = ["FD_SENS", "CL_SENS_POS_A", "CL_SENS_POS_B"];
-const SENSOR_CURRENT_MSGS: [&str; 3] = ["FD_SENS", "CL_SENS_CUR_A", "CL_SENS_CUR_B"];
-const DUTY_MSGS: [&str; 3] = ["FD_DUTY", "CL_DUTY_A", "CL_DUTY_B"];
-
-/// A recorded signal, from whichever of `msgs` carries it: (t, values).
-fn signal<'a>(
-    tables: &'a BTreeMap<String, Table>,
-    msgs: &[&str],
-    sig: &str,
-) -> Option<(&'a [f64], &'a [f64])> {
-    msgs.iter()
-        .filter_map(|m| tables.get(*m))
-        .find_map(|t| t.col(sig).map(|c| (&t.t[..], c)))
-}
-
-/// The probe signal the controller receives (sensor frames), per probe: (t, value m).
-fn probe_signal(tables: &BTreeMap<String, Table>, probe: usize) -> Option<(&[f64], &[f64])> {
-    let sig = ["PosFrontY", "PosFrontZ", "PosRearY", "PosRearZ", "PosAxial"][probe];
-    signal(tables, &SENSOR_POSITION_MSGS, sig)
-}
-
-/// The sensitivity function measured by the stepped sine: per step, the fundamental of
-/// the controller's probe input over the measuring part against the excitation amplitude.
-fn sensitivity_curve(
-    tables: &BTreeMap<String, Table>,
-    sw: &plant_emulator::sweep::SweepSpec,
-) -> Vec<SensitivityPoint> {
-    let mut out = Vec::new();
-    for st in sw.steps() {
-        let Some((t, v)) = probe_signal(tables, st.probe) else {
-            continue;
-        };
-        let r = t.partition_point(|&x| x < st.measure)..t.partition_point(|&x| x < st.end);
-        let tt: Vec<f64> = t[r.clone()].iter().map(|x| x - st.start).collect();
-        out.push(SensitivityPoint {
-            probe: spindle::file::PROBE_NAMES[st.probe].to_string(),
-            freq_hz: st.freq,
-            magnitude: metrics::sensitivity_magnitude(&tt, &v[r], st.freq, sw.amplitude),
-            at_s: st.start,
-        });
-    }
-    out
-}
-
 /// The time series a report draws.
 fn traces(
     tables: &BTreeMap<String, Table>,
@@ -1159,516 +855,6 @@ fn traces(
         tr.ref_y = c.col("RefY").map(<[f64]>::to_vec).unwrap_or_default();
     }
     tr
-}
-
-/// The ideal (uncompensated, full amplitude) trajectory at spin angle φ.
-fn ideal_y(sc: &Scenario, phi: f64) -> f64 {
-    sc.trajectory.ideal(phi).0
-}
-
-fn read_surface(p: &Path) -> Option<(Vec<f64>, Vec<f64>)> {
-    let text = std::fs::read_to_string(p).ok()?;
-    let mut u = Vec::new();
-    let mut h = Vec::new();
-    for line in text.lines().skip(1) {
-        let (a, b) = line.split_once(',')?;
-        u.push(a.parse().ok()?);
-        h.push(b.parse().ok()?);
-    }
-    Some((u, h))
-}
-
-struct MetricContext<'a> {
-    sc: &'a Scenario,
-    spindle: &'a spindle::Spindle,
-    tables: &'a BTreeMap<String, Table>,
-    surface: Option<&'a (Vec<f64>, Vec<f64>)>,
-    plant: &'a serde_json::Value,
-    controller: &'a serde_json::Value,
-    sensitivity: &'a [SensitivityPoint],
-    missed: u64,
-    control_frames: &'a [(f64, CanFrame)],
-}
-
-impl MetricContext<'_> {
-    fn value(&self, metric: &str, from: f64, to: f64) -> f64 {
-        let nan = f64::NAN;
-        let plant = self.tables.get("TEL_PLANT");
-        let rows =
-            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
-        let geom = self.sc.trajectory.geometry;
-        let num = |k: &str| self.plant[k].as_f64().unwrap_or(nan);
-        match metric {
-            "lag_us"
-            | "lag_deg"
-            | "overshoot_pct"
-            | "window_error_rms_um"
-            | "window_error_max_um"
-            | "outside_error_rms_um" => {
-                let Some(p) = plant else { return nan };
-                let (t, y, ty, phi, w) = (
-                    &p.t,
-                    p.col("TrueY").unwrap_or(&[]),
-                    p.col("ToolY").unwrap_or(&[]),
-                    p.col("SpinAngle").unwrap_or(&[]),
-                    p.col("SpinSpeed").unwrap_or(&[]),
-                );
-                let r = rows(p);
-                if r.is_empty() {
-                    return nan;
-                }
-                let ideal: Vec<f64> = r.clone().map(|k| ideal_y(self.sc, phi[k])).collect();
-                let tt = &t[r.clone()];
-                let yy = &y[r.clone()];
-                let omega = w[r.clone()].iter().sum::<f64>() / r.len() as f64;
-                let osc = geom.n() * omega;
-                match metric {
-                    "lag_us" => metrics::lag(tt, &ideal, yy, osc) * 1e6,
-                    "lag_deg" => (metrics::lag(tt, &ideal, yy, osc) * omega).to_degrees(),
-                    "overshoot_pct" => metrics::overshoot(&ideal, yy, geom.amplitude()),
-                    _ => {
-                        let want_in = metric != "outside_error_rms_um";
-                        let e: Vec<f64> = r
-                            .clone()
-                            .zip(&ideal)
-                            .filter(|(k, _)| {
-                                metrics::in_window(
-                                    phi[*k],
-                                    self.sc.trajectory.angle_offset,
-                                    geom.phi_l,
-                                    geom.edges,
-                                ) == want_in
-                            })
-                            .map(|(k, id)| ty[k] - id)
-                            .collect();
-                        1e6 * if metric == "window_error_max_um" {
-                            metrics::max_abs(&e)
-                        } else {
-                            metrics::rms(&e)
-                        }
-                    }
-                }
-            }
-            "hover_error_rms_um" | "peak_displacement_um" => {
-                let Some(p) = plant else { return nan };
-                let (y, z) = (p.col("TrueY").unwrap_or(&[]), p.col("TrueZ").unwrap_or(&[]));
-                let r: Vec<f64> = rows(p)
-                    .map(|k| (y[k] * y[k] + z[k] * z[k]).sqrt())
-                    .collect();
-                1e6 * if metric == "peak_displacement_um" {
-                    rows(p)
-                        .map(|k| y[k].abs().max(z[k].abs()))
-                        .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) })
-                } else {
-                    metrics::rms(&r)
-                }
-            }
-            "surface_pv_um" | "surface_wavelength_mm" => {
-                let Some((u, h)) = self.surface else {
-                    return nan;
-                };
-                let Some((u0, u1)) = finished_region(self.sc, self.spindle, from, to) else {
-                    return nan;
-                };
-                let sel: Vec<usize> = (0..h.len()).filter(|&k| u[k] >= u0 && u[k] <= u1).collect();
-                let uu: Vec<f64> = sel.iter().map(|&k| u[k]).collect();
-                let hh: Vec<f64> = sel.iter().map(|&k| h[k]).collect();
-                let (pv, wl) = metrics::surface_waviness(&uu, &hh);
-                if metric == "surface_pv_um" {
-                    pv * 1e6
-                } else {
-                    wl * 1e3
-                }
-            }
-            "bearing_force_ac_rms_n" => {
-                let Some(p) = plant else { return nan };
-                let r = rows(p);
-                let cols: Vec<&[f64]> = [
-                    "BearingForceYF",
-                    "BearingForceZF",
-                    "BearingForceYR",
-                    "BearingForceZR",
-                ]
-                .iter()
-                .map(|n| p.col(n).map_or(&[][..], |c| &c[r.clone()]))
-                .collect();
-                metrics::ac_rms(&cols)
-            }
-            "duty_peak_pct" | "duty_saturated_pct" => {
-                let window = |(t, v): (&[f64], &'_ [f64])| {
-                    v[t.partition_point(|&x| x < from)..t.partition_point(|&x| x <= to)].to_vec()
-                };
-                let duties: Vec<f64> = (1..=8)
-                    .flat_map(|j| {
-                        signal(self.tables, &DUTY_MSGS, &format!("Duty{j}"))
-                            .map(window)
-                            .unwrap_or_default()
-                    })
-                    .collect();
-                if duties.is_empty() {
-                    return nan;
-                }
-                if metric == "duty_peak_pct" {
-                    100.0 * metrics::max_abs(&duties)
-                } else {
-                    100.0 * duties.iter().filter(|d| d.abs() >= 0.999).count() as f64
-                        / duties.len() as f64
-                }
-            }
-            "coil_current_ac_rms_a" | "copper_loss_w" | "current_peak_a" => {
-                let currents: Vec<&[f64]> =
-                    (1..=8)
-                        .map(|j| {
-                            signal(self.tables, &SENSOR_CURRENT_MSGS, &format!("CoilCur{j}"))
-                                .map_or(&[][..], |(t, v)| {
-                                    &v[t.partition_point(|&x| x < from)
-                                        ..t.partition_point(|&x| x <= to)]
-                                })
-                        })
-                        .collect();
-                if metric == "coil_current_ac_rms_a" {
-                    return metrics::ac_rms(&currents[..6]);
-                }
-                if metric == "current_peak_a" {
-                    return currents
-                        .iter()
-                        .map(|i| metrics::max_abs(i))
-                        .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) });
-                }
-                currents
-                    .iter()
-                    .enumerate()
-                    .map(|(j, i)| {
-                        let r = if j < 6 {
-                            self.spindle.radial.resistance
-                        } else {
-                            self.spindle.axial.resistance
-                        };
-                        r * metrics::rms(i).powi(2)
-                    })
-                    .sum()
-            }
-            "runout_id_error_pct" => {
-                let Some(terms) = self.controller["runout"].as_array() else {
-                    return nan;
-                };
-                let probe = |name: &str| spindle::file::PROBE_NAMES.iter().position(|p| *p == name);
-                let identified: Vec<(usize, u32, f64, f64)> = terms
-                    .iter()
-                    .filter_map(|t| {
-                        Some((
-                            probe(t["probe"].as_str()?)?,
-                            t["harmonic"].as_u64()? as u32,
-                            t["amplitude_um"].as_f64()? * 1e-6,
-                            t["phase_deg"].as_f64()?.to_radians(),
-                        ))
-                    })
-                    .collect();
-                if identified.is_empty() {
-                    return nan;
-                }
-                let truth: Vec<(usize, u32, f64, f64)> = self
-                    .spindle
-                    .sensors
-                    .runout
-                    .iter()
-                    .filter(|r| r.probe < 4)
-                    .map(|r| (r.probe, r.harmonic, r.amplitude, r.phase))
-                    .collect();
-                metrics::harmonic_set_error(&truth, &identified)
-            }
-            "learned_revolutions" => self.controller["learned_revolutions"]
-                .as_f64()
-                .unwrap_or(nan),
-            "sensitivity_peak" | "sensitivity_peak_db" | "sensitivity_zone" => {
-                let peak = self
-                    .sensitivity
-                    .iter()
-                    .filter(|p| p.at_s >= from && p.at_s <= to)
-                    .map(|p| p.magnitude)
-                    .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) });
-                match metric {
-                    "sensitivity_peak" => peak,
-                    "sensitivity_peak_db" => 20.0 * peak.log10(),
-                    _ => metrics::iso14839_zone(peak),
-                }
-            }
-            "touchdowns" => {
-                let Some(p) = plant else { return nan };
-                let a = if from <= 0.0 {
-                    0.0
-                } else {
-                    p.at("Touchdowns", from).unwrap_or(0.0)
-                };
-                p.at("Touchdowns", to).unwrap_or(nan) - a
-            }
-            "watchdog_trips" => num("watchdog_trips"),
-            "missed_commands" => num("missed_commands"),
-            "duty_sets" => num("duty_sets"),
-            "latency_mean_us" => num("latency_mean_s") * 1e6,
-            "missed_frames" => self.missed as f64,
-            "bus_load_pct" | "bus_load_model_error_pct" => {
-                let rates = self.sc.profile.bitrates();
-                let frames: Vec<CanFrame> = self
-                    .control_frames
-                    .iter()
-                    .filter(|(t, _)| *t >= from && *t <= to)
-                    .map(|(_, f)| *f)
-                    .collect();
-                if frames.is_empty() {
-                    return nan;
-                }
-                let measured = wire::wire_time(&frames, rates) / (to - from);
-                if metric == "bus_load_pct" {
-                    return measured * 100.0;
-                }
-                let Ok(codec) = ProfileCodec::new(Catalog::amb(), self.sc.profile) else {
-                    return nan;
-                };
-                let model = codec
-                    .control_load(&SensorSet::hovering(), &DutySet::default())
-                    .unwrap_or(nan);
-                (measured - model) / model * 100.0
-            }
-            "detect_time_ms" => {
-                let Some(h) = self.tables.get("HB_CTL") else {
-                    return nan;
-                };
-                let st = h.col("State").unwrap_or(&[]);
-                // The state just before the window. The recorder stamps a frame with the
-                // last plant time it saw, and a reaction in the fault's own period can reach
-                // it before that period's telemetry: allow one millisecond of skew.
-                let skew = 1e-3;
-                let before = h.at("State", from - skew);
-                let first = h.t.partition_point(|&x| x < from - skew);
-                let last = h.t.partition_point(|&x| x <= to);
-                for (t, s) in h.t[first..last].iter().zip(&st[first..last]) {
-                    if Some(*s) != before {
-                        return ((t - from) * 1e3).max(0.0);
-                    }
-                }
-                nan
-            }
-            "final_state" => self
-                .tables
-                .get("TEL_CTL")
-                .and_then(|c| c.at("CtlState", to))
-                .or_else(|| self.tables.get("HB_CTL").and_then(|h| h.at("State", to)))
-                .unwrap_or(nan),
-            _ => nan,
-        }
-    }
-}
-
-fn evaluate(c: &Check, value: f64) -> CheckResult {
-    let mut pass = value.is_finite();
-    let mut bound = Vec::new();
-    if let Some(m) = c.min {
-        pass &= value >= m;
-        bound.push(format!("≥ {m}"));
-    }
-    if let Some(m) = c.max {
-        pass &= value <= m;
-        bound.push(format!("≤ {m}"));
-    }
-    if let Some(e) = c.equals {
-        pass &= (value - e).abs() < 1e-9;
-        bound.push(format!("= {e}"));
-    }
-    CheckResult {
-        metric: c.metric.clone(),
-        from_s: c.from,
-        to_s: c.to,
-        value,
-        bound: bound.join(", "),
-        pass,
-    }
-}
-
-fn xml(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
-}
-
-/// JUnit XML of one run: one test case per check, plus one for the run itself.
-pub fn junit(o: &RunOutcome) -> String {
-    let mut out = String::new();
-    let failures =
-        o.checks.iter().filter(|c| !c.pass).count() + usize::from(o.end != "plant finished");
-    out.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
-    out.push_str(&format!(
-        "<testsuite name=\"{}\" tests=\"{}\" failures=\"{}\" time=\"{:.3}\">\n",
-        xml(&o.scenario),
-        o.checks.len() + 1,
-        failures,
-        o.wall_time_s
-    ));
-    out.push_str(&format!(
-        "  <testcase classname=\"{}\" name=\"run completes\">",
-        xml(&o.scenario)
-    ));
-    if o.end != "plant finished" {
-        out.push_str(&format!("<failure message=\"{}\"/>", xml(&o.end)));
-    }
-    out.push_str("</testcase>\n");
-    for c in &o.checks {
-        out.push_str(&format!(
-            "  <testcase classname=\"{}\" name=\"{} in [{}, {}] s {}\">",
-            xml(&o.scenario),
-            xml(&c.metric),
-            c.from_s,
-            c.to_s,
-            xml(&c.bound)
-        ));
-        if !c.pass {
-            out.push_str(&format!(
-                "<failure message=\"value {} not {}\"/>",
-                c.value,
-                xml(&c.bound)
-            ));
-        }
-        out.push_str("</testcase>\n");
-    }
-    out.push_str("</testsuite>\n");
-    out
-}
-
-/// The one-screen summary.
-pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
-    writeln!(w, "{} — {}", o.scenario, o.description)?;
-    writeln!(
-        w,
-        "  {:.2} s simulated in {:.2} s ({:.1}× real time), {} frames on {}, end: {}",
-        o.sim_time_s, o.wall_time_s, o.real_time_factor, o.frames, o.bus, o.end
-    )?;
-    for c in &o.checks {
-        writeln!(
-            w,
-            "  {} {:<26} [{:>5.2}, {:>5.2}] s  {:>12.4}  {}",
-            if c.pass { "PASS" } else { "FAIL" },
-            c.metric,
-            c.from_s,
-            c.to_s,
-            c.value,
-            c.bound
-        )?;
-    }
-    writeln!(w, "  => {}", if o.pass { "PASS" } else { "FAIL" })
-}
-
-/// Record a bus without starting anything (a real bench): bus log, decoded tables, Rerun
-/// recording and the run-wide metrics, until Ctrl-C or `duration` seconds of wall time.
-pub async fn observe(
-    bus: &BusSpec,
-    out: &Path,
-    duration: Option<f64>,
-) -> anyhow::Result<RunOutcome> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let sc = Scenario::from_toml_str(
-        "description = \"observed bus\"\nduration_s = 3600.0\n",
-        &out.join("observe.toml"),
-    )?;
-    let cat = Catalog::amb();
-    let mut host = Bus::open(bus, BusOptions::default())
-        .await
-        .with_context(|| format!("joining {bus}"))?;
-    let mut rec = Recording::new("observe", Some(&out.join("run.rrd")))?;
-    let mut log = LogWriter::new(std::io::BufWriter::new(
-        std::fs::File::create(out.join("bus.log")).context("bus.log")?,
-    ));
-    let iface = bus.iface_name().to_string();
-    let wall0 = Instant::now();
-    let mut tables: BTreeMap<String, Table> = BTreeMap::new();
-    let mut events = Vec::new();
-    let (mut sim, mut frames, mut missed, mut last_flush) = (0.0f64, 0u64, 0u64, 0.0f64);
-    let end = loop {
-        if can_protocol::shell::stop_requested() {
-            break "interrupted".to_string();
-        }
-        if duration.is_some_and(|d| wall0.elapsed().as_secs_f64() >= d) {
-            break "duration reached".to_string();
-        }
-        let Ok(item) = tokio::time::timeout(Duration::from_millis(100), host.recv()).await else {
-            continue;
-        };
-        let r = match item? {
-            BusItem::Frame(r) => r,
-            BusItem::Event(BusEvent::Missed { frames: n, .. }) => {
-                missed += n;
-                continue;
-            }
-            BusItem::Event(_) => continue,
-        };
-        frames += 1;
-        log.write_frame(r.timestamp_ns, &iface, &r.frame)
-            .context("bus.log")?;
-        let Some(Ok((m, v))) = decode_named(cat, &r.frame) else {
-            continue;
-        };
-        if m.name == "TEL_PLANT" {
-            sim = v[m.signal_index("SimTime").unwrap_or(0)];
-        } else if !tables.contains_key("TEL_PLANT") {
-            // No emulator telemetry on a real bench: wall time since joining.
-            sim = wall0.elapsed().as_secs_f64();
-        }
-        if m.name == "HB_CTL" {
-            events.push(LogEvent {
-                t: sim,
-                text: format!("HB_CTL state {} cause {}", v[2], v[3]),
-                level: "INFO",
-            });
-        }
-        record_row(&mut tables, m, &v, sim);
-        if sim - last_flush >= 0.2 {
-            feed_recording(&mut rec, &tables, &sc, last_flush, sim);
-            rec.flush(&events)?;
-            last_flush = sim;
-        }
-    };
-    log.flush().context("bus.log")?;
-    feed_recording(&mut rec, &tables, &sc, last_flush, f64::INFINITY);
-    rec.flush(&events)?;
-    rec.finish()?;
-    let wall = wall0.elapsed().as_secs_f64();
-    let null = serde_json::Value::Null;
-    let nominal = spindle::Spindle::nominal();
-    let ctx = MetricContext {
-        sc: &sc,
-        spindle: &nominal,
-        tables: &tables,
-        surface: None,
-        plant: &null,
-        controller: &null,
-        missed,
-        control_frames: &[],
-        sensitivity: &[],
-    };
-    let mut metrics_all = BTreeMap::new();
-    for (m, _) in metrics::METRICS {
-        metrics_all.insert(m.to_string(), ctx.value(m, 0.0, sim.max(1e-9)));
-    }
-    let outcome = RunOutcome {
-        scenario: "observe".into(),
-        description: format!("observed {bus}"),
-        bus: bus.to_string(),
-        sim_time_s: sim,
-        wall_time_s: wall,
-        real_time_factor: sim / wall.max(1e-9),
-        metrics: metrics_all,
-        checks: Vec::new(),
-        frames,
-        end,
-        pass: missed == 0,
-        sensitivity: Vec::new(),
-        traces: Traces::default(),
-    };
-    std::fs::write(
-        out.join("metrics.json"),
-        serde_json::to_string_pretty(&outcome)?,
-    )?;
-    Ok(outcome)
 }
 
 #[cfg(test)]

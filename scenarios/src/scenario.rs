@@ -2,6 +2,7 @@
 //! files), a timeline of events, and checks. Unknown keys and bad values are errors naming
 //! the file and line (syntax) or key (values).
 
+use crate::metrics::Metric;
 use plant_emulator::faults::{parse_target, Fault, FaultClass};
 use serde::Deserialize;
 use std::f64::consts::TAU;
@@ -108,6 +109,17 @@ struct CheckFile {
     min: Option<f64>,
     max: Option<f64>,
     equals: Option<f64>,
+    probe: Option<String>,
+    reference: Option<ReferenceFile>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct ReferenceFile {
+    metric: Option<String>,
+    from_s: Option<f64>,
+    to_s: Option<f64>,
+    compare: Option<String>,
 }
 
 /// The trajectory of the controller a scenario runs (its file or the built-in one, the
@@ -194,11 +206,17 @@ pub struct Event {
     pub action: Action,
 }
 
-/// One check: a metric over a time window against bounds.
+/// One check: a metric over a time window against bounds — or, with a reference, its
+/// difference from (or ratio to) another metric or the same metric over another window.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Check {
-    /// Metric name (see `metrics::METRICS`).
-    pub metric: String,
+    /// Metric.
+    pub metric: Metric,
+    /// The probe of a per-probe metric (index into `spindle::file::PROBE_NAMES`).
+    pub probe: Option<usize>,
+    /// What the value is compared with, if anything: the bounds then apply to the
+    /// difference or the ratio.
+    pub reference: Option<Reference>,
     /// Window start, s.
     pub from: f64,
     /// Window end, s.
@@ -209,6 +227,39 @@ pub struct Check {
     pub max: Option<f64>,
     /// Exact value.
     pub equals: Option<f64>,
+}
+
+/// The other side of a relative check: a metric (the check's own by default) over a window
+/// (the check's own by default).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Reference {
+    /// Metric.
+    pub metric: Metric,
+    /// Window start, s.
+    pub from: f64,
+    /// Window end, s.
+    pub to: f64,
+    /// How the check's value is set against the reference's.
+    pub compare: Compare,
+}
+
+/// How a relative check sets its value against its reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Compare {
+    /// value − reference.
+    Difference,
+    /// value / reference.
+    Ratio,
+}
+
+impl Compare {
+    /// The checked quantity.
+    pub fn apply(self, value: f64, reference: f64) -> f64 {
+        match self {
+            Compare::Difference => value - reference,
+            Compare::Ratio => value / reference,
+        }
+    }
 }
 
 /// A loaded scenario.
@@ -439,20 +490,33 @@ impl Scenario {
         let mut checks = Vec::new();
         for (n, c) in f.check.iter().enumerate() {
             let key = |k: &str| format!("check[{n}].{k}");
-            if !crate::metrics::METRICS.iter().any(|(m, _)| *m == c.metric) {
-                return Err(bad(
-                    &key("metric"),
-                    format!(
-                        "unknown metric '{}' (one of: {})",
-                        c.metric,
-                        crate::metrics::METRICS
-                            .iter()
-                            .map(|(m, _)| *m)
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ),
-                ));
-            }
+            let metric: Metric = c.metric.parse().map_err(|e| bad(&key("metric"), e))?;
+            let probe = match (&c.probe, metric.needs_probe()) {
+                (Some(p), true) => Some(
+                    spindle::file::PROBE_NAMES
+                        .iter()
+                        .position(|n| n == p)
+                        .ok_or_else(|| {
+                            bad(
+                                &key("probe"),
+                                format!(
+                                    "unknown probe '{p}' (one of: {})",
+                                    spindle::file::PROBE_NAMES.join(", ")
+                                ),
+                            )
+                        })?,
+                ),
+                (None, true) => {
+                    return Err(bad(&key("probe"), format!("{metric} needs a probe")));
+                }
+                (Some(_), false) => {
+                    return Err(bad(
+                        &key("probe"),
+                        format!("{metric} is not a per-probe metric"),
+                    ));
+                }
+                (None, false) => None,
+            };
             if c.min.is_none() && c.max.is_none() && c.equals.is_none() {
                 return Err(bad(&key("max"), "a check needs min, max or equals".into()));
             }
@@ -461,8 +525,60 @@ impl Scenario {
             if from >= to || from.is_nan() || to.is_nan() {
                 return Err(bad(&key("to_s"), format!("window [{from}, {to}] is empty")));
             }
+            let reference = match &c.reference {
+                None => None,
+                Some(r) => {
+                    let rkey = |k: &str| key(&format!("reference.{k}"));
+                    let rm = match &r.metric {
+                        Some(m) => m.parse().map_err(|e| bad(&rkey("metric"), e))?,
+                        None => metric,
+                    };
+                    if rm.needs_probe() != metric.needs_probe() {
+                        return Err(bad(
+                            &rkey("metric"),
+                            "a per-probe metric is compared only with another per-probe metric \
+                             (of the same probe)"
+                                .into(),
+                        ));
+                    }
+                    let (rf, rt) = (r.from_s.unwrap_or(from), r.to_s.unwrap_or(to));
+                    if rf >= rt || rf.is_nan() || rt.is_nan() {
+                        return Err(bad(&rkey("to_s"), format!("window [{rf}, {rt}] is empty")));
+                    }
+                    let compare = match r.compare.as_deref() {
+                        None | Some("difference") => Compare::Difference,
+                        Some("ratio") => Compare::Ratio,
+                        Some(o) => {
+                            return Err(bad(
+                                &rkey("compare"),
+                                format!("unknown comparison '{o}' (difference, ratio)"),
+                            ))
+                        }
+                    };
+                    if rm == metric && (rf, rt) == (from, to) {
+                        return Err(bad(
+                            &key("reference"),
+                            "the reference is the check itself (give another metric or window)"
+                                .into(),
+                        ));
+                    }
+                    Some(Reference {
+                        metric: rm,
+                        from: rf,
+                        to: rt,
+                        compare,
+                    })
+                }
+            };
+            for (k, v) in [("min", c.min), ("max", c.max), ("equals", c.equals)] {
+                if v.is_some_and(|v| !v.is_finite()) {
+                    return Err(bad(&key(k), "bound is not a finite number".into()));
+                }
+            }
             checks.push(Check {
-                metric: c.metric.clone(),
+                metric,
+                probe,
+                reference,
                 from,
                 to,
                 min: c.min,
@@ -620,7 +736,15 @@ impl Scenario {
         events
     }
 
-    /// Plant faults of the timeline (scheduled in the plant).
+    /// The same scenario without its fault events (nothing injected; checks unchanged).
+    pub fn without_faults(mut self) -> Scenario {
+        self.events
+            .retain(|e| !matches!(e.action, Action::Fault(_)));
+        self
+    }
+
+    /// Plant faults of the timeline: the plant schedules them itself (given on its command
+    /// line), so they act in the same period in every run.
     pub fn plant_faults(&self) -> Vec<Fault> {
         self.events
             .iter()

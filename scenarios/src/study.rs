@@ -58,8 +58,8 @@ impl std::str::FromStr for Param {
 /// What a tuning run minimises: a metric over a time window.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Objective {
-    /// Metric name (see [`crate::metrics::METRICS`]).
-    pub metric: String,
+    /// Metric.
+    pub metric: crate::metrics::Metric,
     /// Window start, s.
     pub from: f64,
     /// Window end, s.
@@ -72,8 +72,11 @@ impl std::str::FromStr for Objective {
         let (metric, window) = s
             .split_once('@')
             .ok_or_else(|| format!("objective '{s}': expected METRIC@FROM:TO"))?;
-        if !crate::metrics::METRICS.iter().any(|(m, _)| *m == metric) {
-            return Err(format!("objective '{s}': unknown metric '{metric}'"));
+        let metric: crate::metrics::Metric = metric
+            .parse()
+            .map_err(|e| format!("objective '{s}': {e}"))?;
+        if metric.needs_probe() {
+            return Err(format!("objective '{s}': {metric} is a per-probe metric"));
         }
         let (a, b) = window
             .split_once(':')
@@ -82,11 +85,7 @@ impl std::str::FromStr for Objective {
             (Ok(a), Ok(b)) if a < b => (a, b),
             _ => return Err(format!("objective '{s}': bad window '{window}'")),
         };
-        Ok(Objective {
-            metric: metric.to_string(),
-            from,
-            to,
-        })
+        Ok(Objective { metric, from, to })
     }
 }
 
@@ -298,7 +297,9 @@ pub fn tune(
     std::fs::create_dir_all(&opts.out).with_context(|| format!("{}", opts.out.display()))?;
     let mut with_objective = base.clone();
     with_objective.checks.push(Check {
-        metric: objective.metric.clone(),
+        metric: objective.metric,
+        probe: None,
+        reference: None,
         from: objective.from,
         to: objective.to,
         min: None,
@@ -403,7 +404,7 @@ pub fn ceiling(
             values: o
                 .checks
                 .iter()
-                .map(|c| (c.metric.clone(), c.value))
+                .map(|c| (c.metric.name().to_string(), c.value))
                 .collect(),
         });
         Ok(o.pass)

@@ -40,6 +40,10 @@ enum Cmd {
         /// Stream to a live Rerun viewer instead of writing run.rrd.
         #[arg(long)]
         spawn: bool,
+        /// Run without the scenarios' fault events (a mutation check: a fault scenario whose
+        /// checks still pass without its fault does not test its fault).
+        #[arg(long)]
+        without_faults: bool,
     },
     /// Record a bus without starting anything (e.g. a real bench on socketcan:can0).
     Observe {
@@ -263,6 +267,7 @@ fn try_main() -> anyhow::Result<()> {
             clock,
             out,
             spawn,
+            without_faults,
         } => {
             let files = match (scenario, all) {
                 (Some(p), false) => vec![p],
@@ -273,6 +278,15 @@ fn try_main() -> anyhow::Result<()> {
             let scenarios = files
                 .iter()
                 .map(|p| Scenario::from_file(p))
+                .map(|s| {
+                    s.map(|s| {
+                        if without_faults {
+                            s.without_faults()
+                        } else {
+                            s
+                        }
+                    })
+                })
                 .collect::<Result<Vec<_>, _>>()?;
             let rt = runtime()?;
             let mut failed = Vec::new();

@@ -1,0 +1,239 @@
+//! The runner's children: the `controller` and `plant-emulator` processes, how they are
+//! started (argv from the scenario), killed, restarted and reaped.
+
+use crate::scenario::{Process, Scenario};
+use anyhow::{bail, Context};
+use can_protocol::BusSpec;
+use plant_emulator::process::Clock;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Directory of the workspace binaries: next to the running executable, or `AMB_BIN_DIR`.
+pub fn bin_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("AMB_BIN_DIR") {
+        return PathBuf::from(d);
+    }
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+/// The controller and plant processes of one run, by [`Process`].
+pub(super) struct Children {
+    args: [Vec<String>; 2],
+    procs: [Option<Child>; 2],
+    logs: [PathBuf; 2],
+    killed: [bool; 2],
+}
+
+impl Children {
+    fn idx(p: Process) -> usize {
+        match p {
+            Process::Controller => 0,
+            Process::Plant => 1,
+        }
+    }
+    pub(super) fn spawn(&mut self, p: Process) -> anyhow::Result<()> {
+        let k = Self::idx(p);
+        let exe = bin_dir().join(if k == 0 {
+            "controller"
+        } else {
+            "plant-emulator"
+        });
+        if !exe.exists() {
+            bail!(
+                "{} not found (build the workspace binaries: cargo build --bins)",
+                exe.display()
+            );
+        }
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.logs[k])
+            .with_context(|| format!("{}", self.logs[k].display()))?;
+        let mut cmd = Command::new(&exe);
+        cmd.args(&self.args[k])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log);
+        // Children die with the runner, even a SIGKILLed one (no Drop runs then): orphans
+        // would live on and a later run on the same bus would take them in. The kernel sends
+        // the signal when the thread that forked exits; `run` is driven on the caller's
+        // thread, which outlives its children (Drop kills them first). Our pid is taken
+        // before the fork: if the runner died before prctl took effect, the child has been
+        // reparented and nothing would ever signal it, so it exits at once.
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: the closure runs in the forked child before exec, where only
+        // async-signal-safe calls are allowed: prctl(2), getppid(2) and _exit(2) are plain
+        // system calls, and `last_os_error` only reads errno (no allocation, no lock).
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("starting {}", exe.display()))?;
+        self.procs[k] = Some(child);
+        self.killed[k] = false;
+        Ok(())
+    }
+    pub(super) fn kill(&mut self, p: Process) {
+        let k = Self::idx(p);
+        if let Some(c) = &mut self.procs[k] {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.procs[k] = None;
+        self.killed[k] = true;
+    }
+    pub(super) fn terminate(&mut self, p: Process) -> Option<std::process::ExitStatus> {
+        let k = Self::idx(p);
+        let c = self.procs[k].as_mut()?;
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe {
+            libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            if let Ok(Some(s)) = c.try_wait() {
+                return Some(s);
+            }
+            if Instant::now() > deadline {
+                let _ = c.kill();
+                return c.wait().ok();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    /// Whether the timeline killed `p` (and has not restarted it).
+    pub(super) fn killed(&self, p: Process) -> bool {
+        self.killed[Self::idx(p)]
+    }
+
+    /// A child that exited on its own (not killed by the timeline): its status.
+    pub(super) fn died(&mut self, p: Process) -> Option<std::process::ExitStatus> {
+        let k = Self::idx(p);
+        let c = self.procs[k].as_mut()?;
+        match c.try_wait() {
+            Ok(Some(s)) => {
+                self.procs[k] = None;
+                Some(s)
+            }
+            _ => None,
+        }
+    }
+}
+
+impl Children {
+    /// The two children of a run of `sc` on `bus` writing into `out` (not started yet): their
+    /// command lines from the scenario, their stderr logs emptied.
+    pub(super) fn for_run(sc: &Scenario, bus: &BusSpec, out: &Path, clock: Clock) -> Children {
+        let profile = sc.profile.name().to_string();
+        let mut ctl_args = vec![
+            "--bus".into(),
+            bus.to_string(),
+            "--profile".into(),
+            profile.clone(),
+        ];
+        if let Some(c) = &sc.controller {
+            ctl_args.extend(["--config".into(), c.display().to_string()]);
+        }
+        for s in &sc.controller_settings {
+            ctl_args.extend(["--set".into(), s.to_string()]);
+        }
+        if let Some(s) = &sc.controller_spindle {
+            ctl_args.extend(["--spindle".into(), s.display().to_string()]);
+        }
+        ctl_args.extend([
+            "--report".into(),
+            out.join("controller.json").display().to_string(),
+        ]);
+        let mut plant_args: Vec<String> = vec![
+            "--bus".into(),
+            bus.to_string(),
+            "--profile".into(),
+            profile,
+            "--clock".into(),
+            match clock {
+                Clock::Lockstep => "lockstep".into(),
+                Clock::Realtime => "realtime".into(),
+            },
+            "--seed".into(),
+            sc.seed.to_string(),
+            "--duration".into(),
+            sc.duration.to_string(),
+            "--report".into(),
+            out.join("plant.json").display().to_string(),
+            "--wait-host".into(),
+        ];
+        if clock == Clock::Lockstep {
+            plant_args.push("--pace-host".into());
+        }
+        if let Some(sw) = &sc.sensitivity {
+            plant_args.extend(["--sweep".into(), sw.to_string()]);
+        }
+        if let Some(s) = &sc.spindle {
+            plant_args.extend(["--spindle".into(), s.display().to_string()]);
+        }
+        for s in &sc.spindle_settings {
+            plant_args.extend(["--spindle-set".into(), s.to_string()]);
+        }
+        if let Some(n) = sc.watchdog_periods {
+            plant_args.extend(["--watchdog-periods".into(), n.to_string()]);
+        }
+        if let Some(c) = sc.compute_time_us {
+            plant_args.extend(["--compute-time-us".into(), c.to_string()]);
+        }
+        if let Some((start, feed)) = sc.cut {
+            plant_args.extend([
+                "--cut-at".into(),
+                start.to_string(),
+                "--feed-m-per-min".into(),
+                feed.to_string(),
+                "--surface-out".into(),
+                out.join("surface.csv").display().to_string(),
+            ]);
+        }
+        for f in sc.plant_faults() {
+            plant_args.extend(["--fault".into(), f.to_string()]);
+        }
+        let _ = std::fs::remove_file(out.join("surface.csv"));
+        let kids = Children {
+            args: [ctl_args, plant_args],
+            procs: [None, None],
+            logs: [
+                out.join("controller.stderr.log"),
+                out.join("plant.stderr.log"),
+            ],
+            killed: [false, false],
+        };
+        for l in &kids.logs {
+            let _ = std::fs::remove_file(l);
+        }
+        kids
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for c in self.procs.iter_mut().flatten() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// How a run ends when one of its children failed: the child, its status and its log.
+pub(super) fn exited(child: &str, status: std::process::ExitStatus) -> String {
+    format!("{child} exited with {status} ({child}.stderr.log)")
+}

@@ -1,0 +1,77 @@
+//! A run's reports for people and CI: the JUnit XML and the one-screen summary.
+
+use super::RunOutcome;
+use std::io::Write;
+
+fn xml(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// JUnit XML of one run: one test case per check, plus one for the run itself.
+pub fn junit(o: &RunOutcome) -> String {
+    let mut out = String::new();
+    let failures =
+        o.checks.iter().filter(|c| !c.pass).count() + usize::from(o.end != "plant finished");
+    out.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+    out.push_str(&format!(
+        "<testsuite name=\"{}\" tests=\"{}\" failures=\"{}\" time=\"{:.3}\">\n",
+        xml(&o.scenario),
+        o.checks.len() + 1,
+        failures,
+        o.wall_time_s
+    ));
+    out.push_str(&format!(
+        "  <testcase classname=\"{}\" name=\"run completes\">",
+        xml(&o.scenario)
+    ));
+    if o.end != "plant finished" {
+        out.push_str(&format!("<failure message=\"{}\"/>", xml(&o.end)));
+    }
+    out.push_str("</testcase>\n");
+    for c in &o.checks {
+        out.push_str(&format!(
+            "  <testcase classname=\"{}\" name=\"{} in [{}, {}] s {}\">",
+            xml(&o.scenario),
+            xml(c.metric.name()),
+            c.from_s,
+            c.to_s,
+            xml(&c.bound)
+        ));
+        if !c.pass {
+            out.push_str(&format!(
+                "<failure message=\"value {} not {}\"/>",
+                c.value,
+                xml(&c.bound)
+            ));
+        }
+        out.push_str("</testcase>\n");
+    }
+    out.push_str("</testsuite>\n");
+    out
+}
+
+/// The one-screen summary.
+pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
+    writeln!(w, "{} — {}", o.scenario, o.description)?;
+    writeln!(
+        w,
+        "  {:.2} s simulated in {:.2} s ({:.1}× real time), {} frames on {}, end: {}",
+        o.sim_time_s, o.wall_time_s, o.real_time_factor, o.frames, o.bus, o.end
+    )?;
+    for c in &o.checks {
+        writeln!(
+            w,
+            "  {} {:<26} [{:>5.2}, {:>5.2}] s  {:>12.4}  {}",
+            if c.pass { "PASS" } else { "FAIL" },
+            c.metric,
+            c.from_s,
+            c.to_s,
+            c.value,
+            c.bound
+        )?;
+    }
+    writeln!(w, "  => {}", if o.pass { "PASS" } else { "FAIL" })
+}
