@@ -806,3 +806,6 @@ impl Controller {
         out
     }
 }
+
+#[cfg(test)]
+mod tests;
