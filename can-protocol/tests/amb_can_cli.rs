@@ -466,7 +466,6 @@ fn dump_rejects_bad_input() {
 }
 
 #[test]
-#[ignore = "bug: `amb-can dump local:x --idle-timeout=-1` (also nan, inf, 1e300) panics in Duration::from_secs_f64 (exit 101) instead of rejecting the value"]
 fn dump_rejects_a_bad_idle_timeout_without_panicking() {
     let b = Bench::new("dumpidle");
     for t in ["--idle-timeout=-1", "--idle-timeout=nan"] {
@@ -586,7 +585,6 @@ fn send_rejects_bad_frames_and_sends_nothing() {
 const OVERFLOW: usize = 30_000;
 
 #[test]
-#[ignore = "bug: `amb-can send` exits 0 with nothing on stderr when the bus dropped frames (Bus::stats().tx_dropped is never checked)"]
 fn send_does_not_exit_0_silently_when_frames_are_lost() {
     let b = Bench::new("sendloss");
     let dump = b.peer("dump", &["--idle-timeout", "3"]);
@@ -887,7 +885,6 @@ fn play_rejects_bad_input() {
 }
 
 #[test]
-#[ignore = "bug: `amb-can play --fast` exits 0 with nothing on stderr when the bus dropped frames (Bus::stats().tx_dropped is never checked)"]
 fn play_does_not_exit_0_silently_when_frames_are_lost() {
     // A listening dump that cannot keep up (here: stopped while the log plays; a running
     // dump that writes to a file also lost 12 % of a 100000-frame --fast play on the
@@ -1294,7 +1291,6 @@ fn bits_rejects_bad_input() {
 }
 
 #[test]
-#[ignore = "bug: `amb-can bits 000# --nominal 0` prints 'inf us', `--data 0` 'NaN us' (even for a classic frame), `--nominal=-1e6` '-53.000 us', all with exit 0"]
 fn bits_rejects_bitrates_that_are_not_positive() {
     let b = Bench::new("bitsrate");
     for rate in ["--nominal=0", "--data=0", "--nominal=-1e6", "--nominal=nan"] {

@@ -366,6 +366,11 @@ impl Controller {
         if matches!(self.state, State::Idle | State::Fault) {
             return;
         }
+        // A host Land or Shutdown during a fault's landing changes nothing: the landing
+        // already runs, and it ends in Fault (only ResetFault leaves a fault).
+        if !fault && self.state == State::Landing && self.fault_after_landing.is_some() {
+            return;
+        }
         let from = self.hold_now();
         let to = self.landing_pose();
         self.start_ramp(from, to, self.limits.land_time);
@@ -402,6 +407,11 @@ impl Controller {
         match cmd {
             Command::Levitate => {
                 if self.state == State::Idle {
+                    // A new levitation trusts every probe again and starts its own count of
+                    // unusable sets: what was flagged outside a fault (a probe out of range
+                    // while resting, sets lost while idle) is checked afresh.
+                    self.bad_probe = [false; 5];
+                    self.bad_sets = 0;
                     let from = flat(&self.estimator.pose());
                     self.start_ramp(from, [0.0; 5], self.limits.lift_time);
                     self.hold = [0.0; 5];
@@ -500,7 +510,9 @@ impl Controller {
             } else {
                 *r = (v, 0);
             }
-            let stuck = levitated && r.1 >= self.limits.stuck_samples;
+            // r.1 counts the repeats after the first reading: `stuck_samples` identical
+            // readings in a row are r.1 = stuck_samples − 1.
+            let stuck = levitated && r.1 + 1 >= self.limits.stuck_samples;
             if out || jump || stuck {
                 self.bad_probe[k] = true;
                 bad = Some(Cause::Implausible);
@@ -642,7 +654,9 @@ impl Controller {
         match self.state {
             State::LiftOff | State::Landing => {
                 self.ramp_t += t;
-                if self.ramp_t >= self.ramp_len {
+                // Summed periods fall short of the length by rounding (1200 × 250 µs is just
+                // under 0.3 s): the ramp ends on its last period, not one later.
+                if self.ramp_t >= self.ramp_len - 1e-6 * t {
                     if self.state == State::LiftOff {
                         let e = est.pose.y.abs().max(est.pose.z.abs());
                         if e < 10e-6 {

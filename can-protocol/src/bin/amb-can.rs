@@ -35,7 +35,7 @@ enum Cmd {
         #[arg(short = 'n', long)]
         count: Option<u64>,
         /// Stop after this many seconds without a frame.
-        #[arg(long)]
+        #[arg(long, value_parser = positive_seconds)]
         idle_timeout: Option<f64>,
         /// Create this file once joined (lets scripts wait until the dump listens).
         #[arg(long)]
@@ -99,12 +99,44 @@ enum Cmd {
         /// Frame.
         frame: String,
         /// Nominal bitrate, bit/s.
-        #[arg(long, default_value_t = 1e6)]
+        #[arg(long, default_value_t = 1e6, value_parser = bitrate)]
         nominal: f64,
         /// Data-phase bitrate, bit/s.
-        #[arg(long, default_value_t = 5e6)]
+        #[arg(long, default_value_t = 5e6, value_parser = bitrate)]
         data: f64,
     },
+}
+
+/// A timeout in seconds: finite, positive and no longer than a year (what a `Duration` holds
+/// comfortably).
+fn positive_seconds(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 3.2e7 => Ok(v),
+        _ => Err(format!("'{s}' is not a number of seconds in (0, 3.2e7]")),
+    }
+}
+
+/// A bitrate in bit/s: finite and positive (CAN's are 10 kbit/s to 8 Mbit/s and beyond).
+fn bitrate(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "'{s}' is not a bitrate (a positive number of bit/s)"
+        )),
+    }
+}
+
+/// Fail when the transport dropped frames for a peer that did not keep up (its queue was
+/// full): the frames were sent, but not every listener got them.
+fn delivered(b: &Bus, sent: usize) -> Result<()> {
+    let dropped = b.stats().tx_dropped;
+    if dropped > 0 {
+        bail!(
+            "{dropped} frame deliveries of {sent} frames were dropped: a listener's queue was full \
+             (it did not keep up; without --fast, play keeps the log's timing)"
+        );
+    }
+    Ok(())
 }
 
 fn frame_arg(s: &str) -> Result<can_protocol::CanFrame> {
@@ -135,6 +167,7 @@ async fn run(cli: Cli) -> Result<()> {
             let stdout = std::io::stdout();
             let mut out = stdout.lock();
             let mut n = 0u64;
+            let mut missed = 0u64;
             while count.is_none_or(|c| n < c) {
                 let item = match idle_timeout {
                     Some(t) => {
@@ -152,6 +185,11 @@ async fn run(cli: Cli) -> Result<()> {
                         data,
                         timestamp_ns,
                     }) => (timestamp_ns, KernelFrame::Error { class, data }),
+                    BusItem::Event(can_protocol::BusEvent::Missed { sender, frames }) => {
+                        eprintln!("amb-can dump: missed {frames} frames from node {sender}");
+                        missed += frames;
+                        continue;
+                    }
                     BusItem::Event(e) => {
                         eprintln!("amb-can dump: {e:?}");
                         continue;
@@ -169,6 +207,9 @@ async fn run(cli: Cli) -> Result<()> {
                 out.flush()?;
                 n += 1;
             }
+            if missed > 0 {
+                bail!("missed {missed} frames: the record has holes");
+            }
         }
         Cmd::Send { bus, frames } => {
             let frames = frames
@@ -179,6 +220,7 @@ async fn run(cli: Cli) -> Result<()> {
             for f in &frames {
                 b.send(f).await?;
             }
+            delivered(&b, frames.len())?;
         }
         Cmd::Signal {
             bus,
@@ -224,6 +266,7 @@ async fn run(cli: Cli) -> Result<()> {
                     b.send(&f).await?;
                 }
             }
+            delivered(&b, recs.len())?;
         }
         Cmd::Decode { log, dbc } => {
             let owned;

@@ -44,7 +44,6 @@
 //! during a fault landing (the landing keeps its cause); probe checks in Landing, Idle and
 //! Fault; innovation, stuck probe and `SensValid` in LiftOff. `Init` (0) is never entered.
 //!
-//! Tests marked `#[ignore = "bug: …"]` show where the code departs from the design.
 
 use super::*;
 use crate::config::ControllerConfig;
@@ -972,9 +971,6 @@ fn landing_ends_at_the_end_of_its_ramp() {
 }
 
 #[test]
-#[ignore = "bug: the ramps end one period late at 4 kHz: ramp_t sums T = 250 µs 1200 times to \
-            just under 0.3 s, so `ramp_t >= ramp_len` first holds on period 1201 (LiftOffDone \
-            and LandingDone are announced 250 µs after the ramp's end)"]
 fn ramps_end_on_their_last_period() {
     let mut b = idle();
     b.cmd(Command::Levitate);
@@ -1185,10 +1181,6 @@ fn stuck_probe_is_not_flagged_before_40_identical_readings() {
 }
 
 #[test]
-#[ignore = "bug: a stuck probe is flagged on the 41st identical reading, not the 40th: \
-            `repeats` counts repeats (0 for the first reading) and is compared \
-            `>= stuck_samples`, while §8.8 and controller.toml say `stuck_samples` (40) \
-            identical readings in a row"]
 fn stuck_probe_is_flagged_on_the_40th_identical_reading() {
     let base = hover();
     for k in 0..5 {
@@ -1308,10 +1300,6 @@ fn reset_fault_clears_the_replaced_probe() {
 // ----- Bugs -----
 
 #[test]
-#[ignore = "bug: Land or Shutdown during a fault landing clears the fault: land() overwrites \
-            fault_after_landing with None, so the landing ends in Idle/LandingDone instead of \
-            the latched Fault (§8.8: controlled landing, then Fault; only ResetFault leaves \
-            Fault)"]
 fn host_land_during_a_fault_landing_keeps_the_fault() {
     let mut ends = Vec::new();
     for c in [Command::Land, Command::Shutdown] {
@@ -1327,10 +1315,6 @@ fn host_land_during_a_fault_landing_keeps_the_fault() {
 }
 
 #[test]
-#[ignore = "bug: a probe out of range while Idle (or during a host landing) is flagged in \
-            bad_probe, which only ResetFault clears: the next levitation silently replaces \
-            that probe by its mirror (tilt assumed zero) without any fault (§8.8 replaces a \
-            probe only during the Implausible landing)"]
 fn probe_out_of_range_outside_a_fault_does_not_degrade_a_later_levitation() {
     let mut b = idle();
     out_of_range(&mut b);
