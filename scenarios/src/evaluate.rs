@@ -29,6 +29,26 @@ pub struct CheckResult {
     pub bound: String,
     /// Passed.
     pub pass: bool,
+    /// A report row, not a requirement (its reason): `pass` says whether the bound held, and
+    /// the run's verdict ignores it.
+    pub report_only: Option<String>,
+}
+
+impl CheckResult {
+    /// Whether it counts for the run's verdict: it passed, or it is a report row.
+    pub fn counts(&self) -> bool {
+        self.pass || self.report_only.is_some()
+    }
+
+    /// PASS, FAIL, or for a report row ROW (the bound held) / NOTE (it did not).
+    pub fn verdict(&self) -> &'static str {
+        match (self.pass, self.report_only.is_some()) {
+            (true, false) => "PASS",
+            (false, false) => "FAIL",
+            (true, true) => "ROW",
+            (false, true) => "NOTE",
+        }
+    }
 }
 
 /// One point of a measured sensitivity function.
@@ -589,6 +609,7 @@ fn evaluate(c: &Check, value: f64) -> CheckResult {
         metric: c.metric,
         probe: c.probe.map(|k| spindle::file::PROBE_NAMES[k]),
         reference: None,
+        report_only: c.report_only.clone(),
         from_s: c.from,
         to_s: c.to,
         value,

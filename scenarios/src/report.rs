@@ -1150,7 +1150,12 @@ fn markdown(
                 ch.to_s,
                 fmt(ch.value, 3),
                 ch.bound,
-                if ch.pass { "pass" } else { "**FAIL**" }
+                match ch.verdict() {
+                    "PASS" => "pass",
+                    "FAIL" => "**FAIL**",
+                    "ROW" => "row (held)",
+                    _ => "row (not held)",
+                }
             )?;
         }
     }

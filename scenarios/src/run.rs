@@ -526,7 +526,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         _ => end,
     };
     let ended_ok = end == "plant finished";
-    let pass = ended_ok && checks.iter().all(|c| c.pass);
+    let pass = ended_ok && checks.iter().all(CheckResult::counts);
     let traces = traces(&tables, sc, surface, edge_path(&tables, sc, &plant_spindle));
     let outcome = RunOutcome {
         scenario: sc.name.clone(),

@@ -111,6 +111,7 @@ struct CheckFile {
     equals: Option<f64>,
     probe: Option<String>,
     reference: Option<ReferenceFile>,
+    report_only: Option<String>,
 }
 
 #[derive(Deserialize, Debug)]
@@ -217,6 +218,9 @@ pub struct Check {
     /// What the value is compared with, if anything: the bounds then apply to the
     /// difference or the ratio.
     pub reference: Option<Reference>,
+    /// A row of the report, not a requirement: why (a known weakness, a measured limit).
+    /// Evaluated and shown, it never fails the run, so an improvement never fails CI.
+    pub report_only: Option<String>,
     /// Window start, s.
     pub from: f64,
     /// Window end, s.
@@ -575,10 +579,17 @@ impl Scenario {
                     return Err(bad(&key(k), "bound is not a finite number".into()));
                 }
             }
+            if c.report_only
+                .as_deref()
+                .is_some_and(|r| r.trim().is_empty())
+            {
+                return Err(bad(&key("report_only"), "give the reason".into()));
+            }
             checks.push(Check {
                 metric,
                 probe,
                 reference,
+                report_only: c.report_only.clone(),
                 from,
                 to,
                 min: c.min,

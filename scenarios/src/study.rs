@@ -255,7 +255,7 @@ fn objective_of(o: &RunOutcome, objective: &Objective) -> Option<f64> {
     for c in &o.checks {
         if c.metric == objective.metric && c.from_s == objective.from && c.to_s == objective.to {
             value = Some(c.value).filter(|v| v.is_finite());
-        } else if !c.pass {
+        } else if !c.counts() {
             return None;
         }
     }
@@ -300,6 +300,7 @@ pub fn tune(
         metric: objective.metric,
         probe: None,
         reference: None,
+        report_only: None,
         from: objective.from,
         to: objective.to,
         min: None,
@@ -386,7 +387,7 @@ pub fn ceiling(
         let failed: Vec<String> = o
             .checks
             .iter()
-            .filter(|c| !c.pass)
+            .filter(|c| !c.counts())
             .map(|c| format!("{} = {:.3} ({})", c.metric, c.value, c.bound))
             .collect();
         eprintln!(

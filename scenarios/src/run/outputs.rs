@@ -14,7 +14,7 @@ fn xml(s: &str) -> String {
 pub fn junit(o: &RunOutcome) -> String {
     let mut out = String::new();
     let failures =
-        o.checks.iter().filter(|c| !c.pass).count() + usize::from(o.end != "plant finished");
+        o.checks.iter().filter(|c| !c.counts()).count() + usize::from(o.end != "plant finished");
     out.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     out.push_str(&format!(
         "<testsuite name=\"{}\" tests=\"{}\" failures=\"{}\" time=\"{:.3}\">\n",
@@ -40,12 +40,20 @@ pub fn junit(o: &RunOutcome) -> String {
             c.to_s,
             xml(&c.bound)
         ));
-        if !c.pass {
-            out.push_str(&format!(
+        match (&c.report_only, c.pass) {
+            // A report row is no requirement: shown as skipped with its reason and value.
+            (Some(why), _) => out.push_str(&format!(
+                "<skipped message=\"report row ({}): value {}, bound {}\"/>",
+                xml(why),
+                c.value,
+                if c.pass { "held" } else { "not held" }
+            )),
+            (None, false) => out.push_str(&format!(
                 "<failure message=\"value {} not {}\"/>",
                 c.value,
                 xml(&c.bound)
-            ));
+            )),
+            (None, true) => {}
         }
         out.push_str("</testcase>\n");
     }
@@ -65,7 +73,7 @@ pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
         writeln!(
             w,
             "  {} {:<26} [{:>5.2}, {:>5.2}] s  {:>12.4}  {}",
-            if c.pass { "PASS" } else { "FAIL" },
+            c.verdict(),
             c.metric,
             c.from_s,
             c.to_s,
