@@ -118,6 +118,53 @@ pub struct Traces {
     pub edge_path: Option<Vec<Vec<(f32, f32)>>>,
 }
 
+/// How a run ended.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RunEnd {
+    /// The plant reached the scenario's duration.
+    PlantFinished,
+    /// The timeline killed the plant: the simulation ends there, as scripted.
+    PlantKilled {
+        /// Simulated time of the kill, s.
+        at: f64,
+    },
+    /// `hil observe`: its wall-clock duration was reached.
+    DurationReached,
+    /// Ctrl-C or SIGTERM.
+    Interrupted,
+    /// Something failed: a child (named, with its status and log), a stall, a plant that
+    /// never started.
+    Failed(String),
+}
+
+impl RunEnd {
+    /// Whether the run ended as its scenario planned (only then can it pass).
+    pub fn planned(&self) -> bool {
+        matches!(
+            self,
+            RunEnd::PlantFinished | RunEnd::PlantKilled { .. } | RunEnd::DurationReached
+        )
+    }
+}
+
+impl std::fmt::Display for RunEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        match self {
+            RunEnd::PlantFinished => f.write_str("plant finished"),
+            RunEnd::PlantKilled { at } => write!(f, "plant killed by the timeline at {at} s"),
+            RunEnd::DurationReached => f.write_str("duration reached"),
+            RunEnd::Interrupted => f.write_str("interrupted"),
+            RunEnd::Failed(why) => f.write_str(why),
+        }
+    }
+}
+
+impl serde::Serialize for RunEnd {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
 /// What a run produced.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct RunOutcome {
@@ -140,7 +187,7 @@ pub struct RunOutcome {
     /// Frames recorded.
     pub frames: u64,
     /// Why the run ended.
-    pub end: String,
+    pub end: RunEnd,
     /// All checks passed and the run ended as planned.
     pub pass: bool,
     /// Measured sensitivity (ISO 14839-3), when the scenario sweeps.
@@ -239,7 +286,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             .map_or(f64::INFINITY, |e| hold_point(e.at, period).0)
     };
     let mut ack = PACE.min(hold_ack(0)).max(0.0);
-    let end: String;
+    let end: RunEnd;
     let mut idle_since = Instant::now();
     let mut started = false;
     let mut sim_moved = (0.0f64, Instant::now());
@@ -247,18 +294,25 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         if sim != sim_moved.0 {
             sim_moved = (sim, Instant::now());
         } else if sim_moved.1.elapsed() > Duration::from_secs(20) {
-            end = format!("stalled: simulated time stuck at {sim:.4} s for 20 s");
+            end = RunEnd::Failed(format!(
+                "stalled: simulated time stuck at {sim:.4} s for 20 s"
+            ));
             break;
         }
         if can_protocol::shell::stop_requested() {
-            end = "interrupted".into();
+            end = RunEnd::Interrupted;
+            break;
+        }
+        if kids.killed(Process::Plant) {
+            // The timeline killed the plant: nothing simulates any more.
+            end = RunEnd::PlantKilled { at: sim };
             break;
         }
         if let Some(s) = kids.died(Process::Plant) {
             end = if s.success() {
-                "plant finished".into()
+                RunEnd::PlantFinished
             } else {
-                format!("plant exited with {s}")
+                RunEnd::Failed(exited("plant", s))
             };
             break;
         }
@@ -271,7 +325,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                     text: format!("controller exited with {s}"),
                     level: "ERROR",
                 });
-                end = exited("controller", s);
+                end = RunEnd::Failed(exited("controller", s));
                 break;
             }
         }
@@ -286,7 +340,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             Ok(r) => r?,
             Err(_) => {
                 if wall0.elapsed() > Duration::from_secs(30) && !started {
-                    end = "the plant never started".into();
+                    end = RunEnd::Failed("the plant never started".into());
                     break;
                 }
                 continue;
@@ -371,7 +425,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                 }
             }
             "HB_PLANT" if v[m.signal_index("State").unwrap_or(0)] == 4.0 && started => {
-                end = "plant finished".into();
+                end = RunEnd::PlantFinished;
                 break;
             }
             "TEL_PLANT" => {
@@ -518,14 +572,14 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     // A run that reached its end with a child that failed is named by that child's failure
     // (metrics.json `end`, the JUnit "run completes" case, the summary), not "plant finished".
     let end = match (plant_status, ctl_status) {
-        _ if end != "plant finished" => end,
-        (Some(s), _) if !s.success() => exited("plant", s),
+        _ if end != RunEnd::PlantFinished => end,
+        (Some(s), _) if !s.success() => RunEnd::Failed(exited("plant", s)),
         (_, Some(s)) if !s.success() && !kids.killed(Process::Controller) => {
-            exited("controller", s)
+            RunEnd::Failed(exited("controller", s))
         }
         _ => end,
     };
-    let ended_ok = end == "plant finished";
+    let ended_ok = end.planned();
     let pass = ended_ok && checks.iter().all(CheckResult::counts);
     let traces = traces(&tables, sc, surface, edge_path(&tables, sc, &plant_spindle));
     let outcome = RunOutcome {

@@ -477,7 +477,17 @@ impl Scenario {
                     })
                 }
                 "kill" => Action::Kill(process(e)?),
-                "restart" => Action::Restart(process(e)?),
+                "restart" => match process(e)? {
+                    // The simulation lives in the plant: a new plant would start a new one at
+                    // t = 0, so a killed plant ends the run instead.
+                    Process::Plant => {
+                        return Err(bad(
+                            &key("process"),
+                            "the plant cannot be restarted (killing it ends the run)".into(),
+                        ))
+                    }
+                    p => Action::Restart(p),
+                },
                 other => {
                     return Err(bad(
                         &key("action"),
@@ -818,6 +828,44 @@ equals = 0
         .unwrap_err()
         .to_string();
         assert!(e.contains("check[0].metric"), "{e}");
+        // The new check keys are checked at load, each naming its key.
+        let check = "[[check]]\nmetric = \"touchdowns\"\nequals = 0";
+        for (bad, key) in [
+            ("metric = \"probe_error_mean_um\"\nmax = 1", "check[0].probe"),
+            ("metric = \"probe_error_mean_um\"\nprobe = \"rear_q\"\nmax = 1", "check[0].probe"),
+            ("metric = \"touchdowns\"\nprobe = \"rear_y\"\nmax = 1", "check[0].probe"),
+            ("metric = \"touchdowns\"\nmax = nan", "check[0].max"),
+            ("metric = \"touchdowns\"\nmax = 1\nreport_only = \" \"", "check[0].report_only"),
+            ("metric = \"touchdowns\"\nmax = 1\nreference = {}", "check[0].reference"),
+            (
+                "metric = \"touchdowns\"\nmax = 1\nreference = { compare = \"quotient\", from_s = 0.5 }",
+                "check[0].reference.compare",
+            ),
+            (
+                "metric = \"touchdowns\"\nmax = 1\nreference = { metric = \"probe_true_mean_um\" }",
+                "check[0].reference.metric",
+            ),
+        ] {
+            let text = OK.replace(check, &format!("[[check]]\n{bad}"));
+            assert_ne!(text, OK);
+            let e = Scenario::from_toml_str(&text, Path::new("x.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{bad}: {e}");
+        }
+        let e = Scenario::from_toml_str(
+            &OK.replace(
+                "[[check]]",
+                "[[event]]\nat_s = 0.5\naction = \"restart\"\nprocess = \"plant\"\n[[check]]",
+            ),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains(".process") && e.contains("cannot be restarted"),
+            "{e}"
+        );
         let e = Scenario::from_toml_str(
             &OK.replace("target = \"front_y\"", "target = \"coil3\""),
             Path::new("x.toml"),

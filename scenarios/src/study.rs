@@ -259,7 +259,7 @@ fn objective_of(o: &RunOutcome, objective: &Objective) -> Option<f64> {
             return None;
         }
     }
-    if o.end != "plant finished" {
+    if !o.end.planned() {
         return None;
     }
     value

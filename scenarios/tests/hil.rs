@@ -375,3 +375,58 @@ fn a_controller_that_dies_during_the_run_is_named_as_the_runs_failure() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_plant_killed_by_the_timeline_ends_the_run_and_loses_no_other_record() {
+    // The `kill` action on the plant: the run ends there, as scripted (the checks decide
+    // the verdict); what the other processes wrote survives (the controller's report, the bus
+    // log up to the kill, the Rerun recording).
+    let dir = out("killed-plant");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("kill_plant.toml");
+    std::fs::write(
+        &file,
+        "description = \"the plant killed while hovering\"\nduration_s = 2.0\n\
+         [[event]]\nat_s = 0.02\naction = \"levitate\"\n\
+         [[event]]\nat_s = 0.5\naction = \"kill\"\nprocess = \"plant\"\n\
+         [[check]]\nmetric = \"touchdowns\"\nequals = 0\n",
+    )
+    .unwrap();
+    let run_dir = dir.join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
+        .current_dir(root())
+        .args([
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            run_dir.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("metrics.json")).unwrap())
+            .unwrap();
+    let end = m["end"].as_str().unwrap();
+    assert!(
+        end.starts_with("plant killed by the timeline at 0.49"),
+        "{end}"
+    );
+    // Killed at 0.5 s: the simulation stopped there (within the 5 ms the runner paces ahead).
+    let sim = m["sim_time_s"].as_f64().unwrap();
+    assert!((0.49..0.52).contains(&sim), "{sim}");
+    let ctl: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("controller.json")).unwrap())
+            .unwrap();
+    assert_eq!(ctl["state"], "Hover", "{ctl}");
+    let recs = read_log(
+        std::io::BufReader::new(std::fs::File::open(run_dir.join("bus.log")).unwrap()),
+        "bus.log",
+    )
+    .unwrap();
+    assert_eq!(recs.len() as u64, m["frames"].as_u64().unwrap());
+    let rrd = std::fs::read(run_dir.join("run.rrd")).unwrap();
+    assert!(rrd.len() > 10_000);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,6 +1,6 @@
 //! Recording a bus the runner did not start (a real bench).
 
-use super::{feed_recording, record_row, RunOutcome, Traces};
+use super::{feed_recording, record_row, RunEnd, RunOutcome, Traces};
 use crate::evaluate::RunData;
 use crate::record::{LogEvent, Recording, Table};
 use crate::scenario::Scenario;
@@ -39,10 +39,10 @@ pub async fn observe(
     let (mut sim, mut frames, mut missed, mut last_flush) = (0.0f64, 0u64, 0u64, 0.0f64);
     let end = loop {
         if can_protocol::shell::stop_requested() {
-            break "interrupted".to_string();
+            break RunEnd::Interrupted;
         }
         if duration.is_some_and(|d| wall0.elapsed().as_secs_f64() >= d) {
-            break "duration reached".to_string();
+            break RunEnd::DurationReached;
         }
         let Ok(item) = tokio::time::timeout(Duration::from_millis(100), host.recv()).await else {
             continue;

@@ -13,8 +13,7 @@ fn xml(s: &str) -> String {
 /// JUnit XML of one run: one test case per check, plus one for the run itself.
 pub fn junit(o: &RunOutcome) -> String {
     let mut out = String::new();
-    let failures =
-        o.checks.iter().filter(|c| !c.counts()).count() + usize::from(o.end != "plant finished");
+    let failures = o.checks.iter().filter(|c| !c.counts()).count() + usize::from(!o.end.planned());
     out.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     out.push_str(&format!(
         "<testsuite name=\"{}\" tests=\"{}\" failures=\"{}\" time=\"{:.3}\">\n",
@@ -27,8 +26,11 @@ pub fn junit(o: &RunOutcome) -> String {
         "  <testcase classname=\"{}\" name=\"run completes\">",
         xml(&o.scenario)
     ));
-    if o.end != "plant finished" {
-        out.push_str(&format!("<failure message=\"{}\"/>", xml(&o.end)));
+    if !o.end.planned() {
+        out.push_str(&format!(
+            "<failure message=\"{}\"/>",
+            xml(&o.end.to_string())
+        ));
     }
     out.push_str("</testcase>\n");
     for c in &o.checks {
