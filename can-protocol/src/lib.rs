@@ -14,6 +14,7 @@ pub mod error;
 pub mod frame;
 pub mod mapping;
 pub mod shell;
+pub mod values;
 pub mod wire;
 
 pub use bench::{DutySet, MessageEncoder, Profile, ProfileCodec, SensorSet};

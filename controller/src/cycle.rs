@@ -12,49 +12,9 @@ use spindle::workpiece::CutForce;
 use spindle::{Pose, Spindle, COILS};
 use std::f64::consts::TAU;
 
-/// Supervisor states (DBC `CtlState`, `HB_CTL.State`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
-pub enum State {
-    /// Starting.
-    Init = 0,
-    /// On the backup bearings, no force.
-    Idle = 1,
-    /// Smooth ramp from the backup bearing to the centre.
-    LiftOff = 2,
-    /// Levitating at the centre.
-    Hover = 3,
-    /// Following the cutting trajectory.
-    Tracking = 4,
-    /// Smooth ramp down onto the backup bearing.
-    Landing = 5,
-    /// Latched fault (bridges off, or landed after a fault).
-    Fault = 6,
-}
-
-/// Transition causes (DBC `HB_CTL.Cause`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
-pub enum Cause {
-    /// No cause.
-    None = 0,
-    /// A host command.
-    HostCommand = 1,
-    /// Lift-off finished.
-    LiftOffDone = 2,
-    /// Landing finished.
-    LandingDone = 3,
-    /// Sensor frames stopped.
-    SensorTimeout = 4,
-    /// Too many sensor sets failed the E2E check.
-    E2eError = 5,
-    /// Implausible sensor values.
-    Implausible = 6,
-    /// A limit was exceeded.
-    LimitExceeded = 7,
-    /// The drive reported a fault or switched the bridges off.
-    DriveFault = 8,
-    /// Process start.
-    Startup = 9,
-}
+/// Supervisor states and transition causes: the DBC's value tables (`CtlState` /
+/// `HB_CTL.State`, `HB_CTL.Cause`), defined once in `can_protocol::values`.
+pub use can_protocol::values::{CtlCause as Cause, CtlState as State};
 
 /// Host commands (DBC `HOST_MODE.Command` and the other host frames).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -10,6 +10,7 @@ use anyhow::Context;
 use can_protocol::bench::{decode_named, Rejection};
 use can_protocol::e2e::{E2eReceivers, E2eStatus};
 use can_protocol::mapping::{MappedCodec, Received};
+use can_protocol::values::HostCommand;
 use can_protocol::{
     Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, MessageEncoder,
 };
@@ -348,7 +349,7 @@ pub async fn run(
         report.compute_p99_s = q(0.99);
         report.compute_max_s = *compute.last().unwrap_or(&0.0);
     }
-    report.state = format!("{:?}", ctl.state());
+    report.state = ctl.state().to_string();
     report.runout = runout_terms(&ctl);
     report.learned_revolutions = ctl.learner.as_ref().map_or(0, |l| l.revolutions);
     report.end = end;
@@ -384,9 +385,7 @@ async fn announce(
     let list: Vec<_> = ctl.transitions.drain(..).collect();
     for (s, c) in list {
         tracing::info!(state = ?s, cause = ?c, "transition");
-        report
-            .transitions
-            .push((format!("{s:?}"), format!("{c:?}")));
+        report.transitions.push((s.to_string(), c.to_string()));
     }
     let f = hb(ctl, counter);
     bus.send(&f).await?;
@@ -396,18 +395,18 @@ async fn announce(
 /// A host frame's command, if usable.
 fn host_command(message: &str, get: &impl Fn(&str) -> f64) -> Option<Command> {
     match message {
-        "HOST_MODE" => Some(match get("Command") as u8 {
-            1 => Command::Levitate,
-            2 => Command::Land,
-            3 => Command::TrackOn {
+        "HOST_MODE" => Some(match HostCommand::from_value(get("Command"))? {
+            HostCommand::Levitate => Command::Levitate,
+            HostCommand::Land => Command::Land,
+            HostCommand::TrackOn => Command::TrackOn {
                 compensate: get("LagCompensation") != 0.0,
                 start_angle: get("StartAngle"),
                 ramp_time: get("RampTime"),
             },
-            4 => Command::TrackOff,
-            5 => Command::ResetFault,
-            6 => Command::Shutdown,
-            _ => return None,
+            HostCommand::TrackOff => Command::TrackOff,
+            HostCommand::ResetFault => Command::ResetFault,
+            HostCommand::Shutdown => Command::Shutdown,
+            HostCommand::Nop => return None,
         }),
         "HOST_TRAJ" => {
             let radius = get("ToolRadius");

@@ -14,6 +14,7 @@ use anyhow::{bail, Context};
 use can_protocol::bench::{Part, Rejection, SensorSet};
 use can_protocol::candump::LogWriter;
 use can_protocol::e2e::{E2eReceiver, E2eReceivers, E2eStatus};
+use can_protocol::values::{DriveFault, FaultAction, HostCommand, HostState, PlantState};
 use can_protocol::wire;
 use can_protocol::{
     Bus, BusEvent, BusItem, BusOptions, BusSpec, CanFrame, Catalog, DutySet, MessageEncoder,
@@ -351,36 +352,6 @@ pub struct RunReport {
     pub end: String,
 }
 
-/// Drive fault codes (DBC `DriveFault`).
-pub mod drive_fault {
-    /// No fault.
-    pub const NONE: u8 = 0;
-    /// Watchdog: no valid duty frames.
-    pub const WATCHDOG: u8 = 1;
-    /// Overcurrent.
-    pub const OVERCURRENT: u8 = 2;
-    /// DC link under voltage.
-    pub const UNDERVOLTAGE: u8 = 3;
-    /// Coil open circuit.
-    pub const COIL_OPEN: u8 = 4;
-    /// Bridge failure.
-    pub const BRIDGE_FAILURE: u8 = 5;
-}
-
-/// Plant heartbeat states (DBC `HB_PLANT.State`).
-pub mod plant_state {
-    /// Starting.
-    pub const INIT: u8 = 0;
-    /// Waiting for the controller.
-    pub const WAITING: u8 = 1;
-    /// Running.
-    pub const RUNNING: u8 = 2;
-    /// Bridges off (watchdog).
-    pub const BRIDGES_OFF: u8 = 3;
-    /// Stopping.
-    pub const STOPPING: u8 = 4;
-}
-
 struct Encoders {
     status: MessageEncoder,
     timing: MessageEncoder,
@@ -565,13 +536,13 @@ impl Node {
 
     fn heartbeat_state(&self) -> u8 {
         if self.shutdown {
-            plant_state::STOPPING
+            PlantState::Stopping.code()
         } else if self.bridges_latched_off {
-            plant_state::BRIDGES_OFF
+            PlantState::BridgesOff.code()
         } else if !self.ever_duty {
-            plant_state::WAITING
+            PlantState::WaitingForController.code()
         } else {
-            plant_state::RUNNING
+            PlantState::Running.code()
         }
     }
 
@@ -591,15 +562,15 @@ impl Node {
         inp.speed_setpoint = self.speed_setpoint;
         inp.accel_limit = self.accel_limit;
         let fault = if self.bridges_latched_off {
-            drive_fault::WATCHDOG
+            DriveFault::Watchdog.code()
         } else if d.bridge_failed.iter().any(|&b| b) {
-            drive_fault::BRIDGE_FAILURE
+            DriveFault::BridgeFailure.code()
         } else if d.coil_open.iter().any(|&b| b) {
-            drive_fault::COIL_OPEN
+            DriveFault::CoilOpen.code()
         } else if d.dc_link_factor < 0.7 {
-            drive_fault::UNDERVOLTAGE
+            DriveFault::DcLinkUndervoltage.code()
         } else {
-            drive_fault::NONE
+            DriveFault::None.code()
         };
         self.drive_fault = fault;
         self.fault_coil_mask = (0..COILS)
@@ -755,11 +726,12 @@ impl Node {
                 {
                     let get = |n: &str| m.signal_index(n).map(|i| v[i]).unwrap_or(0.0);
                     // State 2 = Stopping: the host no longer paces.
-                    self.host_ack = if get("State") == 2.0 {
-                        f64::INFINITY
-                    } else {
-                        self.host_ack.max(get("Uptime"))
-                    };
+                    self.host_ack =
+                        if HostState::from_value(get("State")) == Some(HostState::Stopping) {
+                            f64::INFINITY
+                        } else {
+                            self.host_ack.max(get("Uptime"))
+                        };
                 }
             }
             Some("HB_CTL") => {
@@ -843,8 +815,8 @@ impl Node {
         let get = |name: &str| m.signal_index(name).map(|i| v[i]).unwrap_or(0.0);
         let t = self.plant.t;
         match m.name.as_str() {
-            "HOST_MODE" => match get("Command") as u8 {
-                5 => {
+            "HOST_MODE" => match HostCommand::from_value(get("Command")) {
+                Some(HostCommand::ResetFault) => {
                     // ResetFault: the drive re-arms if the cause is gone.
                     if self.bridges_latched_off {
                         tracing::info!(t, "host reset: bridges re-enabled");
@@ -852,12 +824,12 @@ impl Node {
                     self.bridges_latched_off = false;
                     self.since_duty = 0;
                 }
-                6 => {
+                Some(HostCommand::Shutdown) => {
                     tracing::info!(t, "host shutdown");
                     self.shutdown = true;
                 }
-                0..=4 => {}
-                _ => self.report.rejected.bad_command += 1,
+                Some(_) => {}
+                None => self.report.rejected.bad_command += 1,
             },
             "HOST_SPEED" => {
                 self.speed_setpoint = get("SpeedSetpoint");
@@ -867,17 +839,19 @@ impl Node {
             "HOST_FAULT" => {
                 let code = get("FaultClass") as u8;
                 let target = get("FaultTarget") as u8;
-                let action = get("FaultAction") as u8;
+                let action = FaultAction::from_value(get("FaultAction"));
                 let param = get("FaultParam");
                 match (action, FaultClass::from_code(code)) {
-                    (2, _) => self.faults.clear_all(t),
-                    (0, Some(c)) if target <= c.max_target() && c.check_param(param).is_ok() => {
+                    (Some(FaultAction::ClearAll), _) => self.faults.clear_all(t),
+                    (Some(FaultAction::Inject), Some(c))
+                        if target <= c.max_target() && c.check_param(param).is_ok() =>
+                    {
                         tracing::info!(t, class = %c, target, param, "fault injected by host");
                         self.faults.inject(c, target, param, t);
                     }
-                    (1, Some(c)) => self.faults.clear(c, target),
+                    (Some(FaultAction::Clear), Some(c)) => self.faults.clear(c, target),
                     _ => {
-                        tracing::warn!(code, target, action, param, "unusable fault command");
+                        tracing::warn!(code, target, ?action, param, "unusable fault command");
                         self.report.rejected.bad_command += 1;
                     }
                 }
@@ -1004,10 +978,10 @@ impl Node {
             if last_hb.elapsed() >= Duration::from_millis(100) {
                 last_hb = Instant::now();
                 let c = self.bump(CNT_HB);
-                let f = self
-                    .enc
-                    .heartbeat
-                    .encode(&[f64::from(plant_state::WAITING), 0.0, 0.0], c);
+                let f = self.enc.heartbeat.encode(
+                    &[f64::from(PlantState::WaitingForController.code()), 0.0, 0.0],
+                    c,
+                );
                 self.bus.send(&f).await?;
             }
             match tokio::time::timeout(Duration::from_millis(20), self.bus.recv()).await {
@@ -1198,10 +1172,10 @@ impl Node {
         // Tell the bus we are stopping (best effort).
         self.shutdown = true;
         let c = self.bump(CNT_HB);
-        let hb = self
-            .enc
-            .heartbeat
-            .encode(&[f64::from(plant_state::STOPPING), 0.0, self.plant.t], c);
+        let hb = self.enc.heartbeat.encode(
+            &[f64::from(PlantState::Stopping.code()), 0.0, self.plant.t],
+            c,
+        );
         let _ = self.bus.send(&hb).await;
         self.log_frame(self.log_time(self.plant.t), &hb);
         if let Some(log) = &mut self.log {

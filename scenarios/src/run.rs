@@ -20,6 +20,7 @@ use crate::scenario::{Action, Process, Scenario};
 use anyhow::{bail, Context};
 use can_protocol::bench::{decode_named, encode_named};
 use can_protocol::candump::LogWriter;
+use can_protocol::values::{CtlState, HostCommand, HostState, PlantState};
 use can_protocol::{
     wire, Bus, BusEvent, BusItem, BusOptions, BusSpec, CanFrame, Catalog, ProfileCodec,
 };
@@ -273,8 +274,13 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let mut last_progress = Instant::now();
     let mut last_state: Option<f64> = None;
     let mut stamps = SimStamps::default();
-    let hb_host = |state: f64, uptime: f64, c: u8| {
-        encode_named(cat, "HB_HOST", &[("State", state), ("Uptime", uptime)], c)
+    let hb_host = |state: HostState, uptime: f64, c: u8| {
+        encode_named(
+            cat,
+            "HB_HOST",
+            &[("State", state.value()), ("Uptime", uptime)],
+            c,
+        )
     };
     let mut hb_counter = 0u8;
     // Let the plant run the first interval (up to the first event's hold point).
@@ -331,7 +337,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         }
         // Heartbeat with the acknowledged time (pacing), also while waiting for the start.
         if !started || idle_since.elapsed() > Duration::from_millis(50) {
-            let f = hb_host(1.0, ack, hb_counter)?;
+            let f = hb_host(HostState::Running, ack, hb_counter)?;
             hb_counter = hb_counter.wrapping_add(1);
             host.send(&f).await?;
             idle_since = Instant::now();
@@ -415,7 +421,11 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                         .and_then(|s| s.label(cause as i64))
                         .unwrap_or("?")
                         .to_string();
-                    let level = if st == 6.0 { "ERROR" } else { "INFO" };
+                    let level = if CtlState::from_value(st) == Some(CtlState::Fault) {
+                        "ERROR"
+                    } else {
+                        "INFO"
+                    };
                     events.push(LogEvent {
                         t: sim,
                         text: format!("controller → {s} ({c})"),
@@ -424,7 +434,11 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                     last_state = Some(st);
                 }
             }
-            "HB_PLANT" if v[m.signal_index("State").unwrap_or(0)] == 4.0 && started => {
+            "HB_PLANT"
+                if started
+                    && PlantState::from_value(v[m.signal_index("State").unwrap_or(0)])
+                        == Some(PlantState::Stopping) =>
+            {
                 end = RunEnd::PlantFinished;
                 break;
             }
@@ -448,7 +462,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                 let limit = hold_ack(next_event);
                 if sim + PACE >= ack - 1e-9 && limit > ack + 1e-9 {
                     ack = (ack + PACE).max(sim + PACE).min(limit);
-                    let f = hb_host(1.0, ack, hb_counter)?;
+                    let f = hb_host(HostState::Running, ack, hb_counter)?;
                     hb_counter = hb_counter.wrapping_add(1);
                     host.send(&f).await?;
                     idle_since = Instant::now();
@@ -493,7 +507,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         eprintln!();
     }
     // Stop: release the plant's pacing, stop the controller, wait for the plant.
-    if let Ok(f) = hb_host(2.0, f64::MAX.min(4e6), hb_counter) {
+    if let Ok(f) = hb_host(HostState::Stopping, f64::MAX.min(4e6), hb_counter) {
         let _ = host.send(&f).await;
     }
     let ctl_status = kids.terminate(Process::Controller);
@@ -623,11 +637,17 @@ async fn do_event(
         };
     let (frames, text): (Vec<CanFrame>, String) = match action {
         Action::Levitate => (
-            vec![send("HOST_MODE", vec![("Command", 1.0)])?],
+            vec![send(
+                "HOST_MODE",
+                vec![("Command", HostCommand::Levitate.value())],
+            )?],
             "levitate".into(),
         ),
         Action::Land => (
-            vec![send("HOST_MODE", vec![("Command", 2.0)])?],
+            vec![send(
+                "HOST_MODE",
+                vec![("Command", HostCommand::Land.value())],
+            )?],
             "land".into(),
         ),
         Action::TrackOn {
@@ -638,7 +658,7 @@ async fn do_event(
             vec![send(
                 "HOST_MODE",
                 vec![
-                    ("Command", 3.0),
+                    ("Command", HostCommand::TrackOn.value()),
                     ("LagCompensation", f64::from(u8::from(*compensate))),
                     ("StartAngle", *start_angle),
                     ("RampTime", *ramp_time),
@@ -650,11 +670,17 @@ async fn do_event(
             ),
         ),
         Action::TrackOff => (
-            vec![send("HOST_MODE", vec![("Command", 4.0)])?],
+            vec![send(
+                "HOST_MODE",
+                vec![("Command", HostCommand::TrackOff.value())],
+            )?],
             "tracking off".into(),
         ),
         Action::ResetFault => (
-            vec![send("HOST_MODE", vec![("Command", 5.0)])?],
+            vec![send(
+                "HOST_MODE",
+                vec![("Command", HostCommand::ResetFault.value())],
+            )?],
             "reset fault".into(),
         ),
         Action::Speed { omega, accel } => (
@@ -752,7 +778,7 @@ fn feed_recording(
         tables
             .get("TEL_CTL")
             .and_then(|c| c.at("CtlState", t))
-            .is_some_and(|s| s == 4.0)
+            .is_some_and(|s| CtlState::from_value(s) == Some(CtlState::Tracking))
     };
     if let Some(p) = tables.get("TEL_PLANT") {
         let col = |n: &str| p.col(n).unwrap_or(&[]);

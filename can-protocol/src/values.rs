@@ -1,0 +1,241 @@
+//! The value tables of `amb.dbc` (`VAL_`) as Rust enums: the codes every process sends and
+//! compares, written once here and held to the DBC by a test (same codes, same labels, no
+//! entry missing on either side).
+
+/// Declares a value-table enum: its variants with their codes and DBC labels, and the
+/// (message, signal) pairs of `amb.dbc` whose `VAL_` table it mirrors.
+macro_rules! value_table {
+    (
+        $(#[$doc:meta])*
+        $name:ident in [$(($msg:literal, $sig:literal)),+] {
+            $($(#[$vdoc:meta])* $variant:ident = $code:literal $label:literal,)+
+        }
+    ) => {
+        $(#[$doc])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+        #[repr(u8)]
+        pub enum $name {
+            $($(#[$vdoc])* $variant = $code,)+
+        }
+
+        impl $name {
+            /// Every value, in code order.
+            pub const ALL: &'static [$name] = &[$($name::$variant),+];
+            /// The (message, signal) pairs of `amb.dbc` that carry this table.
+            pub const SIGNALS: &'static [(&'static str, &'static str)] = &[$(($msg, $sig)),+];
+
+            /// The code on the wire.
+            pub fn code(self) -> u8 {
+                self as u8
+            }
+
+            /// The code as the decoded signal value (the codecs decode to f64).
+            pub fn value(self) -> f64 {
+                f64::from(self as u8)
+            }
+
+            /// The value of a code, if the table has it.
+            pub fn from_code(code: u8) -> Option<$name> {
+                match code {
+                    $($code => Some($name::$variant),)+
+                    _ => None,
+                }
+            }
+
+            /// The value of a decoded signal (an exact integer of the table), if any.
+            pub fn from_value(v: f64) -> Option<$name> {
+                if v.fract() == 0.0 && (0.0..=255.0).contains(&v) {
+                    Self::from_code(v as u8)
+                } else {
+                    None
+                }
+            }
+
+            /// The DBC's label (`VAL_` text).
+            pub fn label(self) -> &'static str {
+                match self {
+                    $($name::$variant => $label,)+
+                }
+            }
+        }
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(self.label())
+            }
+        }
+    };
+}
+
+value_table! {
+    /// `HOST_MODE.Command`: what the host asks of the controller (and the drive).
+    HostCommand in [("HOST_MODE", "Command")] {
+        /// Nothing (a HOST_MODE frame carrying only settings).
+        Nop = 0 "Nop",
+        /// Lift off.
+        Levitate = 1 "Levitate",
+        /// Land.
+        Land = 2 "Land",
+        /// Start tracking (with the frame's lag compensation, start angle, ramp time).
+        TrackOn = 3 "TrackOn",
+        /// Stop tracking (ramp out, back to hover).
+        TrackOff = 4 "TrackOff",
+        /// Leave a latched fault (controller) and re-arm the bridges (drive).
+        ResetFault = 5 "ResetFault",
+        /// Land and end the processes.
+        Shutdown = 6 "Shutdown",
+    }
+}
+
+value_table! {
+    /// `HOST_FAULT.FaultAction`.
+    FaultAction in [("HOST_FAULT", "FaultAction")] {
+        /// Inject the frame's fault now, until cleared.
+        Inject = 0 "Inject",
+        /// Clear injected faults of the frame's class and target.
+        Clear = 1 "Clear",
+        /// Clear every injected fault and end every scheduled one.
+        ClearAll = 2 "ClearAll",
+    }
+}
+
+value_table! {
+    /// The drive's fault code (`DRV_STATUS.DriveFault`, `FD_SENS.DriveFault`).
+    DriveFault in [("DRV_STATUS", "DriveFault"), ("FD_SENS", "DriveFault")] {
+        /// No fault.
+        None = 0 "None",
+        /// Watchdog: no valid duty set for the watchdog's periods, bridges latched off.
+        Watchdog = 1 "Watchdog",
+        /// Overcurrent.
+        Overcurrent = 2 "Overcurrent",
+        /// DC link below 70 % of its nominal voltage.
+        DcLinkUndervoltage = 3 "DcLinkUndervoltage",
+        /// A coil open circuit.
+        CoilOpen = 4 "CoilOpen",
+        /// A bridge stopped switching.
+        BridgeFailure = 5 "BridgeFailure",
+    }
+}
+
+value_table! {
+    /// The controller's supervisor state (`TEL_CTL.CtlState`, `HB_CTL.State`).
+    CtlState in [("TEL_CTL", "CtlState"), ("HB_CTL", "State")] {
+        /// Starting.
+        Init = 0 "Init",
+        /// On the backup bearings, no force.
+        Idle = 1 "Idle",
+        /// Smooth ramp from the backup bearing to the centre.
+        LiftOff = 2 "LiftOff",
+        /// Levitating at the centre.
+        Hover = 3 "Hover",
+        /// Following the cutting trajectory.
+        Tracking = 4 "Tracking",
+        /// Smooth ramp down onto the backup bearing.
+        Landing = 5 "Landing",
+        /// Latched fault (bridges off, or landed after a fault).
+        Fault = 6 "Fault",
+    }
+}
+
+value_table! {
+    /// Why the supervisor changed state (`HB_CTL.Cause`).
+    CtlCause in [("HB_CTL", "Cause")] {
+        /// No cause.
+        None = 0 "None",
+        /// A host command.
+        HostCommand = 1 "HostCommand",
+        /// Lift-off finished.
+        LiftOffDone = 2 "LiftOffDone",
+        /// Landing finished.
+        LandingDone = 3 "LandingDone",
+        /// Sensor frames stopped.
+        SensorTimeout = 4 "SensorTimeout",
+        /// Too many sensor sets failed the E2E check.
+        E2eError = 5 "E2EError",
+        /// Implausible sensor values.
+        Implausible = 6 "Implausible",
+        /// A limit was exceeded.
+        LimitExceeded = 7 "LimitExceeded",
+        /// The drive reported a fault or switched the bridges off.
+        DriveFault = 8 "DriveFault",
+        /// Process start.
+        Startup = 9 "Startup",
+    }
+}
+
+value_table! {
+    /// The host's heartbeat state (`HB_HOST.State`).
+    HostState in [("HB_HOST", "State")] {
+        /// Starting.
+        Init = 0 "Init",
+        /// Running (and pacing a lockstep plant through `Uptime`).
+        Running = 1 "Running",
+        /// Stopping: the plant runs to its end unpaced.
+        Stopping = 2 "Stopping",
+    }
+}
+
+value_table! {
+    /// The plant's heartbeat state (`HB_PLANT.State`).
+    PlantState in [("HB_PLANT", "State")] {
+        /// Starting.
+        Init = 0 "Init",
+        /// Waiting for the controller's first duty set.
+        WaitingForController = 1 "WaitingForController",
+        /// Running.
+        Running = 2 "Running",
+        /// Bridges latched off (watchdog).
+        BridgesOff = 3 "BridgesOff",
+        /// Stopping (duration reached, shutdown or signal).
+        Stopping = 4 "Stopping",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Catalog;
+
+    /// Every enum against every `VAL_` table it mirrors: the same (code, label) pairs.
+    fn same_as_dbc(name: &str, signals: &[(&str, &str)], ours: Vec<(i64, &str)>) {
+        for (msg, sig) in signals {
+            let s = Catalog::amb()
+                .message(msg)
+                .and_then(|m| m.signal(sig))
+                .unwrap_or_else(|e| panic!("{name}: {msg}.{sig}: {e}"));
+            let dbc: Vec<(i64, &str)> = s.values.iter().map(|(c, l)| (*c, l.as_str())).collect();
+            assert_eq!(ours, dbc, "{name} against {msg}.{sig}");
+        }
+    }
+
+    macro_rules! check {
+        ($($t:ident),+) => {
+            $(
+                same_as_dbc(
+                    stringify!($t),
+                    $t::SIGNALS,
+                    $t::ALL.iter().map(|v| (i64::from(v.code()), v.label())).collect(),
+                );
+                for v in $t::ALL {
+                    assert_eq!($t::from_code(v.code()), Some(*v));
+                    assert_eq!($t::from_value(v.value()), Some(*v));
+                }
+                assert_eq!($t::from_value(0.5), None);
+                assert_eq!($t::from_code(200), None);
+            )+
+        };
+    }
+
+    #[test]
+    fn every_table_matches_amb_dbc() {
+        check!(
+            HostCommand,
+            FaultAction,
+            DriveFault,
+            CtlState,
+            CtlCause,
+            HostState,
+            PlantState
+        );
+    }
+}
