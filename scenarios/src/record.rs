@@ -114,7 +114,21 @@ impl Recording {
             .with_blueprint(blueprint());
         let rec = match path {
             Some(p) => builder.save(p)?,
-            None => builder.spawn()?,
+            None => {
+                // A viewer that cannot open a window exits at once, and the stream would then
+                // wait for it forever: say so before anything starts.
+                let display = ["DISPLAY", "WAYLAND_DISPLAY"]
+                    .iter()
+                    .any(|v| std::env::var_os(v).is_some_and(|d| !d.is_empty()));
+                if !display {
+                    anyhow::bail!(
+                        "--spawn opens the Rerun viewer, which needs a display (DISPLAY or \
+                         WAYLAND_DISPLAY is not set); without one, record to run.rrd (drop \
+                         --spawn) and open it later with `rerun run.rrd`"
+                    );
+                }
+                builder.spawn()?
+            }
         };
         Ok(Recording {
             rec,

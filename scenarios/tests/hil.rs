@@ -430,3 +430,28 @@ fn a_plant_killed_by_the_timeline_ends_the_run_and_loses_no_other_record() {
     assert!(rrd.len() > 10_000);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn spawn_without_a_display_is_a_clear_error_before_anything_starts() {
+    // `--spawn` streams to a live viewer; one that cannot open a window would leave the run
+    // waiting forever (it hung, and before that the gRPC client panicked in the runtime).
+    let dir = out("spawn-no-display");
+    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
+        .current_dir(root())
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .args(["run", "scenarios/catalog/liftoff.toml", "--spawn", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("--spawn") && stderr.contains("DISPLAY"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    // Nothing ran: no bus log, no process report.
+    assert!(!dir.join("bus.log").exists() && !dir.join("plant.json").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -133,8 +133,12 @@ enum Cmd {
 }
 
 /// The runner's single-threaded runtime (bus I/O and child processes).
+/// The runner's runtime: multi-threaded, because Rerun's gRPC client (a live viewer,
+/// `--spawn`) blocks on its sends, which a current-thread runtime cannot allow (it panicked);
+/// one worker is enough, the run loop itself is a single task driven by `block_on`.
 fn runtime() -> std::io::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_current_thread()
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
         .enable_all()
         .build()
 }
