@@ -2,11 +2,14 @@
 //! docs/architecture.md §7 ([`metrics`]), the Rerun recording ([`record`]), and a run with
 //! the plant and controller processes on any bus ([`run`]).
 
+pub mod campaign;
 pub mod evaluate;
+pub mod merge;
 pub mod metrics;
 pub mod plot;
 pub mod record;
 pub mod report;
 pub mod run;
 pub mod scenario;
+pub mod shard;
 pub mod study;

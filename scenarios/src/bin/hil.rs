@@ -44,6 +44,50 @@ enum Cmd {
         /// checks still pass without its fault does not test its fault).
         #[arg(long)]
         without_faults: bool,
+        /// Only the scenarios of shard M/N (by the hash of the scenario's name; default: from
+        /// JOB_COMPLETION_INDEX / JOB_COMPLETIONS when set, else all).
+        #[arg(long, value_name = "M/N")]
+        shard: Option<scenarios::shard::Shard>,
+        /// Parallel runs (default: the cores; 1 with --bus or --spawn).
+        #[arg(short = 'j', long)]
+        jobs: Option<usize>,
+    },
+    /// Run a campaign: randomised runs of a base scenario checked against invariants, the
+    /// failing ones shrunk to a minimal scenario; the merged results in the output directory.
+    Campaign {
+        /// Campaign file.
+        campaign: PathBuf,
+        /// Output directory (run-00017/ per run; junit.xml, results.csv, results.arrow,
+        /// summary.txt).
+        #[arg(long, default_value = "out/campaign")]
+        out: PathBuf,
+        /// Only the runs of shard M/N (by the hash of the run's index; default: from
+        /// JOB_COMPLETION_INDEX / JOB_COMPLETIONS when set, else all).
+        #[arg(long, value_name = "M/N")]
+        shard: Option<scenarios::shard::Shard>,
+        /// Parallel runs (default: the cores).
+        #[arg(short = 'j', long)]
+        jobs: Option<usize>,
+        /// Keep every run's recording and bus log.
+        #[arg(long)]
+        keep: bool,
+        /// Runs that shrinking may spend on each failing run (0: do not shrink).
+        #[arg(long, default_value_t = 40)]
+        shrink_budget: usize,
+        /// Exit 0 when runs fail (only errors fail): for a shard whose failures the merge
+        /// step reports, e.g. a Kubernetes Indexed Job pod that must not be retried.
+        #[arg(long)]
+        allow_failures: bool,
+    },
+    /// Merge run directories (campaign shards, `hil run --all` outputs) into one JUnit file,
+    /// one results table (CSV, Arrow IPC) and one summary.
+    Merge {
+        /// Directories holding run directories (or runs).
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Output directory.
+        #[arg(long, default_value = "out/merged")]
+        out: PathBuf,
     },
     /// Record a bus without starting anything (e.g. a real bench on socketcan:can0).
     Observe {
@@ -159,6 +203,51 @@ fn try_main() -> anyhow::Result<()> {
     can_protocol::shell::install_stop_handlers();
     let cli = Cli::parse();
     match cli.cmd {
+        Cmd::Campaign {
+            campaign,
+            out,
+            shard,
+            jobs,
+            keep,
+            shrink_budget,
+            allow_failures,
+        } => {
+            let c = scenarios::campaign::Campaign::from_file(&campaign)?;
+            let opts = scenarios::campaign::CampaignOptions {
+                out: out.clone(),
+                shard: scenarios::shard::Shard::resolve(shard).map_err(anyhow::Error::msg)?,
+                jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
+                keep,
+                shrink_budget,
+            };
+            let m = scenarios::campaign::run_campaign(&c, &opts)?;
+            print!("{}", m.summary);
+            println!(
+                "  outputs: {}/{{junit.xml, results.csv, results.arrow, summary.txt, run-*/}}",
+                out.display()
+            );
+            if can_protocol::shell::stop_requested() {
+                anyhow::bail!("interrupted: the results cover the runs that finished");
+            }
+            if m.failed() == 0 || allow_failures {
+                Ok(())
+            } else {
+                std::process::exit(1)
+            }
+        }
+        Cmd::Merge { dirs, out } => {
+            let m = scenarios::merge::merge(&dirs, &out)?;
+            print!("{}", m.summary);
+            println!(
+                "  outputs: {}/{{junit.xml, results.csv, results.arrow, summary.txt}}",
+                out.display()
+            );
+            if m.failed() == 0 {
+                Ok(())
+            } else {
+                std::process::exit(1)
+            }
+        }
         Cmd::Observe { bus, out, duration } => {
             let rt = runtime()?;
             let o = rt.block_on(scenarios::run::observe(&bus, &out, duration))?;
@@ -268,6 +357,8 @@ fn try_main() -> anyhow::Result<()> {
             out,
             spawn,
             without_faults,
+            shard,
+            jobs,
         } => {
             let files = match (scenario, all) {
                 (Some(p), false) => vec![p],
@@ -275,7 +366,7 @@ fn try_main() -> anyhow::Result<()> {
                 _ => anyhow::bail!("give one SCENARIO file or --all"),
             };
             // Read every file first: a bad file fails before anything runs.
-            let scenarios = files
+            let all_scenarios = files
                 .iter()
                 .map(|p| Scenario::from_file(p))
                 .map(|s| {
@@ -288,37 +379,65 @@ fn try_main() -> anyhow::Result<()> {
                     })
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            let rt = runtime()?;
-            let mut failed = Vec::new();
-            let n = scenarios.len();
-            let mut total_wall = 0.0;
-            for sc in &scenarios {
-                let dir_out = if n > 1 {
-                    out.join(&sc.name)
-                } else {
-                    out.clone()
-                };
-                let opts = RunOptions {
-                    bus: bus.clone(),
-                    clock,
-                    out: dir_out.clone(),
-                    spawn,
-                    progress: true,
-                };
-                let o = rt
-                    .block_on(run(sc, &opts))
-                    .with_context(|| format!("scenario {}", sc.name))?;
-                total_wall += o.wall_time_s;
-                summary(&o, &mut std::io::stdout())?;
-                println!(
-                    "  outputs: {}/{{run.rrd, bus.log, metrics.json, junit.xml}}",
-                    dir_out.display()
-                );
-                if !o.pass {
-                    failed.push(sc.name.clone());
+            let n_all = all_scenarios.len();
+            let shard = scenarios::shard::Shard::resolve(shard).map_err(anyhow::Error::msg)?;
+            let scenarios: Vec<Scenario> = all_scenarios
+                .into_iter()
+                .filter(|s| shard.contains(&s.name))
+                .collect();
+            // One bus for every run, or one viewer: one run at a time.
+            let shared = bus.is_some() || spawn;
+            let jobs = match jobs {
+                Some(j) if j > 1 && shared => {
+                    anyhow::bail!("-j {j} with --bus or --spawn would share one bus or viewer")
                 }
-                if can_protocol::shell::stop_requested() {
-                    break;
+                Some(j) => j.max(1),
+                None if shared => 1,
+                None => scenarios::shard::default_jobs(),
+            };
+            let n = scenarios.len();
+            if shard != scenarios::shard::Shard::ALL {
+                println!("shard {shard}: {n} of {n_all} scenarios");
+            }
+            let stdout = std::sync::Mutex::new(());
+            let results = scenarios::shard::parallel(
+                jobs,
+                &scenarios,
+                can_protocol::shell::stop_requested,
+                |sc| -> anyhow::Result<(String, bool, f64)> {
+                    let dir_out = if n_all > 1 {
+                        out.join(&sc.name)
+                    } else {
+                        out.clone()
+                    };
+                    let opts = RunOptions {
+                        bus: bus.clone(),
+                        clock,
+                        out: dir_out.clone(),
+                        spawn,
+                        progress: jobs == 1,
+                    };
+                    let o = runtime()?
+                        .block_on(run(sc, &opts))
+                        .with_context(|| format!("scenario {}", sc.name))?;
+                    let mut text = Vec::new();
+                    summary(&o, &mut text)?;
+                    let _lock = stdout.lock();
+                    print!("{}", String::from_utf8_lossy(&text));
+                    println!(
+                        "  outputs: {}/{{run.rrd, bus.log, metrics.json, junit.xml}}",
+                        dir_out.display()
+                    );
+                    Ok((sc.name.clone(), o.pass, o.wall_time_s))
+                },
+            );
+            let mut failed = Vec::new();
+            let mut total_wall = 0.0;
+            for r in results.into_iter().flatten() {
+                let (name, pass, wall) = r?;
+                total_wall += wall;
+                if !pass {
+                    failed.push(name);
                 }
             }
             if n > 1 {
