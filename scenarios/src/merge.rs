@@ -302,7 +302,7 @@ fn column_type(rows: &[Row], col: &str) -> arrow_schema::DataType {
 }
 
 /// The results table as an Arrow IPC file (pandas: `pyarrow.ipc.open_file(...).read_pandas()`,
-/// polars: `pl.read_ipc(...)`), typed by [`column_type`].
+/// polars: `pl.read_ipc(...)`), typed by `column_type` (Int64, Float64, Boolean or Utf8 by the values).
 pub fn arrow_ipc(rows: &[Row]) -> anyhow::Result<Vec<u8>> {
     use arrow_array::{ArrayRef, BooleanArray, Float64Array, Int64Array, RecordBatch, StringArray};
     use arrow_schema::{DataType, Field, Schema};
