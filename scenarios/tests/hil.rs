@@ -419,7 +419,14 @@ fn a_plant_killed_by_the_timeline_ends_the_run_and_loses_no_other_record() {
     let ctl: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("controller.json")).unwrap())
             .unwrap();
-    assert_eq!(ctl["state"], "Hover", "{ctl}");
+    // Hovering when it was stopped — or, when stopping it took longer than its sensor
+    // watchdog (200 ms of wall time without a sensor frame, a loaded machine), in Fault
+    // because of exactly that: both are what a controller whose plant vanished must do.
+    let last = ctl["transitions"].as_array().unwrap().last().unwrap().clone();
+    assert!(
+        ctl["state"] == "Hover" || last == serde_json::json!(["Fault", "SensorTimeout"]),
+        "{ctl}"
+    );
     let recs = read_log(
         std::io::BufReader::new(std::fs::File::open(run_dir.join("bus.log")).unwrap()),
         "bus.log",
