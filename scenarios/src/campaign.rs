@@ -852,24 +852,9 @@ fn spindle_setting(key: &str, x: f64, integer: bool) -> spindle::file::Setting {
 /// The distribution leaves of a nested settings table: (dotted key, value).
 fn dist_leaves(t: &toml::Table) -> Vec<(String, toml::Value)> {
     const KINDS: [&str; 3] = ["uniform", "log_uniform", "tolerance_pct"];
-    fn walk(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
-        for (k, v) in t {
-            let key = if prefix.is_empty() {
-                k.clone()
-            } else {
-                format!("{prefix}.{k}")
-            };
-            match v {
-                toml::Value::Table(inner) if !inner.keys().any(|k| KINDS.contains(&k.as_str())) => {
-                    walk(&key, inner, out)
-                }
-                _ => out.push((key, v.clone())),
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk("", t, &mut out);
-    out
+    spindle::file::dotted_leaves(t, &|inner| {
+        inner.keys().any(|k| KINDS.contains(&k.as_str()))
+    })
 }
 
 fn get_dotted<'a>(t: &'a toml::Table, key: &str) -> Option<&'a toml::Value> {

@@ -422,7 +422,12 @@ fn a_plant_killed_by_the_timeline_ends_the_run_and_loses_no_other_record() {
     // Hovering when it was stopped — or, when stopping it took longer than its sensor
     // watchdog (200 ms of wall time without a sensor frame, a loaded machine), in Fault
     // because of exactly that: both are what a controller whose plant vanished must do.
-    let last = ctl["transitions"].as_array().unwrap().last().unwrap().clone();
+    let last = ctl["transitions"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .clone();
     assert!(
         ctl["state"] == "Hover" || last == serde_json::json!(["Fault", "SensorTimeout"]),
         "{ctl}"

@@ -87,7 +87,24 @@ impl std::str::FromStr for Setting {
 
 /// The settings of a (nested) TOML table as dotted keys, in key order.
 pub fn flatten_settings(table: &toml::Table) -> Vec<Setting> {
-    fn walk(prefix: &str, t: &toml::Table, out: &mut Vec<Setting>) {
+    dotted_leaves(table, &|_| false)
+        .into_iter()
+        .map(|(key, value)| Setting { key, value })
+        .collect()
+}
+
+/// The leaves of a nested TOML table as (dotted key, value), in key order; a sub-table for
+/// which `is_leaf` holds is a leaf itself (e.g. a distribution `{ uniform = [..] }`).
+pub fn dotted_leaves(
+    table: &toml::Table,
+    is_leaf: &dyn Fn(&toml::Table) -> bool,
+) -> Vec<(String, toml::Value)> {
+    fn walk(
+        prefix: &str,
+        t: &toml::Table,
+        is_leaf: &dyn Fn(&toml::Table) -> bool,
+        out: &mut Vec<(String, toml::Value)>,
+    ) {
         for (k, v) in t {
             let key = if prefix.is_empty() {
                 k.clone()
@@ -95,16 +112,13 @@ pub fn flatten_settings(table: &toml::Table) -> Vec<Setting> {
                 format!("{prefix}.{k}")
             };
             match v {
-                toml::Value::Table(inner) => walk(&key, inner, out),
-                _ => out.push(Setting {
-                    key,
-                    value: v.clone(),
-                }),
+                toml::Value::Table(inner) if !is_leaf(inner) => walk(&key, inner, is_leaf, out),
+                _ => out.push((key, v.clone())),
             }
         }
     }
     let mut out = Vec::new();
-    walk("", table, &mut out);
+    walk("", table, is_leaf, &mut out);
     out
 }
 
