@@ -26,6 +26,7 @@ pub const REPORT_SCENARIOS: &[&str] = &[
     "grid_fd_6edges_r80",
     "grid_fd_r30",
     "grid_fd_80rpm_r80",
+    "oracle_paper_192v",
     "paper_smooth",
     "paper_windowed",
     "paper_learning",
@@ -828,13 +829,17 @@ fn markdown(
         w,
         "\nNo point is tuned: the model lead, the feed-forward and the tool geometry come from \
          the controller's configuration. Lag (±20 µs) and overshoot (5 %) are issue 11's \
-         targets, not reached everywhere: the lag varies with the radius although the model \
-         lead does not depend on it, so the force path is not the pure delay of the model (the \
-         fundamental's gain also differs between the paper and the C2 shape); the overshoot is \
-         largest in the return half, where eqs. 4–5's acceleration steps saturate the bridges. \
-         Six edges at R 80 mm leave marks above the feel threshold for a reason outside the \
-         controller: the spindle motor does not hold the speed under six passes per revolution \
-         at that radius, the speed sags in the cut, and the feed per edge grows beyond L.\n"
+         targets, not reached everywhere. The overshoot is the bridges': eqs. 4–5's \
+         acceleration steps saturate them in the return half, and with a DC link that never \
+         saturates (`oracle_paper_192v`, 192 V instead of 48 V: an oracle, not the machine) \
+         it meets the 5 % target. The lag is the loop's: unsaturated, it leads (same scenario), \
+         and at 48 V the paper point meets ±20 µs only because saturation delays that lead; the \
+         reference itself is exact (in the in-process loop the angle estimate is within 0.1 µs \
+         of the true angle and y_ref equals the ideal), so the force path is not the model's \
+         pure delay and a single delay cannot cancel it at every speed, radius and amplitude. \
+         Six edges at R 80 mm leave marks above the feel threshold for a cause not isolated: \
+         neither the DC link nor the motor's torque (a 10× stronger motor still leaves \
+         16 µm).\n"
     )?;
 
     writeln!(w, "## Beyond the paper\n")?;
