@@ -224,25 +224,92 @@ pub fn parse_line(line: &str) -> Result<LogRecord, String> {
     })
 }
 
+/// The longest line a candump log can hold with room to spare: a 64-byte FD frame is
+/// about 170 characters; a longer line is not a candump line (e.g. `/dev/zero`).
+pub const MAX_LINE: usize = 4096;
+
+/// Records of a log, one line at a time (nothing is held but the current line): a malformed
+/// or over-long line is an error that names it, and ends the reading.
+pub struct LogReader<R: BufRead> {
+    reader: R,
+    source_name: String,
+    line: usize,
+    buf: Vec<u8>,
+    done: bool,
+}
+
+impl<R: BufRead> LogReader<R> {
+    /// Read `reader`, naming it `source_name` in errors.
+    pub fn new(reader: R, source_name: &str) -> Self {
+        LogReader {
+            reader,
+            source_name: source_name.to_string(),
+            line: 0,
+            buf: Vec::new(),
+            done: false,
+        }
+    }
+
+    fn fail(&mut self, message: String) -> Option<Result<LogRecord, CandumpError>> {
+        self.done = true;
+        Some(Err(CandumpError::Parse {
+            source_name: self.source_name.clone(),
+            line: self.line,
+            message,
+        }))
+    }
+}
+
+impl<R: BufRead> Iterator for LogReader<R> {
+    type Item = Result<LogRecord, CandumpError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        use std::io::Read;
+        while !self.done {
+            self.buf.clear();
+            self.line += 1;
+            // One byte more than allowed: a line that fills it is too long.
+            let limit = (MAX_LINE + 1) as u64;
+            let n = match (&mut self.reader)
+                .take(limit)
+                .read_until(b'\n', &mut self.buf)
+            {
+                Ok(n) => n,
+                Err(err) => {
+                    self.done = true;
+                    return Some(Err(CandumpError::Io {
+                        source_name: self.source_name.clone(),
+                        err,
+                    }));
+                }
+            };
+            if n == 0 {
+                return None;
+            }
+            if self.buf.len() > MAX_LINE && self.buf.last() != Some(&b'\n') {
+                return self.fail(format!(
+                    "line longer than {MAX_LINE} bytes: not a candump log"
+                ));
+            }
+            let Ok(text) = std::str::from_utf8(&self.buf) else {
+                return self.fail("not UTF-8 text: not a candump log".into());
+            };
+            let text = text.trim();
+            if text.is_empty() {
+                continue;
+            }
+            return Some(match parse_line(text) {
+                Ok(rec) => Ok(rec),
+                Err(message) => return self.fail(message),
+            });
+        }
+        None
+    }
+}
+
 /// Read a whole log; an error names the line.
 pub fn read_log<R: BufRead>(reader: R, source_name: &str) -> Result<Vec<LogRecord>, CandumpError> {
-    let mut out = Vec::new();
-    for (i, line) in reader.lines().enumerate() {
-        let line = line.map_err(|err| CandumpError::Io {
-            source_name: source_name.to_string(),
-            err,
-        })?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let rec = parse_line(&line).map_err(|message| CandumpError::Parse {
-            source_name: source_name.to_string(),
-            line: i + 1,
-            message,
-        })?;
-        out.push(rec);
-    }
-    Ok(out)
+    LogReader::new(reader, source_name).collect()
 }
 
 /// Streaming writer of a candump log.
@@ -339,6 +406,45 @@ mod tests {
             }
             _ => panic!(),
         }
+    }
+
+    #[test]
+    fn the_reader_streams_and_refuses_what_is_not_a_log() {
+        use std::io::Read;
+        // An endless stream of zero bytes (what `/dev/zero` gives): refused at its first line
+        // after at most MAX_LINE + 1 bytes, not read into memory until it runs out.
+        let mut r = LogReader::new(std::io::BufReader::new(std::io::repeat(0)), "/dev/zero");
+        let e = r.next().unwrap().unwrap_err().to_string();
+        assert!(
+            e.starts_with("/dev/zero:1:") && e.contains("longer than 4096"),
+            "{e}"
+        );
+        assert!(r.next().is_none(), "reading ends at the error");
+        // Lines of any number, CRLF and blank lines included, one at a time.
+        let log = "(1.000001) vcan0 123#00\r\n\n(1.000002) vcan0 124#01\n(1.000003) vcan0 125#";
+        let recs: Vec<_> = LogReader::new(log.as_bytes(), "x")
+            .collect::<Result<_, _>>()
+            .unwrap();
+        assert_eq!(recs.len(), 3);
+        assert_eq!(recs[2].timestamp_us, 1_000_003);
+        // A line of exactly MAX_LINE bytes is not refused for its length (and its trailing
+        // field is ignored, as candump's direction marks are).
+        let long = format!("(1.000001) vcan0 123#00 {}\n", "x".repeat(MAX_LINE - 25));
+        assert_eq!(long.len(), MAX_LINE);
+        assert!(LogReader::new(long.as_bytes(), "x").next().unwrap().is_ok());
+        // Invalid UTF-8 is named, not a panic.
+        let mut bin = Vec::new();
+        std::io::repeat(0xFF)
+            .take(10)
+            .read_to_end(&mut bin)
+            .unwrap();
+        bin.push(b'\n');
+        let e = LogReader::new(&bin[..], "b.log")
+            .next()
+            .unwrap()
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("b.log:1:") && e.contains("UTF-8"), "{e}");
     }
 
     #[test]

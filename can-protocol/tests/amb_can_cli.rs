@@ -879,6 +879,11 @@ fn play_rejects_bad_input() {
         (vec!["play", s, arg(&bad)], vec![bad_name.as_str(), "12"]),
         (vec!["play", "tcp:x", arg(&bad)], vec!["tcp:x"]),
         (vec!["play", s], vec!["<LOG>"]),
+        // Not a log, and endless: refused at its first line, not read into memory.
+        (
+            vec!["play", s, "/dev/zero"],
+            vec!["/dev/zero:1", "longer than"],
+        ),
     ] {
         assert_error(&b.run(&args), &names, &args.join(" "));
     }
@@ -1092,6 +1097,11 @@ fn decode_rejects_bad_input() {
             vec![bad_dbc_at.as_str()],
         ),
         (vec!["decode"], vec!["<LOG>"]),
+        // Not a log, and endless: refused at its first line, not read into memory.
+        (
+            vec!["decode", "/dev/zero"],
+            vec!["/dev/zero:1", "longer than"],
+        ),
     ] {
         assert_error(&b.run(&args), &names, &args.join(" "));
     }

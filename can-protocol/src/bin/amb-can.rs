@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use can_protocol::bus::{Bus, BusItem, BusOptions, BusSpec};
-use can_protocol::candump::{format_record, parse_frame, read_log, LogRecord};
+use can_protocol::candump::{format_record, parse_frame, LogReader, LogRecord};
 use can_protocol::frame::KernelFrame;
 use can_protocol::wire::{frame_bits, Bitrates};
 use can_protocol::Catalog;
@@ -251,12 +251,18 @@ async fn run(cli: Cli) -> Result<()> {
         Cmd::Play { bus, log, fast } => {
             let file =
                 std::fs::File::open(&log).with_context(|| format!("opening {}", log.display()))?;
-            let recs = read_log(BufReader::new(file), &log.display().to_string())?;
+            // Streamed: a log of any length plays in constant memory; a bad line stops the
+            // replay there, named.
+            let recs = LogReader::new(BufReader::new(file), &log.display().to_string());
             let mut b = Bus::open(&bus, BusOptions::default()).await?;
             let start = tokio::time::Instant::now();
-            let t0 = recs.first().map(|r| r.timestamp_us).unwrap_or(0);
-            for r in &recs {
+            let mut t0 = None;
+            let mut sent = 0usize;
+            for r in recs {
+                let r = r?;
+                let t0 = *t0.get_or_insert(r.timestamp_us);
                 if let KernelFrame::Data(f) = r.frame {
+                    sent += 1;
                     if !fast {
                         tokio::time::sleep_until(
                             start + Duration::from_micros(r.timestamp_us.saturating_sub(t0)),
@@ -266,7 +272,7 @@ async fn run(cli: Cli) -> Result<()> {
                     b.send(&f).await?;
                 }
             }
-            delivered(&b, recs.len())?;
+            delivered(&b, sent)?;
         }
         Cmd::Decode { log, dbc } => {
             let owned;
@@ -279,8 +285,8 @@ async fn run(cli: Cli) -> Result<()> {
             };
             let file =
                 std::fs::File::open(&log).with_context(|| format!("opening {}", log.display()))?;
-            let recs = read_log(BufReader::new(file), &log.display().to_string())?;
-            for r in &recs {
+            for r in LogReader::new(BufReader::new(file), &log.display().to_string()) {
+                let r = r?;
                 let KernelFrame::Data(f) = r.frame else {
                     continue;
                 };
