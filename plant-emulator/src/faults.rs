@@ -240,7 +240,7 @@ pub fn parse_target(class: FaultClass, s: &str) -> Result<u8, String> {
 }
 
 /// One fault: what, where, how strong, when.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Fault {
     /// Class.
     pub class: FaultClass,

@@ -19,7 +19,7 @@ use crate::run::{run, RunOptions, RunOutcome};
 use crate::scenario::{Scenario, ScenarioError};
 use crate::shard::{self, Shard};
 use anyhow::Context;
-use plant_emulator::faults::{parse_target, FaultClass, ALL_CLASSES};
+use plant_emulator::faults::{parse_target, Fault, FaultClass, ALL_CLASSES};
 use plant_emulator::rng::Rng;
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -195,36 +195,6 @@ fn pick(u: f64, n: usize) -> usize {
     ((u * n as f64) as usize).min(n.saturating_sub(1))
 }
 
-/// One drawn fault.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FaultDraw {
-    /// Class.
-    pub class: FaultClass,
-    /// Target (the class's numbering).
-    pub target: u8,
-    /// Parameter, SI.
-    pub param: f64,
-    /// Start, s.
-    pub at: f64,
-    /// Duration, s (None: to the end of the run).
-    pub duration: Option<f64>,
-}
-
-impl std::fmt::Display for FaultDraw {
-    /// The plant's fault syntax (`CLASS:TARGET:PARAM@START[+DURATION]`).
-    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-        write!(
-            f,
-            "{}:{}:{}@{}",
-            self.class, self.target, self.param, self.at
-        )?;
-        if let Some(d) = self.duration {
-            write!(f, "+{d}")?;
-        }
-        Ok(())
-    }
-}
-
 /// What one run of a campaign is: the draws, and what shrinking removed from the base.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunSpec {
@@ -235,7 +205,7 @@ pub struct RunSpec {
     /// Spin speed of every speed event, rpm (None: the base's).
     pub rpm: Option<f64>,
     /// Faults added to the base's timeline.
-    pub faults: Vec<FaultDraw>,
+    pub faults: Vec<Fault>,
     /// Spindle settings on top of the base's (None-free: removed ones are nominal).
     pub spindle: Vec<(String, f64)>,
     /// Simulated duration, s.
@@ -259,7 +229,7 @@ impl Invariant {
     /// Whether it applies to a run with these faults: not when a fault's class is in
     /// `unless_class`; with `only_class`, only when a fault's class is in it; with
     /// `after_fault`, only when the run has a fault.
-    pub fn applies(&self, faults: &[FaultDraw]) -> bool {
+    pub fn applies(&self, faults: &[Fault]) -> bool {
         let has = |list: &[FaultClass]| faults.iter().any(|f| list.contains(&f.class));
         !has(&self.unless)
             && (self.only.is_empty() || has(&self.only))
@@ -269,10 +239,10 @@ impl Invariant {
     /// The check's window in a run: its own `from_s`/`to_s`, or with `after_fault` offsets
     /// from the earliest fault's start; the end at most `duration`. None when it would
     /// start at or after the end.
-    fn window(&self, faults: &[FaultDraw], duration: f64) -> Option<(f64, Option<f64>)> {
+    fn window(&self, faults: &[Fault], duration: f64) -> Option<(f64, Option<f64>)> {
         let get = |k: &str| self.check.get(k).and_then(toml_num);
         let t0 = if self.after_fault {
-            faults.iter().map(|f| f.at).fold(f64::INFINITY, f64::min)
+            faults.iter().map(|f| f.start).fold(f64::INFINITY, f64::min)
         } else {
             0.0
         };
@@ -538,11 +508,11 @@ impl Campaign {
                 let class = fs.classes[pick(u[0], fs.classes.len())];
                 let k = class_index(class);
                 let targets = &fs.targets[k];
-                faults.push(FaultDraw {
+                faults.push(Fault {
                     class,
                     target: targets[pick(u[1], targets.len())],
                     param: fs.params[k].map_or(0.0, |d| d.at(u[2])),
-                    at: fs.at.at(u[3]),
+                    start: fs.at.at(u[3]),
                     duration: fs.duration.map(|d| d.at(u[4])),
                 });
             }
@@ -609,7 +579,7 @@ impl Campaign {
         }
         for f in &spec.faults {
             let mut e = toml::Table::new();
-            e.insert("at_s".into(), f.at.into());
+            e.insert("at_s".into(), f.start.into());
             e.insert("action".into(), "fault".into());
             e.insert("class".into(), f.class.to_string().into());
             e.insert("target".into(), i64::from(f.target).into());
@@ -708,7 +678,7 @@ impl Campaign {
             }
         }
         for f in &spec.faults {
-            t = t.max(f.at + period);
+            t = t.max(f.start + period);
         }
         if let Some((start, _)) = self.base.cut {
             t = t.max(start + period);
@@ -789,7 +759,7 @@ impl Campaign {
             ),
             (
                 "fault_at_s".into(),
-                first.map_or(String::new(), |f| num(f.at)),
+                first.map_or(String::new(), |f| num(f.start)),
             ),
             (
                 "fault_duration_s".into(),
@@ -1576,7 +1546,7 @@ equals = 0
                 assert_eq!(f.target, if stuck { (v[1] * 5.0) as u8 } else { 0 });
                 let param = if stuck { 0.0 } else { 0.3 + 0.65 * v[2] };
                 assert!((f.param - param).abs() < 1e-12);
-                assert!((f.at - (0.3 + 0.4 * v[3])).abs() < 1e-12);
+                assert!((f.start - (0.3 + 0.4 * v[3])).abs() < 1e-12);
                 let d = (0.001f64.ln() + v[4] * (0.1f64.ln() - 0.001f64.ln())).exp();
                 assert!((f.duration.unwrap() - d).abs() < 1e-12);
             }
@@ -1618,11 +1588,11 @@ equals = 3
         let s = c.expand(4);
         assert_eq!(
             s.faults,
-            vec![FaultDraw {
+            vec![Fault {
                 class: FaultClass::LossBurst,
                 target: 1,
                 param: 0.0,
-                at: 0.5,
+                start: 0.5,
                 duration: Some(0.002)
             }]
         );
@@ -1680,11 +1650,11 @@ equals = 3
         // Fails when a sensor_dead fault of ≥ 0.05 s is in a run of ≥ 0.4 s, whatever the
         // rest: the minimum is that one fault, shortened to 0.05 s, in a 0.4 s run, at the
         // base's speed, profile and spindle.
-        let dead = FaultDraw {
+        let dead = Fault {
             class: FaultClass::SensorDead,
             target: 2,
             param: 0.0,
-            at: 0.3,
+            start: 0.3,
             duration: Some(0.2),
         };
         let start = RunSpec {
@@ -1692,19 +1662,19 @@ equals = 3
             profile: Some("classic".into()),
             rpm: Some(180.0),
             faults: vec![
-                FaultDraw {
+                Fault {
                     class: FaultClass::CoilOpen,
                     target: 1,
                     param: 0.0,
-                    at: 0.2,
+                    start: 0.2,
                     duration: None,
                 },
                 dead,
-                FaultDraw {
+                Fault {
                     class: FaultClass::CutImpulse,
                     target: 0,
                     param: 120.0,
-                    at: 0.6,
+                    start: 0.6,
                     duration: Some(0.01),
                 },
             ],

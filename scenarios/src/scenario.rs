@@ -770,7 +770,7 @@ impl Scenario {
         self.events
             .iter()
             .filter_map(|e| match &e.action {
-                Action::Fault(f) => Some(f.clone()),
+                Action::Fault(f) => Some(*f),
                 _ => None,
             })
             .collect()
