@@ -8,6 +8,7 @@
 //! ran, so the merged files are the same bytes however the runs were sharded; the only
 //! wall-time fields are the JUnit suites' `time` attributes and the summary's last line.
 
+use crate::run::xml;
 use anyhow::{bail, Context};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -83,13 +84,6 @@ fn junit_suite(dir: &Path, scenario: &str) -> String {
             )
         }
     }
-}
-
-fn xml(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
 }
 
 fn num(v: &serde_json::Value) -> String {

@@ -8,7 +8,7 @@ mod outputs;
 
 pub use children::bin_dir;
 pub use observe::observe;
-pub use outputs::{junit, summary};
+pub use outputs::{junit, summary, xml};
 
 use crate::evaluate::{
     ideal_y, read_surface, sensitivity_curve, CheckResult, RunData, SensitivityPoint, DUTY_MSGS,

@@ -12,6 +12,27 @@ fn out(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("amb-hil-test-{}-{name}", std::process::id()))
 }
 
+/// A fresh scratch directory for this test with a scenario file `NAME.toml` in it.
+fn scratch_scenario(name: &str, toml: &str) -> (PathBuf, PathBuf) {
+    let dir = out(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join(format!("{name}.toml"));
+    std::fs::write(&file, toml).unwrap();
+    (dir, file)
+}
+
+/// `hil run FILE --out DIR` from the repository root.
+fn hil_run(file: &Path, out_dir: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_hil"));
+    c.current_dir(root())
+        .arg("run")
+        .arg(file)
+        .arg("--out")
+        .arg(out_dir);
+    c
+}
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
@@ -311,26 +332,14 @@ fn a_controller_that_dies_during_the_run_is_named_as_the_runs_failure() {
     // SIGKILL the controller once the run is under way (found by its report path in this
     // test's own output directory, so no other run is touched): the run must fail and say
     // why in metrics.json and in the JUnit "run completes" case, not end as "plant finished".
-    let dir = out("killed-controller");
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let file = dir.join("hover.toml");
-    std::fs::write(
-        &file,
+    let (dir, file) = scratch_scenario(
+        "killed-controller",
         "description = \"hover long enough to be killed\"\nduration_s = 6.0\n\
          [[event]]\nat_s = 0.02\naction = \"levitate\"\n\
          [[check]]\nmetric = \"touchdowns\"\nequals = 0\n",
-    )
-    .unwrap();
+    );
     let run_dir = dir.join("run");
-    let mut hil = Command::new(env!("CARGO_BIN_EXE_hil"))
-        .current_dir(root())
-        .args([
-            "run",
-            file.to_str().unwrap(),
-            "--out",
-            run_dir.to_str().unwrap(),
-        ])
+    let mut hil = hil_run(&file, &run_dir)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -381,29 +390,15 @@ fn a_plant_killed_by_the_timeline_ends_the_run_and_loses_no_other_record() {
     // The `kill` action on the plant: the run ends there, as scripted (the checks decide
     // the verdict); what the other processes wrote survives (the controller's report, the bus
     // log up to the kill, the Rerun recording).
-    let dir = out("killed-plant");
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let file = dir.join("kill_plant.toml");
-    std::fs::write(
-        &file,
+    let (dir, file) = scratch_scenario(
+        "killed-plant",
         "description = \"the plant killed while hovering\"\nduration_s = 2.0\n\
          [[event]]\nat_s = 0.02\naction = \"levitate\"\n\
          [[event]]\nat_s = 0.5\naction = \"kill\"\nprocess = \"plant\"\n\
          [[check]]\nmetric = \"touchdowns\"\nequals = 0\n",
-    )
-    .unwrap();
+    );
     let run_dir = dir.join("run");
-    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
-        .current_dir(root())
-        .args([
-            "run",
-            file.to_str().unwrap(),
-            "--out",
-            run_dir.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let o = hil_run(&file, &run_dir).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("metrics.json")).unwrap())

@@ -3,7 +3,8 @@
 use super::RunOutcome;
 use std::io::Write;
 
-fn xml(s: &str) -> String {
+/// Text escaped for an XML attribute or element (JUnit files).
+pub fn xml(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
