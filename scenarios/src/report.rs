@@ -1155,11 +1155,11 @@ fn markdown(
                 ch.to_s,
                 fmt(ch.value, 3),
                 ch.bound,
-                match ch.verdict() {
-                    "PASS" => "pass",
-                    "FAIL" => "**FAIL**",
-                    "ROW" => "row (held)",
-                    _ => "row (not held)",
+                match (ch.report_only.is_some(), ch.pass) {
+                    (false, true) => "pass",
+                    (false, false) => "**FAIL**",
+                    (true, true) => "row (held)",
+                    (true, false) => "row (not held)",
                 }
             )?;
         }
