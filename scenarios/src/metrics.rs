@@ -83,7 +83,7 @@ metrics! {
     RejectedBadCrc = "rejected_bad_crc": "frames both receivers (controller and plant) rejected for a bad E2E CRC during the run",
     RejectedRepeated = "rejected_repeated": "frames both receivers rejected for a repeated E2E counter during the run",
     FramesLost = "frames_lost": "frames both receivers counted as lost (E2E counter gaps) during the run",
-    SensorTimeouts = "sensor_timeouts": "expiries of the controller's sensor watchdog during the run",
+    SensorTimeouts = "sensor_timeouts": "expiries of the controller's sensor watchdog during the run (wall clock: in lockstep the count follows the machine's load)",
 }
 
 impl Metric {
