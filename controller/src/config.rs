@@ -5,6 +5,7 @@
 use crate::cycle::{Limits, Poles, Tuning};
 use crate::estimator::ObserverTuning;
 use crate::learning::LearningConfig;
+use crate::prefilter::PrefilterConfig;
 use crate::mapping::MappingFile;
 use crate::trajectory::{Geometry, LagCompensation, Lead, Shape, Trajectory};
 use can_protocol::{BusSpec, Profile};
@@ -41,6 +42,34 @@ struct File {
     learning: LearningFile,
     #[serde(default)]
     cutting: CuttingFile,
+    #[serde(default)]
+    prefilter: PrefilterFile,
+}
+
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields, default)]
+struct PrefilterFile {
+    enabled: bool,
+    revolutions: u32,
+    max_frequency_hz: f64,
+    min_share: f64,
+    max_gain: f64,
+    max_phase_deg: f64,
+}
+
+impl Default for PrefilterFile {
+    /// Files without a `[prefilter]` table keep it off.
+    fn default() -> Self {
+        let d = PrefilterConfig::default();
+        PrefilterFile {
+            enabled: false,
+            revolutions: d.revolutions,
+            max_frequency_hz: d.max_frequency,
+            min_share: d.min_share,
+            max_gain: d.max_gain,
+            max_phase_deg: d.max_phase.to_degrees(),
+        }
+    }
 }
 
 #[derive(Deserialize, Debug, Clone)]
@@ -181,6 +210,8 @@ pub struct ControllerConfig {
     pub learning: Option<LearningConfig>,
     /// Feed the predicted cutting force forward when the machine announces a cut.
     pub cut_feedforward: bool,
+    /// Harmonic prefilter of the compensated trajectory (None: off).
+    pub prefilter: Option<PrefilterConfig>,
 }
 
 /// Worst-case wire time of one sensor set and one duty set of the profile plus 20 µs of
@@ -407,7 +438,10 @@ impl ControllerConfig {
             stuck_samples: s.stuck_samples.max(2),
         };
         let lf = &f.learning;
-        let learning = if lf.enabled {
+        // The runout is identified for the learner and for the prefilter (which measures the
+        // loop against the runout-free tool plane); only the learner learns.
+        let runout_only = !lf.enabled && f.prefilter.enabled && lf.separate_runout;
+        let learning = if lf.enabled || runout_only {
             if !(lf.gain > 0.0 && lf.gain < 2.0) {
                 return Err(bad(
                     "learning.gain",
@@ -433,12 +467,55 @@ impl ControllerConfig {
                 ));
             }
             Some(LearningConfig {
+                learn: lf.enabled,
                 separate_runout: lf.separate_runout,
                 runout_orders: lf.runout_orders,
                 runout_revolutions: lf.runout_revolutions,
                 max_frequency: lf.max_frequency_hz,
                 gain: lf.gain,
                 leak: lf.leak,
+            })
+        } else {
+            None
+        };
+        let pf = &f.prefilter;
+        let prefilter = if pf.enabled {
+            if pf.revolutions == 0 || pf.revolutions > 100 {
+                return Err(bad(
+                    "prefilter.revolutions",
+                    format!("must be in 1..=100, got {}", pf.revolutions),
+                ));
+            }
+            if !(pf.max_frequency_hz > 0.0 && pf.max_frequency_hz < nyquist) {
+                return Err(bad(
+                    "prefilter.max_frequency_hz",
+                    format!("must be in (0, {nyquist}) Hz, got {}", pf.max_frequency_hz),
+                ));
+            }
+            if !(0.0..1.0).contains(&pf.min_share) {
+                return Err(bad(
+                    "prefilter.min_share",
+                    format!("must be in [0, 1), got {}", pf.min_share),
+                ));
+            }
+            if !(pf.max_gain.is_finite() && pf.max_gain > 1.0) {
+                return Err(bad(
+                    "prefilter.max_gain",
+                    format!("must be > 1, got {}", pf.max_gain),
+                ));
+            }
+            if !(pf.max_phase_deg > 0.0 && pf.max_phase_deg < 90.0) {
+                return Err(bad(
+                    "prefilter.max_phase_deg",
+                    format!("must be in (0, 90)°, got {}", pf.max_phase_deg),
+                ));
+            }
+            Some(PrefilterConfig {
+                revolutions: pf.revolutions,
+                max_frequency: pf.max_frequency_hz,
+                min_share: pf.min_share,
+                max_gain: pf.max_gain,
+                max_phase: pf.max_phase_deg.to_radians(),
             })
         } else {
             None
@@ -459,6 +536,7 @@ impl ControllerConfig {
             trajectory,
             learning,
             cut_feedforward: f.cutting.feedforward,
+            prefilter,
         })
     }
 }

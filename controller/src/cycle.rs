@@ -181,6 +181,8 @@ pub struct Controller {
     pub cycles: u64,
     /// Learning compensation (None: off).
     pub learner: Option<crate::learning::Learner>,
+    /// Harmonic prefilter of the compensated trajectory (None: off).
+    pub prefilter: Option<crate::prefilter::Prefilter>,
     /// Feed the predicted cutting force forward once a cut is announced.
     pub cut_feedforward: bool,
     /// The controller's model of the board being cut (None: no cut announced).
@@ -254,6 +256,7 @@ impl Controller {
             last_sensors: SensorSet::default(),
             cycles: 0,
             learner: None,
+            prefilter: None,
             cut_feedforward: true,
             cut: None,
         }
@@ -274,6 +277,38 @@ impl Controller {
     /// Switch the learning compensation on (see [`crate::learning`]).
     pub fn enable_learning(&mut self, config: crate::learning::LearningConfig) {
         self.learner = Some(crate::learning::Learner::new(config));
+    }
+
+    /// Switch the harmonic prefilter on (see [`crate::prefilter`]): it identifies the loop in
+    /// each compensated tracking phase and corrects the trajectory.
+    pub fn enable_prefilter(&mut self, config: crate::prefilter::PrefilterConfig) {
+        self.prefilter = Some(crate::prefilter::Prefilter::new(config));
+    }
+
+    /// The tool-plane y of an estimate (runout-free when the runout is separated), m.
+    fn tool_y(&self, est: &Estimate) -> f64 {
+        let arm = self.spindle.layout.tool - est.pose.x;
+        est.pose.y + arm * est.pose.theta
+    }
+
+    /// The prefilter's part of a cycle with a fresh sensor set: identify while tracking with
+    /// compensation at full amplitude and before any cut is announced (the cutting force is
+    /// not the loop's response).
+    fn identify(&mut self, est: &Estimate, probes: &[f64; 5]) {
+        let m = self.estimator.measured(probes, est.pose.x);
+        let arm = self.spindle.layout.tool - est.pose.x;
+        let tool = m[1] + arm * m[4];
+        let Some(f) = self.prefilter.as_mut() else {
+            return;
+        };
+        let t = &self.trajectory;
+        if self.state != State::Tracking || t.scale < 1.0 || !t.compensate || self.cut.is_some() {
+            return;
+        }
+        let p = t.phase(est.phi);
+        if f.sample(p, est.omega, t.fundamental_order(), t.ideal(est.phi).0, tool) {
+            self.trajectory.prefilter = f.correction.clone();
+        }
     }
 
     /// The estimator.
@@ -503,6 +538,7 @@ impl Controller {
     /// The learning compensation's part of a cycle with a fresh sensor set: runout
     /// identification in hover, learning while tracking at full amplitude.
     fn learn(&mut self, est: &Estimate, currents: &[f64; COILS]) {
+        let tool_y = self.tool_y(est);
         let Some(l) = self.learner.as_mut() else {
             return;
         };
@@ -525,8 +561,6 @@ impl Controller {
                 }
             }
             State::Tracking if self.trajectory.scale >= 1.0 => {
-                let arm = self.spindle.layout.tool - est.pose.x;
-                let tool_y = est.pose.y + arm * est.pose.theta;
                 let ideal = self.trajectory.ideal(phi).0;
                 l.tracking_sample(phi, est.omega, tool_y - ideal);
             }
@@ -652,6 +686,11 @@ impl Controller {
             };
             if crossed || self.state == State::Tracking {
                 self.trajectory.compensate = comp;
+                // A new tracking phase: the prefilter identifies the loop afresh.
+                self.trajectory.prefilter = Default::default();
+                if let Some(f) = self.prefilter.as_mut() {
+                    f.reset();
+                }
                 if ramp > 0.0 {
                     self.trajectory.ramp_time = ramp;
                 }
@@ -693,6 +732,7 @@ impl Controller {
         a_ref[1] += r.a;
         if input.fresh {
             self.learn(&est, &s.currents);
+            self.identify(&est, &probes);
         }
         if let Some(l) = &self.learner {
             if self.state == State::Tracking {

@@ -260,6 +260,18 @@ impl Estimator {
         [xa, y, z, psi, theta]
     }
 
+    /// Flat outputs (x, y, z, ψ, θ) measured by the probes at axial position x, the identified
+    /// runout at the current spin angle subtracted.
+    #[inline]
+    pub fn measured(&self, probes: &[f64; 5], x: f64) -> [f64; 5] {
+        let mut meas = self.geometry(probes, x);
+        let r = self.runout.at(self.angle.phi);
+        for k in 0..4 {
+            meas[k + 1] -= r[k];
+        }
+        meas
+    }
+
     /// Accelerations (x, y, z, ψ, θ) the measured currents produce at a pose (gravity
     /// included): the observers' known input.
     #[inline]
@@ -334,11 +346,7 @@ impl Estimator {
         } else {
             probes[4]
         };
-        let mut meas = self.geometry(probes, x_prev);
-        let r = self.runout.at(self.angle.phi);
-        for k in 0..4 {
-            meas[k + 1] -= r[k];
-        }
+        let meas = self.measured(probes, x_prev);
         if !self.started {
             for (o, m) in self.axes.iter_mut().zip(meas) {
                 o.reset(m);

@@ -30,6 +30,9 @@ use std::f64::consts::TAU;
 /// Learning configuration.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LearningConfig {
+    /// Learn the tracking error into the reference (false: only the runout identification,
+    /// for the harmonic prefilter).
+    pub learn: bool,
     /// Identify the runout (orders 1..=`runout_orders`) and subtract it.
     pub separate_runout: bool,
     /// Highest runout order identified.
@@ -48,6 +51,7 @@ impl Default for LearningConfig {
     /// The defaults of `[learning]` in controller/controller.toml.
     fn default() -> Self {
         LearningConfig {
+            learn: true,
             separate_runout: true,
             runout_orders: 4,
             runout_revolutions: 2,
@@ -132,6 +136,11 @@ impl FourierAccumulator {
             c = cn;
         }
         self.angle += dphi;
+    }
+
+    /// Number of orders accumulated.
+    pub fn orders(&self) -> usize {
+        self.sum.orders()
     }
 
     /// Angle covered, rad.
@@ -322,7 +331,7 @@ impl Learner {
     /// correction learns.
     pub fn tracking_sample(&mut self, phi: f64, omega: f64, error: f64) {
         let dphi = self.dphi(phi);
-        if self.phase != Phase::Ready {
+        if self.phase != Phase::Ready || !self.config.learn {
             return;
         }
         if self.error.sum.orders() == 0 {
@@ -442,6 +451,7 @@ mod tests {
         // with orders 2 and 40; at Ω = 10 rad/s and a 30 Hz limit only orders ≤ 18 are
         // learned, so order 40 stays.
         let cfg = LearningConfig {
+            learn: true,
             separate_runout: false,
             runout_orders: 4,
             runout_revolutions: 2,

@@ -10,6 +10,7 @@ pub mod cutting;
 pub mod cycle;
 pub mod estimator;
 pub mod learning;
+pub mod prefilter;
 pub mod process;
 pub mod rigid;
 pub mod trajectory;

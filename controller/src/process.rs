@@ -51,6 +51,25 @@ pub struct ControllerReport {
     pub runout: Vec<RunoutTerm>,
     /// Revolutions the learning compensation learned in its last tracking phase.
     pub learned_revolutions: u32,
+    /// Revolutions the harmonic prefilter identified in its last tracking phase.
+    pub prefilter_revolutions: u32,
+    /// The loop response the prefilter identified last, per harmonic of the trajectory.
+    pub prefilter: Vec<PrefilterTerm>,
+}
+
+/// One harmonic of the loop's reference-to-tool response as the prefilter identified it.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct PrefilterTerm {
+    /// Order of the rotation.
+    pub order: u32,
+    /// Frequency, Hz.
+    pub frequency_hz: f64,
+    /// |T̂|.
+    pub gain: f64,
+    /// arg T̂ as a time, µs (positive: the tool lags the reference).
+    pub lag_us: f64,
+    /// Whether the prefilter corrects this harmonic.
+    pub corrected: bool,
 }
 
 /// One identified runout harmonic of a probe, in the spindle file's convention
@@ -153,6 +172,9 @@ pub async fn run(
         hb: MessageEncoder::new(amb, "HB_CTL", &["State", "Cause", "Uptime"])?,
     };
     let mut ctl = Controller::new(&cfg.spindle, cfg.tuning, cfg.limits, cfg.trajectory.clone());
+    if let Some(f) = cfg.prefilter {
+        ctl.enable_prefilter(f);
+    }
     if let Some(l) = cfg.learning {
         ctl.enable_learning(l);
     }
@@ -352,6 +374,20 @@ pub async fn run(
     report.state = ctl.state().to_string();
     report.runout = runout_terms(&ctl);
     report.learned_revolutions = ctl.learner.as_ref().map_or(0, |l| l.revolutions);
+    if let Some(f) = &ctl.prefilter {
+        report.prefilter_revolutions = f.revolutions;
+        report.prefilter = f
+            .response
+            .iter()
+            .map(|r| PrefilterTerm {
+                order: r.order,
+                frequency_hz: r.frequency,
+                gain: r.gain,
+                lag_us: -r.phase / (std::f64::consts::TAU * r.frequency) * 1e6,
+                corrected: r.corrected,
+            })
+            .collect();
+    }
     report.end = end;
     let last = hb(&ctl, &mut counters[1]);
     let _ = bus.send(&last).await;

@@ -22,6 +22,7 @@
 //!   revolution), quintic transitions from and to rest around it, and the rotor held still
 //!   for the rest of the revolution (also C2).
 
+use crate::prefilter::Harmonics;
 use std::f64::consts::{PI, TAU};
 
 /// Cutting geometry.
@@ -288,6 +289,10 @@ pub struct Trajectory {
     pub scale: f64,
     /// Target amplitude factor (1 while tracking, 0 when stopping).
     pub target: f64,
+    /// The harmonic prefilter's correction, subtracted from the ideal reference before the
+    /// lead (so it passes through the same loop as the reference it corrects; see
+    /// [`crate::prefilter`]).
+    pub prefilter: Harmonics,
 }
 
 impl Trajectory {
@@ -304,7 +309,23 @@ impl Trajectory {
             ramp_time: 0.05,
             scale: 0.0,
             target: 0.0,
+            prefilter: Harmonics::default(),
         }
+    }
+
+    /// The order m of the rotation at which the shape repeats (its fundamental): N for the
+    /// shapes that oscillate N times a revolution, the number of edges for the windowed one.
+    pub fn fundamental_order(&self) -> u32 {
+        match self.shape {
+            Shape::Paper | Shape::Smooth => self.geometry.n().round() as u32,
+            Shape::Windowed { .. } => self.geometry.edges,
+        }
+    }
+
+    /// The trajectory angle p (from the start of window 1) at spin angle φ, in [0, 2π).
+    #[inline]
+    pub fn phase(&self, phi: f64) -> f64 {
+        (phi - self.angle_offset).rem_euclid(TAU)
     }
 
     /// The ideal y(φ), dy/dφ, d²y/dφ² of this trajectory's shape at spin angle φ.
@@ -313,14 +334,16 @@ impl Trajectory {
         self.geometry.shape_of(self.shape, phi - self.angle_offset)
     }
 
-    /// Reference at spin angle φ and speed ω without ramp or compensation.
+    /// Reference at spin angle φ and speed ω without ramp or lead: the ideal one minus the
+    /// prefilter's correction.
     #[inline]
     pub fn raw(&self, phi: f64, omega: f64) -> Reference {
         let (y, dy, ddy) = self.ideal(phi);
+        let (c, dc, ddc) = self.prefilter.eval(phi - self.angle_offset);
         Reference {
-            y,
-            v: omega * dy,
-            a: omega * omega * ddy,
+            y: y - c,
+            v: omega * (dy - dc),
+            a: omega * omega * (ddy - ddc),
         }
     }
 
