@@ -91,6 +91,7 @@ struct LearningFile {
     separate_runout: bool,
     runout_orders: u32,
     runout_revolutions: u32,
+    max_runout_um: f64,
     max_frequency_hz: f64,
     gain: f64,
     leak: f64,
@@ -104,6 +105,7 @@ impl Default for LearningFile {
             separate_runout: d.separate_runout,
             runout_orders: d.runout_orders,
             runout_revolutions: d.runout_revolutions,
+            max_runout_um: d.max_runout * 1e6,
             max_frequency_hz: d.max_frequency,
             gain: d.gain,
             leak: d.leak,
@@ -460,6 +462,12 @@ impl ControllerConfig {
                     format!("must be in (0, {nyquist}) Hz, got {}", lf.max_frequency_hz),
                 ));
             }
+            if !(lf.max_runout_um.is_finite() && lf.max_runout_um > 0.0) {
+                return Err(bad(
+                    "learning.max_runout_um",
+                    format!("must be > 0, got {}", lf.max_runout_um),
+                ));
+            }
             if lf.runout_orders == 0 || lf.runout_orders > 32 || lf.runout_revolutions == 0 {
                 return Err(bad(
                     "learning.runout_orders",
@@ -471,6 +479,7 @@ impl ControllerConfig {
                 separate_runout: lf.separate_runout,
                 runout_orders: lf.runout_orders,
                 runout_revolutions: lf.runout_revolutions,
+                max_runout: lf.max_runout_um * 1e-6,
                 max_frequency: lf.max_frequency_hz,
                 gain: lf.gain,
                 leak: lf.leak,
@@ -550,7 +559,31 @@ mod tests {
         let c = ControllerConfig::default_config();
         assert_eq!(c.profile, Profile::Fd);
         assert!((c.trajectory.geometry.phi_l.to_degrees() - 3.6).abs() < 1e-12);
-        assert!(c.learning.is_none());
+        // The prefilter is on by default and needs the runout identified, not learned.
+        assert_eq!(c.prefilter, Some(PrefilterConfig::default()));
+        assert_eq!(
+            c.learning,
+            Some(LearningConfig {
+                learn: false,
+                ..LearningConfig::default()
+            })
+        );
+        let off = |extra: &[&str]| {
+            let set: Vec<spindle::file::Setting> = extra.iter().map(|s| s.parse().unwrap()).collect();
+            ControllerConfig::load(None, None, &set)
+        };
+        let plain = off(&["prefilter.enabled=false"]).unwrap();
+        assert!(plain.learning.is_none() && plain.prefilter.is_none());
+        for (key, bad) in [
+            ("prefilter.revolutions", "0"),
+            ("prefilter.max_frequency_hz", "5000.0"),
+            ("prefilter.min_share", "1.5"),
+            ("prefilter.max_gain", "0.5"),
+            ("prefilter.max_phase_deg", "nan"),
+        ] {
+            let e = off(&[&format!("{key}={bad}")]).unwrap_err().to_string();
+            assert!(e.contains(key), "{key}: {e}");
+        }
         // The file's [learning] values are the documented defaults; settings switch it on and
         // bad values name their key.
         let on = |extra: &[&str]| {

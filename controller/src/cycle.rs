@@ -308,6 +308,13 @@ impl Controller {
         let p = t.phase(est.phi);
         if f.sample(p, est.omega, t.fundamental_order(), t.ideal(est.phi).0, tool) {
             self.trajectory.prefilter = f.correction.clone();
+            if f.done() {
+                // The learner's corrections pass through the same loop: it learns with the
+                // inverse of the identified response where there is one.
+                if let Some(l) = self.learner.as_mut() {
+                    l.set_response(&f.response);
+                }
+            }
         }
     }
 
@@ -553,16 +560,27 @@ impl Controller {
                 ];
                 if l.hover_sample(self.tuning.period, phi, est.omega, &d, currents) {
                     let k = self.estimator.stiffness(&l.mean_currents());
-                    l.finish_identification(&k);
+                    let est = &self.estimator;
+                    l.finish_identification(&k, |q| est.probes_of(q));
                     self.estimator.runout = l.runout.clone();
                 }
                 if l.revolutions > 0 {
                     l.reset_learning();
+                    self.trajectory.learned = Default::default();
                 }
             }
-            State::Tracking if self.trajectory.scale >= 1.0 => {
+            // The learner waits for the prefilter's identification: a correction learned
+            // meanwhile would be taken for the loop's response.
+            State::Tracking
+                if self.trajectory.scale >= 1.0
+                    && !self.prefilter.as_ref().is_some_and(|f| {
+                        self.trajectory.compensate && self.cut.is_none() && !f.done()
+                    }) =>
+            {
                 let ideal = self.trajectory.ideal(phi).0;
-                l.tracking_sample(phi, est.omega, tool_y - ideal);
+                if l.tracking_sample(phi, est.omega, tool_y - ideal) {
+                    self.trajectory.learned = l.correction.clone();
+                }
             }
             _ => {}
         }
@@ -733,15 +751,6 @@ impl Controller {
         if input.fresh {
             self.learn(&est, &s.currents);
             self.identify(&est, &probes);
-        }
-        if let Some(l) = &self.learner {
-            if self.state == State::Tracking {
-                let (c, dc, ddc) = l.reference_correction(phi, est.omega);
-                let s = smooth_step(self.trajectory.scale);
-                q_ref[1] -= s * c;
-                v_ref[1] -= s * dc;
-                a_ref[1] -= s * ddc;
-            }
         }
         out.ref_y = Reference {
             y: q_ref[1],

@@ -39,6 +39,10 @@ pub struct LearningConfig {
     pub runout_orders: u32,
     /// Revolutions averaged for the identification.
     pub runout_revolutions: u32,
+    /// Largest credible runout amplitude at a probe, m: an identification above it is
+    /// rejected (a periodic *force* in hover, e.g. a large unbalance at speed, looks like
+    /// runout to the identification) and nothing is subtracted.
+    pub max_runout: f64,
     /// Highest frequency learned, Hz (harmonics kΩ ≤ this).
     pub max_frequency: f64,
     /// Learning gain per revolution.
@@ -55,6 +59,7 @@ impl Default for LearningConfig {
             separate_runout: true,
             runout_orders: 4,
             runout_revolutions: 2,
+            max_runout: 20e-6,
             max_frequency: 250.0,
             gain: 0.5,
             leak: 0.0,
@@ -220,6 +225,9 @@ pub struct Learner {
     pub phase: Phase,
     /// The identified runout (empty until identified, or when not separated).
     pub runout: Runout,
+    /// The largest probe amplitude of a rejected runout identification, m (None: accepted
+    /// or not identified).
+    pub runout_rejected: Option<f64>,
     /// The learned correction of the y reference (subtracted), m.
     pub correction: Fourier,
     /// Revolutions learned.
@@ -231,6 +239,8 @@ pub struct Learner {
     error: FourierAccumulator,
     last_phi: Option<f64>,
     settle: f64,
+    /// T̂⁻¹ per order of the rotation (order, phasor), where the loop's response is known.
+    inverse: Vec<(u32, (f64, f64))>,
 }
 
 impl Learner {
@@ -246,6 +256,7 @@ impl Learner {
                 Phase::Ready
             },
             runout: Runout::default(),
+            runout_rejected: None,
             correction: Fourier::default(),
             revolutions: 0,
             ident: std::array::from_fn(|_| FourierAccumulator::new(r)),
@@ -255,6 +266,7 @@ impl Learner {
             error: FourierAccumulator::new(0),
             last_phi: None,
             settle: 0.0,
+            inverse: Vec::new(),
         }
     }
 
@@ -317,22 +329,53 @@ impl Learner {
         self.ident_currents.map(|i| i / n)
     }
 
-    /// Finish the identification with the stiffness matrix K (y, z, ψ, θ).
-    pub fn finish_identification(&mut self, k: &Matrix4<f64>) {
+    /// Finish the identification with the stiffness matrix K (y, z, ψ, θ) and the probe
+    /// geometry (flat outputs → probe values): an identified runout larger than
+    /// `max_runout` at any probe is rejected.
+    pub fn finish_identification(
+        &mut self,
+        k: &Matrix4<f64>,
+        probes_of: impl Fn(&[f64; 4]) -> [f64; 4],
+    ) {
         let d: [Fourier; 4] = std::array::from_fn(|i| self.ident[i].take());
         if let Some(r) = Runout::from_disturbance(&d, self.ident_omega, k) {
-            self.runout = r;
+            let largest = (0..r.axes[0].orders())
+                .flat_map(|o| {
+                    let a = probes_of(&std::array::from_fn(|i| r.axes[i].a[o]));
+                    let b = probes_of(&std::array::from_fn(|i| r.axes[i].b[o]));
+                    (0..4).map(move |p| a[p].hypot(b[p]))
+                })
+                .fold(0.0, f64::max);
+            if largest <= self.config.max_runout {
+                self.runout = r;
+            } else {
+                self.runout_rejected = Some(largest);
+            }
         }
         self.phase = Phase::Ready;
     }
 
+    /// The loop's identified response per order of the rotation (from the harmonic
+    /// prefilter, [`crate::prefilter::Response`]): the learner then moves those orders by
+    /// `gain` × T̂⁻¹ × the error (phase-corrected) instead of `gain` × the error.
+    pub fn set_response(&mut self, response: &[crate::prefilter::Response]) {
+        self.inverse = response
+            .iter()
+            .filter(|r| r.corrected)
+            .map(|r| {
+                let g = 1.0 / r.gain;
+                (r.order, (g * r.phase.cos(), -g * r.phase.sin()))
+            })
+            .collect();
+    }
+
     /// One tracking sample at full amplitude: angle, speed and the error of the tool-plane
     /// y against the ideal trajectory (runout-free when separated). Once per revolution the
-    /// correction learns.
-    pub fn tracking_sample(&mut self, phi: f64, omega: f64, error: f64) {
+    /// correction learns; returns true then.
+    pub fn tracking_sample(&mut self, phi: f64, omega: f64, error: f64) -> bool {
         let dphi = self.dphi(phi);
         if self.phase != Phase::Ready || !self.config.learn {
-            return;
+            return false;
         }
         if self.error.sum.orders() == 0 {
             // The orders up to the frequency limit at this speed.
@@ -343,7 +386,17 @@ impl Learner {
         }
         self.error.add(phi, dphi, error);
         if self.error.angle() >= TAU {
-            let e = self.error.take();
+            let mut e = self.error.take();
+            // Phase correction: E ← T̂⁻¹ E on the orders with an identified response (the
+            // phasor of a cos kφ + b sin kφ is a − jb).
+            for &(order, (ir, ii)) in &self.inverse {
+                let k = order as usize - 1;
+                if k < e.orders() {
+                    let (er, ei) = (e.a[k], -e.b[k]);
+                    e.a[k] = er * ir - ei * ii;
+                    e.b[k] = -(er * ii + ei * ir);
+                }
+            }
             let (g, l) = (self.config.gain, self.config.leak);
             for (c, e) in self
                 .correction
@@ -355,7 +408,9 @@ impl Learner {
                 *c = (1.0 - l) * *c + g * e;
             }
             self.revolutions += 1;
+            return true;
         }
+        false
     }
 
     /// Correction of the y reference (position, velocity, acceleration) at φ, ω: to be
@@ -375,6 +430,7 @@ impl Learner {
         self.correction = Fourier::default();
         self.revolutions = 0;
         self.last_phi = None;
+        self.inverse.clear();
     }
 }
 
@@ -455,6 +511,7 @@ mod tests {
             separate_runout: false,
             runout_orders: 4,
             runout_revolutions: 2,
+            max_runout: 20e-6,
             max_frequency: 30.0,
             gain: 0.5,
             leak: 0.0,
@@ -483,5 +540,57 @@ mod tests {
             .chain(&l.correction.b)
             .skip(2)
             .all(|c| c.abs() < 5e-8));
+    }
+
+    #[test]
+    fn phase_corrected_learning_inverts_a_known_response() {
+        // Plant: at order 50 the loop answers a correction c with T c, T = 0.8∠70° (a lead);
+        // the error to learn there is 2 µm cos 50φ. With T̂ = T set, gain 1 learns it in one
+        // revolution; the scalar learner with the same gain does not converge there (|1 − T| = 1.04).
+        let t = (0.8, 70f64.to_radians());
+        let respond = |c: &Fourier, p: f64| {
+            // T applied to the order-50 component of c.
+            let (a, b) = (c.a[49], c.b[49]);
+            t.0 * (a * (50.0 * p + t.1).cos() + b * (50.0 * p + t.1).sin())
+        };
+        let run = |with_response: bool| {
+            let cfg = LearningConfig {
+                learn: true,
+                separate_runout: false,
+                gain: 1.0,
+                max_frequency: 100.0,
+                ..LearningConfig::default()
+            };
+            let mut l = Learner::new(cfg);
+            if with_response {
+                l.set_response(&[crate::prefilter::Response {
+                    order: 50,
+                    frequency: 83.3,
+                    gain: t.0,
+                    phase: t.1,
+                    corrected: true,
+                }]);
+            }
+            let (omega, dt) = (10.47, 250e-6);
+            let mut phi: f64 = 0.0;
+            let mut residual = 0.0;
+            while l.revolutions < 2 {
+                let e = 2e-6 * (50.0 * phi).cos()
+                    - if l.correction.orders() > 49 {
+                        respond(&l.correction, phi)
+                    } else {
+                        0.0
+                    };
+                if l.revolutions == 1 {
+                    residual = f64::max(residual, e.abs());
+                }
+                l.tracking_sample(phi.rem_euclid(TAU), omega, e);
+                phi += omega * dt;
+            }
+            residual
+        };
+        let (corrected, scalar) = (run(true), run(false));
+        assert!(corrected < 0.05e-6, "phase-corrected: {corrected}");
+        assert!(scalar > 1.5e-6, "scalar: {scalar}");
     }
 }

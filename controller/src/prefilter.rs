@@ -51,7 +51,7 @@ impl Default for PrefilterConfig {
     fn default() -> Self {
         PrefilterConfig {
             revolutions: 2,
-            max_frequency: 1000.0,
+            max_frequency: 400.0,
             min_share: 0.01,
             max_gain: 2.0,
             max_phase: 60f64.to_radians(),

@@ -51,6 +51,9 @@ pub struct ControllerReport {
     pub runout: Vec<RunoutTerm>,
     /// Revolutions the learning compensation learned in its last tracking phase.
     pub learned_revolutions: u32,
+    /// The largest probe amplitude of a runout identification that was rejected as not
+    /// credible, µm (None: accepted or none made).
+    pub runout_rejected_um: Option<f64>,
     /// Revolutions the harmonic prefilter identified in its last tracking phase.
     pub prefilter_revolutions: u32,
     /// The loop response the prefilter identified last, per harmonic of the trajectory.
@@ -374,6 +377,11 @@ pub async fn run(
     report.state = ctl.state().to_string();
     report.runout = runout_terms(&ctl);
     report.learned_revolutions = ctl.learner.as_ref().map_or(0, |l| l.revolutions);
+    report.runout_rejected_um = ctl
+        .learner
+        .as_ref()
+        .and_then(|l| l.runout_rejected)
+        .map(|r| r * 1e6);
     if let Some(f) = &ctl.prefilter {
         report.prefilter_revolutions = f.revolutions;
         report.prefilter = f

@@ -22,6 +22,7 @@
 //!   revolution), quintic transitions from and to rest around it, and the rotor held still
 //!   for the rest of the revolution (also C2).
 
+use crate::learning::Fourier;
 use crate::prefilter::Harmonics;
 use std::f64::consts::{PI, TAU};
 
@@ -293,6 +294,9 @@ pub struct Trajectory {
     /// lead (so it passes through the same loop as the reference it corrects; see
     /// [`crate::prefilter`]).
     pub prefilter: Harmonics,
+    /// The learning compensation's correction (a series in the spin angle), subtracted
+    /// like the prefilter's (see [`crate::learning`]).
+    pub learned: Fourier,
 }
 
 impl Trajectory {
@@ -310,6 +314,7 @@ impl Trajectory {
             scale: 0.0,
             target: 0.0,
             prefilter: Harmonics::default(),
+            learned: Fourier::default(),
         }
     }
 
@@ -335,11 +340,15 @@ impl Trajectory {
     }
 
     /// Reference at spin angle φ and speed ω without ramp or lead: the ideal one minus the
-    /// prefilter's correction.
+    /// prefilter's and the learner's corrections.
     #[inline]
     pub fn raw(&self, phi: f64, omega: f64) -> Reference {
         let (y, dy, ddy) = self.ideal(phi);
-        let (c, dc, ddc) = self.prefilter.eval(phi - self.angle_offset);
+        let (mut c, mut dc, mut ddc) = self.prefilter.eval(phi - self.angle_offset);
+        if self.learned.orders() > 0 {
+            let (l, dl, ddl) = self.learned.eval(phi);
+            (c, dc, ddc) = (c + l, dc + dl, ddc + ddl);
+        }
         Reference {
             y: y - c,
             v: omega * (dy - dc),
