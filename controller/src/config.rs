@@ -49,7 +49,6 @@ struct File {
 #[derive(Deserialize, Debug, Clone)]
 #[serde(deny_unknown_fields, default)]
 struct PrefilterFile {
-    enabled: bool,
     revolutions: u32,
     max_frequency_hz: f64,
     min_share: f64,
@@ -58,11 +57,9 @@ struct PrefilterFile {
 }
 
 impl Default for PrefilterFile {
-    /// Files without a `[prefilter]` table keep it off.
     fn default() -> Self {
         let d = PrefilterConfig::default();
         PrefilterFile {
-            enabled: false,
             revolutions: d.revolutions,
             max_frequency_hz: d.max_frequency,
             min_share: d.min_share,
@@ -145,6 +142,10 @@ struct TuningFile {
     /// files without it keep the paper's method.
     #[serde(default = "paper_lead")]
     compensation: String,
+    /// The harmonic prefilter on this profile ([`crate::prefilter`], parameters in
+    /// `[prefilter]`); files without it keep it off.
+    #[serde(default)]
+    prefilter: bool,
     /// Sensor sample → duty effective; default: worst-case wire time of the profile's
     /// control frames plus 20 µs of compute.
     loop_delay_us: Option<f64>,
@@ -442,7 +443,7 @@ impl ControllerConfig {
         let lf = &f.learning;
         // The runout is identified for the learner and for the prefilter (which measures the
         // loop against the runout-free tool plane); only the learner learns.
-        let runout_only = !lf.enabled && f.prefilter.enabled && lf.separate_runout;
+        let runout_only = !lf.enabled && t.prefilter && lf.separate_runout;
         let learning = if lf.enabled || runout_only {
             if !(lf.gain > 0.0 && lf.gain < 2.0) {
                 return Err(bad(
@@ -479,7 +480,7 @@ impl ControllerConfig {
                 separate_runout: lf.separate_runout,
                 runout_orders: lf.runout_orders,
                 runout_revolutions: lf.runout_revolutions,
-                max_runout: lf.max_runout_um * 1e-6,
+                max_runout: lf.max_runout_um / 1e6,
                 max_frequency: lf.max_frequency_hz,
                 gain: lf.gain,
                 leak: lf.leak,
@@ -488,7 +489,7 @@ impl ControllerConfig {
             None
         };
         let pf = &f.prefilter;
-        let prefilter = if pf.enabled {
+        let prefilter = if t.prefilter {
             if pf.revolutions == 0 || pf.revolutions > 100 {
                 return Err(bad(
                     "prefilter.revolutions",
@@ -559,7 +560,8 @@ mod tests {
         let c = ControllerConfig::default_config();
         assert_eq!(c.profile, Profile::Fd);
         assert!((c.trajectory.geometry.phi_l.to_degrees() - 3.6).abs() < 1e-12);
-        // The prefilter is on by default and needs the runout identified, not learned.
+        // The prefilter is on by default on FD (off on classic) and needs the runout
+        // identified, not learned.
         assert_eq!(c.prefilter, Some(PrefilterConfig::default()));
         assert_eq!(
             c.learning,
@@ -572,7 +574,7 @@ mod tests {
             let set: Vec<spindle::file::Setting> = extra.iter().map(|s| s.parse().unwrap()).collect();
             ControllerConfig::load(None, None, &set)
         };
-        let plain = off(&["prefilter.enabled=false"]).unwrap();
+        let plain = off(&["tuning.fd.prefilter=false"]).unwrap();
         assert!(plain.learning.is_none() && plain.prefilter.is_none());
         for (key, bad) in [
             ("prefilter.revolutions", "0"),
