@@ -122,8 +122,8 @@ impl CutModel {
             .force(&self.edges, self.t + ahead, phi, omega, y, z)
     }
 
-    /// Spin acceleration that the cutting torque causes, rad/s² (the motor's own speed loop
-    /// is the drive's: not in the model).
+    /// Spin acceleration that the cutting torque causes, rad/s² (the drive's speed loop is
+    /// [`spindle::Motor::acceleration`]).
     pub fn spin_acceleration(&self, f: &CutForce) -> f64 {
         f.torque / self.spin_inertia
     }

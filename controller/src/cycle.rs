@@ -53,6 +53,15 @@ pub enum Command {
     Compensation(LagCompensation),
     /// A cut announced by the machine (feed 0: the cut is over).
     Cut(CutPlan),
+    /// The machine's speed command to the spindle drive (`HOST_SPEED`), which the
+    /// controller hears on the bus: the set speed, rad/s, and its acceleration limit, rad/s²
+    /// (0: the drive's own).
+    Speed {
+        /// Set speed, rad/s.
+        setpoint: f64,
+        /// Acceleration limit, rad/s² (0: none beyond the drive's).
+        accel_limit: f64,
+    },
 }
 
 /// Error-dynamics poles (λ1, λ2) per axis group, rad/s.
@@ -187,6 +196,9 @@ pub struct Controller {
     pub cut_feedforward: bool,
     /// The controller's model of the board being cut (None: no cut announced).
     pub cut: Option<CutModel>,
+    /// The machine's last speed command to the drive (set speed rad/s, acceleration limit
+    /// rad/s²), heard on the bus.
+    pub speed_command: Option<(f64, f64)>,
 }
 
 /// Imposed error dynamics (14) per flat output (x, y, z, ψ, θ) with the corrected eq. (13):
@@ -259,6 +271,7 @@ impl Controller {
             prefilter: None,
             cut_feedforward: true,
             cut: None,
+            speed_command: None,
         }
     }
 
@@ -470,6 +483,10 @@ impl Controller {
                 self.trajectory.comp = c;
                 self.trajectory.lead = Lead::Paper;
             }
+            Command::Speed {
+                setpoint,
+                accel_limit,
+            } => self.speed_command = Some((setpoint, accel_limit)),
             Command::Cut(plan) => {
                 let radius = self.trajectory.geometry.radius;
                 self.cut = (plan.feed > 0.0 && plan.validate(radius).is_ok())
@@ -613,7 +630,13 @@ impl Controller {
         let ff = model.accelerations(&force(theta));
         let coming = force(0.5 * t);
         self.estimator.known = model.accelerations(&coming);
-        self.estimator.angle.known_accel = model.spin_acceleration(&coming);
+        // The spin: the cut's braking and the drive's speed loop pushing back against it (the
+        // nominal spindle file's motor model at the estimated speed, with the machine's last
+        // speed command), so that the angle loop expects the dip the plant has.
+        let drive = self
+            .speed_command
+            .map_or(0.0, |(set, limit)| self.spindle.motor.acceleration(set, limit, omega));
+        self.estimator.angle.known_accel = model.spin_acceleration(&coming) + drive;
         (ff, force(0.0))
     }
 

@@ -344,7 +344,7 @@ pub async fn run(
                 let f = hb(&ctl, &mut counters[1]);
                 bus.send(&f).await?;
             }
-            "HOST_MODE" | "HOST_TRAJ" | "HOST_COMP" | "HOST_CUT" => {
+            "HOST_MODE" | "HOST_TRAJ" | "HOST_COMP" | "HOST_CUT" | "HOST_SPEED" => {
                 if host_rx.classify(m, &frame, now) == E2eStatus::Repeated {
                     report.repeated += 1;
                     continue;
@@ -469,6 +469,14 @@ fn host_command(message: &str, get: &impl Fn(&str) -> f64) -> Option<Command> {
             k2: get("K2"),
             k3: get("K3"),
         })),
+        "HOST_SPEED" => {
+            let (setpoint, accel_limit) = (get("SpeedSetpoint"), get("AccelLimit"));
+            (setpoint.is_finite() && accel_limit.is_finite() && accel_limit >= 0.0)
+                .then_some(Command::Speed {
+                    setpoint,
+                    accel_limit,
+                })
+        }
         "HOST_CUT" => {
             let plan = crate::cutting::CutPlan {
                 feed: get("FeedRate"),

@@ -305,12 +305,9 @@ impl Model {
         }
 
         // Spin motor: speed loop with an acceleration limit.
-        let amax = if inp.accel_limit > 0.0 {
-            inp.accel_limit.min(s.motor.max_acceleration)
-        } else {
-            s.motor.max_acceleration
-        };
-        let motor = ((inp.speed_setpoint - omega) / s.motor.speed_time_constant).clamp(-amax, amax);
+        let motor = s
+            .motor
+            .acceleration(inp.speed_setpoint, inp.accel_limit, omega);
 
         dx[5] = fx / self.m;
         dx[6] = fy / self.m - G;

@@ -4,6 +4,7 @@
 
 pub mod campaign;
 pub mod evaluate;
+pub mod grid;
 pub mod merge;
 pub mod metrics;
 pub mod plot;

@@ -151,6 +151,21 @@ pub struct Motor {
     pub speed_time_constant: f64,
 }
 
+impl Motor {
+    /// The spin acceleration of the drive's speed loop at speed ω for a set speed and an
+    /// acceleration limit (0: the motor's own): a proportional loop with time constant τ,
+    /// limited to ±min(limit, max_acceleration): clamp((ω_set − ω)/τ, ±a_max), rad/s².
+    #[inline]
+    pub fn acceleration(&self, setpoint: f64, limit: f64, omega: f64) -> f64 {
+        let amax = if limit > 0.0 {
+            limit.min(self.max_acceleration)
+        } else {
+            self.max_acceleration
+        };
+        ((setpoint - omega) / self.speed_time_constant).clamp(-amax, amax)
+    }
+}
+
 /// Mechanical unbalance.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Unbalance {

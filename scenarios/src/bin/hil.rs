@@ -89,6 +89,33 @@ enum Cmd {
         #[arg(long, default_value = "out/merged")]
         out: PathBuf,
     },
+    /// The operating grid (issue 11): every grid point with each compensation method, tabled
+    /// (lag, overshoot, window error, surface) into OUT/grid.md and OUT/grid.csv.
+    Grid {
+        /// Bus profile.
+        #[arg(long, default_value = "fd")]
+        profile: can_protocol::Profile,
+        /// Methods (columns), comma-separated.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "conventional,paper,model,prefilter,learning"
+        )]
+        methods: Vec<scenarios::grid::Method>,
+        /// Output directory.
+        #[arg(long, default_value = "out/grid")]
+        out: PathBuf,
+        /// Parallel runs (default: the cores).
+        #[arg(short = 'j', long)]
+        jobs: Option<usize>,
+        /// Keep each run's recording and bus log.
+        #[arg(long)]
+        keep: bool,
+        /// Instead of running: write the catalog's grid scenarios (the profile's default
+        /// method, issue 11's targets as checks) into this directory.
+        #[arg(long, value_name = "DIR")]
+        write_catalog: Option<PathBuf>,
+    },
     /// Record a bus without starting anything (e.g. a real bench on socketcan:can0).
     Observe {
         /// Bus to record.
@@ -338,6 +365,41 @@ fn try_main() -> anyhow::Result<()> {
                 eprintln!("some checks failed (see the report's last table)");
                 std::process::exit(1)
             }
+        }
+        Cmd::Grid {
+            profile,
+            methods,
+            out,
+            jobs,
+            keep,
+            write_catalog,
+        } => {
+            use scenarios::grid;
+            if let Some(dir) = write_catalog {
+                for p in grid::GRID {
+                    let path = dir.join(format!("{}.toml", grid::catalog_name(profile, p)));
+                    std::fs::write(&path, grid::catalog_text(profile, p)?)
+                        .with_context(|| format!("writing {}", path.display()))?;
+                    println!("{}", path.display());
+                }
+                return Ok(());
+            }
+            let opts = grid::GridOptions {
+                profile,
+                methods,
+                out,
+                jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
+                keep,
+            };
+            let cells = grid::study(&opts)?;
+            println!("\n{}", grid::markdown(&cells, &opts.methods));
+            println!(
+                "{} of {} cells meet issue 11's targets; {}/grid.md, grid.csv",
+                cells.iter().filter(|c| c.meets_targets()).count(),
+                cells.len(),
+                opts.out.display()
+            );
+            Ok(())
         }
         Cmd::List { catalog: dir } => {
             for p in catalog(&dir)? {

@@ -1,0 +1,690 @@
+//! The operating grid (issue 11 item 4): one scenario per grid point and compensation method,
+//! all on one timeline that suits every speed, and the study `hil grid` that runs them and
+//! tables lag, overshoot, window error and surface per point and method.
+//!
+//! The timeline, in revolutions T = 60/rpm of the point's speed: spin up at 0.1 s; the runout
+//! is identified in hover over two revolutions once the speed is constant (≈ 0.6 s + 2T);
+//! tracking is switched on, reaches full amplitude within one revolution and the ramp; the
+//! harmonic prefilter identifies the loop over two revolutions; one revolution of tracking only
+//! is checked (lag, overshoot, window error); then the board arrives (1 mm of approach) and the
+//! surface is checked over max(1.6 s, 2T) of cutting. With learning, the tracking window comes
+//! three learned revolutions later and the surface two more revolutions into the cut.
+//!
+//! The catalog's `grid_*` scenarios are this module's output for the default method
+//! ([`catalog_text`]); a test holds them equal, so the timeline is defined here only.
+
+use crate::metrics::Metric;
+use crate::run::{run, RunOptions, RunOutcome};
+use crate::scenario::Scenario;
+use anyhow::Context;
+use can_protocol::Profile;
+use controller::trajectory::Geometry;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// One operating point: speed and tool, f_z = L, nominal spindle otherwise.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Point {
+    /// Spin speed, rpm.
+    pub rpm: f64,
+    /// Cutting edges.
+    pub edges: u32,
+    /// Tool radius R, mm.
+    pub radius_mm: f64,
+    /// Oscillations per revolution N (a multiple of the edges).
+    pub positions: u32,
+}
+
+/// The grid of issue 11: speeds 60–200 rpm at the paper's tool; 3, 4 and 6 edges; R 30 and
+/// 80 mm; six edges at R 80; 80 rpm at R 80.
+pub const GRID: &[Point] = &[
+    Point::new(60.0, 2, 62.5, 50),
+    Point::new(80.0, 2, 62.5, 50),
+    Point::new(100.0, 2, 62.5, 50),
+    Point::new(150.0, 2, 62.5, 50),
+    Point::new(200.0, 2, 62.5, 50),
+    Point::new(100.0, 3, 62.5, 48),
+    Point::new(100.0, 4, 62.5, 48),
+    Point::new(100.0, 6, 62.5, 48),
+    Point::new(100.0, 2, 30.0, 50),
+    Point::new(100.0, 2, 80.0, 50),
+    Point::new(100.0, 6, 80.0, 48),
+    Point::new(80.0, 2, 80.0, 50),
+];
+
+impl Point {
+    /// A point.
+    pub const fn new(rpm: f64, edges: u32, radius_mm: f64, positions: u32) -> Point {
+        Point {
+            rpm,
+            edges,
+            radius_mm,
+            positions,
+        }
+    }
+
+    /// Short name, e.g. `100rpm_2e_r62.5_n50`.
+    pub fn name(&self) -> String {
+        format!(
+            "{}rpm_{}e_r{}_n{}",
+            self.rpm, self.edges, self.radius_mm, self.positions
+        )
+    }
+
+    /// The point's geometry (checks R > 0 and that N is a multiple of the edges).
+    pub fn geometry(&self) -> anyhow::Result<Geometry> {
+        Geometry::from_positions(self.radius_mm * 1e-3, self.positions, self.edges)
+            .map_err(|e| anyhow::anyhow!("grid point {}: {e}", self.name()))
+    }
+
+    /// Spin speed, rad/s.
+    pub fn omega(&self) -> f64 {
+        self.rpm / 60.0 * std::f64::consts::TAU
+    }
+
+    /// One revolution, s.
+    pub fn revolution(&self) -> f64 {
+        60.0 / self.rpm
+    }
+}
+
+/// How the reference is compensated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// No lag compensation (a conventional spindle following the raw reference).
+    Conventional,
+    /// The paper's k1–k3 (§4), with the profile's tuned gains.
+    Paper,
+    /// The loop-model lead alone.
+    Model,
+    /// The harmonic prefilter on top of the profile's lead (the FD default).
+    Prefilter,
+    /// The profile's defaults plus the learning compensation.
+    Learning,
+}
+
+impl Method {
+    /// Every method, in the table's order.
+    pub const ALL: &'static [Method] = &[
+        Method::Conventional,
+        Method::Paper,
+        Method::Model,
+        Method::Prefilter,
+        Method::Learning,
+    ];
+
+    /// Name in file names and tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Conventional => "conventional",
+            Method::Paper => "paper",
+            Method::Model => "model",
+            Method::Prefilter => "prefilter",
+            Method::Learning => "learning",
+        }
+    }
+
+    /// The controller settings of the method on a profile (TOML tables).
+    fn settings(self, profile: Profile) -> String {
+        let p = profile.name();
+        match self {
+            Method::Conventional => {
+                format!("[controller_settings.tuning.{p}]\nprefilter = false\n")
+            }
+            Method::Paper => format!(
+                "[controller_settings.tuning.{p}]\ncompensation = \"paper\"\nprefilter = false\n"
+            ),
+            Method::Model => format!(
+                "[controller_settings.tuning.{p}]\ncompensation = \"model\"\nprefilter = false\n"
+            ),
+            Method::Prefilter => format!("[controller_settings.tuning.{p}]\nprefilter = true\n"),
+            Method::Learning => "[controller_settings.learning]\nenabled = true\n".into(),
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Method, String> {
+        Method::ALL
+            .iter()
+            .copied()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                format!("unknown method '{s}' (conventional, paper, model, prefilter, learning)")
+            })
+    }
+}
+
+/// The point's timeline for a method, s.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Timeline {
+    /// `track_on` event.
+    pub track_on: f64,
+    /// The checked revolution of tracking only.
+    pub tracking: (f64, f64),
+    /// `[cut] start_s` (the board 1 mm before the tip circle).
+    pub cut_start: f64,
+    /// The edges first touch the board.
+    pub touch: f64,
+    /// The checked stretch of cutting.
+    pub surface: (f64, f64),
+}
+
+/// Feed for f_z = L at the point's speed, m/min.
+pub fn feed_m_per_min(p: &Point) -> anyhow::Result<f64> {
+    Ok(p.geometry()?.flat_feed(p.omega()) * 60.0)
+}
+
+/// The timeline (see the module documentation).
+pub fn timeline(p: &Point, method: Method) -> anyhow::Result<Timeline> {
+    let t = p.revolution();
+    let learning = method == Method::Learning;
+    // Runout: speed constant ≈ 0.35 s, 0.2 s settling, two revolutions.
+    let runout_done = 0.6 + 2.0 * t;
+    let track_on = runout_done + 0.05;
+    // The start angle is met within a revolution; the 50 ms ramp; two identified revolutions.
+    let identified = track_on + t + 0.05 + 2.0 * t;
+    let w0 = identified + 0.02 + if learning { 3.0 * t } else { 0.0 };
+    let tracking = (w0, w0 + t);
+    let touch = tracking.1 + 0.1;
+    let feed = feed_m_per_min(p)? / 60.0;
+    let cut_start = touch - 1e-3 / feed;
+    let s0 = touch + 0.1 + if learning { 2.0 * t } else { 0.0 };
+    Ok(Timeline {
+        track_on,
+        tracking,
+        cut_start,
+        touch,
+        surface: (s0, s0 + f64::max(1.6, 2.0 * t)),
+    })
+}
+
+/// Issue 11's targets: lag within ±20 µs, overshoot ≤ 5 % of Δ, the window error within a
+/// third of the 10 µm feel threshold, and the surface below it.
+const LAG_US: f64 = 20.0;
+const OVERSHOOT_PCT: f64 = 5.0;
+const WINDOW_UM: f64 = 10.0 / 3.0;
+const SURFACE_UM: f64 = 10.0;
+
+/// Where the default method does not reach a target at a point of the catalog: the measured
+/// cause, written as the report row's reason (the check is then a report row, not a failure).
+fn known_limit(profile: Profile, p: &Point, metric: Metric) -> Option<&'static str> {
+    let key = (profile, p.rpm as u32, p.edges, p.radius_mm, metric);
+    LIMITS
+        .iter()
+        .find(|(k, _)| *k == key)
+        .map(|(_, reason)| *reason)
+}
+
+type LimitKey = (Profile, u32, u32, f64, Metric);
+
+/// The measured limits of the default method (see [`known_limit`]).
+const LIMITS: &[(LimitKey, &str)] = &[];
+
+fn check(
+    s: &mut String,
+    metric: Metric,
+    (from, to): (f64, f64),
+    bound: &str,
+    comment: &str,
+    report_only: Option<&str>,
+) {
+    let _ = writeln!(s, "\n# {comment}");
+    let _ = writeln!(
+        s,
+        "[[check]]\nmetric = \"{}\"\nfrom_s = {from:.4}\nto_s = {to:.4}\n{bound}",
+        metric.name()
+    );
+    if let Some(r) = report_only {
+        let _ = writeln!(s, "report_only = \"{}\"", r.replace('"', "'"));
+    }
+}
+
+/// The scenario text of a point and method. `catalog`: issue 11's targets are checks (except
+/// the known limits, report rows with their cause); otherwise (the study) every target is a
+/// report row and only touching down fails.
+pub fn scenario_text(
+    profile: Profile,
+    p: &Point,
+    method: Method,
+    catalog: bool,
+) -> anyhow::Result<String> {
+    let g = p.geometry()?;
+    let tl = timeline(p, method)?;
+    let feed = feed_m_per_min(p)?;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# Generated by `hil grid` (scenarios/src/grid.rs): edit the generator, not this file.\n\
+         description = \"Operating grid (issue 11): {} rpm, {} edges, R = {} mm, N = {}, f_z = L, {} {}, no per-point tuning\"\n\
+         profile = \"{}\"\nduration_s = {:.4}\n",
+        p.rpm,
+        p.edges,
+        p.radius_mm,
+        p.positions,
+        profile.name().to_uppercase(),
+        method.name(),
+        profile.name(),
+        tl.surface.1
+    );
+    let _ = writeln!(
+        s,
+        "# The tool of this point, for the plant (its true spindle) and the controller's trajectory.\n\
+         [spindle_settings.tool]\nradius_mm = {}\nedges = {}\n\
+         edge_offset_deg = {:.6}      # edge 1 down at the middle of window 1 (φ_l/2)\n\n\
+         [controller_settings.trajectory]\ntool_radius_mm = {}\npositions = {}\nedges = {}\n",
+        p.radius_mm,
+        p.edges,
+        (g.phi_l / 2.0).to_degrees(),
+        p.radius_mm,
+        p.positions,
+        p.edges
+    );
+    let settings = method.settings(profile);
+    let _ = writeln!(s, "{settings}");
+    let _ = writeln!(
+        s,
+        "[cut]\nstart_s = {:.4}              # the edges first touch the board at {:.4} s (1 mm of approach)\n\
+         feed_m_per_min = {:.5}       # f_z = L = {:.3} mm with {} edges at {} rpm\n",
+        tl.cut_start,
+        tl.touch,
+        feed,
+        g.chord() * 1e3,
+        p.edges,
+        p.rpm
+    );
+    let _ = writeln!(
+        s,
+        "[[event]]\nat_s = 0.02\naction = \"levitate\"\n\n\
+         [[event]]\nat_s = 0.1\naction = \"speed\"\nrpm = {}\n\n\
+         [[event]]\nat_s = {:.4}\naction = \"track_on\"\ncompensate = {}\nstart_angle_deg = 180.0\nramp_time_s = 0.05",
+        p.rpm,
+        tl.track_on,
+        method != Method::Conventional
+    );
+    let _ = writeln!(
+        s,
+        "\n# No backup-bearing contact (radial clearance 0.25 mm, docs/architecture.md §9).\n\
+         [[check]]\nmetric = \"touchdowns\"\nequals = 0"
+    );
+    let row = |m: Metric| -> Option<&'static str> {
+        if catalog {
+            known_limit(profile, p, m)
+        } else {
+            Some("grid study: issue 11's target, measured")
+        }
+    };
+    let dy = p.omega() * g.chord() / 2.0;
+    check(
+        &mut s,
+        Metric::LagUs,
+        tl.tracking,
+        &format!("min = {:.1}\nmax = {:.1}", -LAG_US, LAG_US),
+        &format!(
+            "Issue 11's lag target, ±20 µs, over one revolution of tracking only (a lag τ shifts the \
+             path by ẏτ, most at the window edges where ẏ = ωL/2 = {:.2} mm/s).",
+            dy * 1e3
+        ),
+        row(Metric::LagUs),
+    );
+    check(
+        &mut s,
+        Metric::OvershootPct,
+        tl.tracking,
+        &format!("max = {OVERSHOOT_PCT:.1}"),
+        &format!(
+            "Issue 11's overshoot target, 5 % of Δ = {:.2} µm.",
+            g.amplitude() * 1e6
+        ),
+        row(Metric::OvershootPct),
+    );
+    check(
+        &mut s,
+        Metric::WindowErrorRmsUm,
+        tl.tracking,
+        &format!("max = {WINDOW_UM:.2}"),
+        "Tracking only: the window error within a third of the 10 µm feel threshold (the \
+         windows' p-v is about three times their rms).",
+        row(Metric::WindowErrorRmsUm),
+    );
+    let surface_target = p.rpm <= 150.0;
+    check(
+        &mut s,
+        Metric::SurfacePvUm,
+        tl.surface,
+        &format!("max = {SURFACE_UM:.1}"),
+        if surface_target {
+            "Cutting: below the 10 µm a hand can feel (issue 11's target up to 150 rpm)."
+        } else {
+            "Cutting: the 10 µm a hand can feel (issue 11 sets no target above 150 rpm: a report row)."
+        },
+        if surface_target {
+            row(Metric::SurfacePvUm)
+        } else {
+            Some("above 150 rpm issue 11 sets no surface target")
+        },
+    );
+    // Evidence for the causes: the spin speed and the window error in the cut, the bridges'
+    // saturation while tracking.
+    check(
+        &mut s,
+        Metric::SpinSpeedRpm,
+        tl.surface,
+        &format!("min = {:.1}", 0.97 * p.rpm),
+        "Report row: the speed in the cut (the spindle motor's droop; f_z grows as the speed falls).",
+        Some("evidence: the spindle motor's speed in the cut, within 3 % of the set speed"),
+    );
+    check(
+        &mut s,
+        Metric::WindowErrorRmsUm,
+        tl.surface,
+        &format!("max = {WINDOW_UM:.2}"),
+        "Report row: the window error in the cut.",
+        Some("evidence: the window error in the cut"),
+    );
+    check(
+        &mut s,
+        Metric::DutySaturatedPct,
+        tl.tracking,
+        "max = 1.0",
+        "Report row: duties at the bridges' limit while tracking (above about 1 % the overshoot is the bridges').",
+        Some("evidence: the bridges' saturation while tracking"),
+    );
+    Ok(s)
+}
+
+/// The catalog file name of a point's default-method scenario.
+pub fn catalog_name(profile: Profile, p: &Point) -> String {
+    format!("grid_{}_{}", profile.name(), p.name())
+}
+
+/// The catalog scenario of a point: the profile's default method with the targets as checks.
+pub fn catalog_text(profile: Profile, p: &Point) -> anyhow::Result<String> {
+    let method = match profile {
+        Profile::Fd => Method::Prefilter,
+        Profile::Classic => Method::Paper,
+    };
+    scenario_text(profile, p, method, true)
+}
+
+/// One measured cell of the grid table.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cell {
+    /// Point.
+    pub point: Point,
+    /// Method.
+    pub method: Method,
+    /// Touched down (then the other values mean nothing).
+    pub touchdown: bool,
+    /// Lag, µs; overshoot, %; window error tracking only, µm; surface p-v, µm; window error in
+    /// the cut, µm; speed in the cut, rpm; duties saturated while tracking, %.
+    pub values: [f64; 7],
+}
+
+const CELL_METRICS: [(Metric, bool); 7] = [
+    (Metric::LagUs, false),
+    (Metric::OvershootPct, false),
+    (Metric::WindowErrorRmsUm, false),
+    (Metric::SurfacePvUm, true),
+    (Metric::WindowErrorRmsUm, true),
+    (Metric::SpinSpeedRpm, true),
+    (Metric::DutySaturatedPct, false),
+];
+
+impl Cell {
+    /// The cell of a finished run (its checks carry the values).
+    pub fn of(point: Point, method: Method, o: &RunOutcome) -> anyhow::Result<Cell> {
+        let tl = timeline(&point, method)?;
+        let value = |m: Metric, cut: bool| {
+            let from = if cut { tl.surface.0 } else { tl.tracking.0 };
+            o.checks
+                .iter()
+                .find(|c| c.metric == m && (c.from_s - from).abs() < 1e-3)
+                .map_or(f64::NAN, |c| c.value)
+        };
+        let touchdown = o
+            .checks
+            .iter()
+            .any(|c| c.metric == Metric::Touchdowns && !c.pass);
+        Ok(Cell {
+            point,
+            method,
+            touchdown,
+            values: CELL_METRICS.map(|(m, cut)| value(m, cut)),
+        })
+    }
+
+    /// Whether lag, overshoot and (up to 150 rpm) surface meet issue 11's targets.
+    pub fn meets_targets(&self) -> bool {
+        let [lag, over, _, surface, ..] = self.values;
+        !self.touchdown
+            && lag.abs() <= LAG_US
+            && over <= OVERSHOOT_PCT
+            && (self.point.rpm > 150.0 || surface < SURFACE_UM)
+    }
+
+    /// "lag / overshoot / window error / **surface**" for the table.
+    pub fn text(&self) -> String {
+        if self.touchdown {
+            return "touchdown".into();
+        }
+        let [lag, over, win, surface, ..] = self.values;
+        let mark = |ok: bool| if ok { "" } else { "✗" };
+        format!(
+            "{lag:.0}{} µs / {over:.1}{} % / {win:.2} µm / **{surface:.1}**{} µm",
+            mark(lag.abs() <= LAG_US),
+            mark(over <= OVERSHOOT_PCT),
+            mark(self.point.rpm > 150.0 || surface < SURFACE_UM)
+        )
+    }
+}
+
+/// The grid table in markdown: one row per point, one column per method.
+pub fn markdown(cells: &[Cell], methods: &[Method]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "| point (rpm, edges, R mm, N) | {} |",
+        methods
+            .iter()
+            .map(|m| m.name())
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
+    let _ = writeln!(s, "|---|{}", "---|".repeat(methods.len()));
+    let mut points: Vec<Point> = Vec::new();
+    for c in cells {
+        if !points.contains(&c.point) {
+            points.push(c.point);
+        }
+    }
+    for p in points {
+        let row: Vec<String> = methods
+            .iter()
+            .map(|m| {
+                cells
+                    .iter()
+                    .find(|c| c.point == p && c.method == *m)
+                    .map_or("—".into(), Cell::text)
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "| {} rpm, {}, {}, {} | {} |",
+            p.rpm,
+            p.edges,
+            p.radius_mm,
+            p.positions,
+            row.join(" | ")
+        );
+    }
+    s
+}
+
+/// The grid table as CSV (one line per run).
+pub fn csv(cells: &[Cell]) -> String {
+    let mut s = String::from(
+        "rpm,edges,radius_mm,positions,method,touchdown,lag_us,overshoot_pct,window_error_rms_um,\
+         surface_pv_um,cut_window_error_rms_um,cut_spin_speed_rpm,duty_saturated_pct,meets_targets\n",
+    );
+    for c in cells {
+        let p = c.point;
+        let v: Vec<String> = c.values.iter().map(|v| format!("{v:.4}")).collect();
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{}",
+            p.rpm,
+            p.edges,
+            p.radius_mm,
+            p.positions,
+            c.method.name(),
+            c.touchdown,
+            v.join(","),
+            c.meets_targets()
+        );
+    }
+    s
+}
+
+/// Options of a grid study.
+#[derive(Clone, Debug)]
+pub struct GridOptions {
+    /// Bus profile.
+    pub profile: Profile,
+    /// Methods (columns).
+    pub methods: Vec<Method>,
+    /// Output directory: one run directory and scenario file per cell, grid.csv, grid.md.
+    pub out: PathBuf,
+    /// Parallel runs.
+    pub jobs: usize,
+    /// Keep each run's recording and bus log.
+    pub keep: bool,
+}
+
+/// Run the grid: every point of [`GRID`] with every method; writes the scenario files, the
+/// runs, grid.csv and grid.md into the output directory and returns the cells.
+pub fn study(opts: &GridOptions) -> anyhow::Result<Vec<Cell>> {
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
+    // Every scenario first: a bad one fails before anything runs.
+    let mut runs = Vec::new();
+    for p in GRID {
+        for &m in &opts.methods {
+            let name = format!("{}_{}_{}", opts.profile.name(), p.name(), m.name());
+            let path = opts.out.join(format!("{name}.toml"));
+            let text = scenario_text(opts.profile, p, m, false)?;
+            std::fs::write(&path, &text).with_context(|| format!("writing {}", path.display()))?;
+            let sc = Scenario::from_toml_str(&text, &path)?;
+            runs.push((*p, m, sc, opts.out.join(&name)));
+        }
+    }
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let results = crate::shard::parallel(
+        opts.jobs,
+        &runs,
+        can_protocol::shell::stop_requested,
+        |(p, m, sc, dir)| -> anyhow::Result<Cell> {
+            let o = run_one(sc, dir, opts.keep)?;
+            let cell = Cell::of(*p, *m, &o)?;
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+            println!("[{n}/{}] {}: {}", runs.len(), sc.name, cell.text());
+            Ok(cell)
+        },
+    );
+    let mut cells = Vec::new();
+    for r in results {
+        match r {
+            Some(c) => cells.push(c?),
+            None => anyhow::bail!("interrupted"),
+        }
+    }
+    std::fs::write(opts.out.join("grid.csv"), csv(&cells))?;
+    std::fs::write(opts.out.join("grid.md"), markdown(&cells, &opts.methods))?;
+    Ok(cells)
+}
+
+fn run_one(sc: &Scenario, out: &Path, keep: bool) -> anyhow::Result<RunOutcome> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let opts = RunOptions {
+        bus: None,
+        clock: None,
+        out: out.to_path_buf(),
+        spawn: false,
+        progress: false,
+    };
+    let o = rt
+        .block_on(run(sc, &opts))
+        .with_context(|| format!("grid run {}", sc.name))?;
+    if !keep {
+        for f in ["run.rrd", "bus.log", "surface.csv"] {
+            let _ = std::fs::remove_file(out.join(f));
+        }
+    }
+    Ok(o)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_timeline_leaves_each_phase_its_revolutions() {
+        for p in GRID {
+            for &m in Method::ALL {
+                let t = p.revolution();
+                let tl = timeline(p, m).unwrap();
+                // Runout identified (0.55 s + two revolutions) before tracking starts.
+                assert!(tl.track_on >= 0.55 + 2.0 * t, "{p:?}");
+                // Start angle (≤ 1 revolution), ramp, two identified revolutions before the
+                // checked one.
+                assert!(tl.tracking.0 >= tl.track_on + 3.0 * t + 0.05, "{p:?}");
+                assert!((tl.tracking.1 - tl.tracking.0 - t).abs() < 1e-12);
+                // The cut is announced after the checked revolution (the prefilter is frozen
+                // by then) and the board arrives 1 mm later at f_z = L.
+                assert!(tl.cut_start > tl.tracking.1, "{p:?} {m:?}");
+                let feed = feed_m_per_min(p).unwrap() / 60.0;
+                assert!(((tl.touch - tl.cut_start) * feed - 1e-3).abs() < 1e-9);
+                assert!(tl.surface.0 > tl.touch && tl.surface.1 - tl.surface.0 >= 1.6 - 1e-12);
+            }
+        }
+        // The paper point's feed: f_z = L = 3.93 mm, two edges, 100 rpm → 0.785 m/min (the
+        // paper's number).
+        let f = feed_m_per_min(&Point::new(100.0, 2, 62.5, 50)).unwrap();
+        assert!((f - 0.785).abs() < 0.001, "{f}");
+    }
+
+    #[test]
+    fn every_generated_scenario_loads_and_the_catalog_holds_the_generators_output() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("catalog");
+        for p in GRID {
+            for &m in Method::ALL {
+                for profile in [Profile::Fd, Profile::Classic] {
+                    let text = scenario_text(profile, p, m, false).unwrap();
+                    let sc = Scenario::from_toml_str(&text, &dir.join("x.toml")).unwrap();
+                    assert_eq!(sc.profile, profile);
+                }
+            }
+            let name = catalog_name(Profile::Fd, p);
+            let path = dir.join(format!("{name}.toml"));
+            let on_disk = std::fs::read_to_string(&path)
+                .unwrap_or_else(|e| panic!("{}: {e} (write it with `hil grid --write-catalog`)", path.display()));
+            assert_eq!(
+                on_disk,
+                catalog_text(Profile::Fd, p).unwrap(),
+                "{} differs from the generator: `hil grid --write-catalog scenarios/catalog`",
+                path.display()
+            );
+        }
+    }
+
+    #[test]
+    fn methods_parse_and_bad_points_are_refused() {
+        assert_eq!("prefilter".parse::<Method>(), Ok(Method::Prefilter));
+        assert!("magic".parse::<Method>().unwrap_err().contains("magic"));
+        assert!(Point::new(100.0, 3, 62.5, 50).geometry().is_err());
+        assert!(Point::new(100.0, 2, -1.0, 50).geometry().is_err());
+    }
+}
