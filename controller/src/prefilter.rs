@@ -50,7 +50,7 @@ impl Default for PrefilterConfig {
     /// The defaults of `[prefilter]` in controller/controller.toml.
     fn default() -> Self {
         PrefilterConfig {
-            revolutions: 2,
+            revolutions: 3,
             max_frequency: 400.0,
             min_share: 0.01,
             max_gain: 2.0,

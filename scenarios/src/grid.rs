@@ -5,7 +5,7 @@
 //! The timeline, in revolutions T = 60/rpm of the point's speed: spin up at 0.1 s; the runout
 //! is identified in hover over two revolutions once the speed is constant (≈ 0.6 s + 2T);
 //! tracking is switched on, reaches full amplitude within one revolution and the ramp; the
-//! harmonic prefilter identifies the loop over two revolutions; one revolution of tracking only
+//! harmonic prefilter identifies the loop over three revolutions; one revolution of tracking only
 //! is checked (lag, overshoot, window error); then the board arrives (1 mm of approach) and the
 //! surface is checked over max(1.6 s, 2T) of cutting. With learning, the tracking window comes
 //! three learned revolutions later and the surface two more revolutions into the cut.
@@ -183,8 +183,9 @@ pub fn timeline(p: &Point, method: Method) -> anyhow::Result<Timeline> {
     // Runout: speed constant ≈ 0.35 s, 0.2 s settling, two revolutions.
     let runout_done = 0.6 + 2.0 * t;
     let track_on = runout_done + 0.05;
-    // The start angle is met within a revolution; the 50 ms ramp; two identified revolutions.
-    let identified = track_on + t + 0.05 + 2.0 * t;
+    // The start angle is met within a revolution; the 50 ms ramp; three identified
+    // revolutions (controller.toml [prefilter] revolutions).
+    let identified = track_on + t + 0.05 + 3.0 * t;
     let w0 = identified + 0.02 + if learning { 3.0 * t } else { 0.0 };
     let tracking = (w0, w0 + t);
     let touch = tracking.1 + 0.1;
@@ -219,8 +220,46 @@ fn known_limit(profile: Profile, p: &Point, metric: Metric) -> Option<&'static s
 
 type LimitKey = (Profile, u32, u32, f64, Metric);
 
-/// The measured limits of the default method (see [`known_limit`]).
-const LIMITS: &[(LimitKey, &str)] = &[];
+/// The measured limits of the default method (see [`known_limit`]); the numbers are the
+/// catalog runs' and the experiments named in docs/validation.md.
+const LIMITS: &[(LimitKey, &str)] = &[
+    (
+        (Profile::Fd, 100, 2, 30.0, Metric::OvershootPct),
+        "target of issue 11, not reached: measured 7.0 %; cause: the harmonics above the prefilter's \
+         400 Hz limit, which the loop amplifies (|T| 1.4 at 417 Hz, 2.0 at 583 Hz): corrected up to \
+         1.5 kHz it is 3.2 % here, but at the paper point, where the bridges saturate at the \
+         acceleration steps, that costs 16 us of lag; not the probe noise (7.0, 6.0, 6.7 % at 0.2, \
+         0.1, 0.05 um rms)",
+    ),
+    (
+        (Profile::Fd, 150, 2, 62.5, Metric::OvershootPct),
+        "target of issue 11, not reached: measured 16.0 %; cause: the bridges saturate in 3.1 % of the \
+         duties (eqs. 4-5's acceleration steps, 2.25 times the paper point's): above the FD speed \
+         ceiling (docs/validation.md)",
+    ),
+    (
+        (Profile::Fd, 150, 2, 62.5, Metric::WindowErrorRmsUm),
+        "not reached: measured 3.7 um rms; cause: the bridges saturate in 3.1 % of the duties, above \
+         the FD speed ceiling",
+    ),
+    (
+        (Profile::Fd, 200, 2, 62.5, Metric::OvershootPct),
+        "target of issue 11, not reached: measured 64 %; cause: the bridges saturate in 7.3 % of the \
+         duties, far above the FD speed ceiling",
+    ),
+    (
+        (Profile::Fd, 200, 2, 62.5, Metric::WindowErrorRmsUm),
+        "not reached: measured 16.6 um rms; cause: the bridges saturate in 7.3 % of the duties, far \
+         above the FD speed ceiling",
+    ),
+    (
+        (Profile::Fd, 100, 6, 80.0, Metric::SurfacePvUm),
+        "target of issue 11, not reached: measured 11.0 um; cause: the spindle motor: the speed sags \
+         to 85 rpm in the cut (6 edges at R 80 mm brake it most), so the feed per edge is 1.17 L and \
+         the flats no longer meet (the ideal path at the sagging angle alone leaves about 7 um); \
+         not the tracking (cut window error 0.94 um rms)",
+    ),
+];
 
 fn check(
     s: &mut String,
@@ -638,9 +677,9 @@ mod tests {
                 let tl = timeline(p, m).unwrap();
                 // Runout identified (0.55 s + two revolutions) before tracking starts.
                 assert!(tl.track_on >= 0.55 + 2.0 * t, "{p:?}");
-                // Start angle (≤ 1 revolution), ramp, two identified revolutions before the
+                // Start angle (≤ 1 revolution), ramp, three identified revolutions before the
                 // checked one.
-                assert!(tl.tracking.0 >= tl.track_on + 3.0 * t + 0.05, "{p:?}");
+                assert!(tl.tracking.0 >= tl.track_on + 4.0 * t + 0.05, "{p:?}");
                 assert!((tl.tracking.1 - tl.tracking.0 - t).abs() < 1e-12);
                 // The cut is announced after the checked revolution (the prefilter is frozen
                 // by then) and the board arrives 1 mm later at f_z = L.
