@@ -45,6 +45,7 @@ pub fn init_logging() {
 /// `RUST_BACKTRACE` is set — twenty frames of noise for a user error such as a missing file.
 /// Backtraces stay for bugs: a panic still prints one.
 pub fn run_main(body: impl FnOnce() -> anyhow::Result<()>) -> std::process::ExitCode {
+    quiet_broken_pipe();
     match body() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
@@ -52,4 +53,25 @@ pub fn run_main(body: impl FnOnce() -> anyhow::Result<()>) -> std::process::Exit
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// A closed standard output (`hil list | head -1`) ends the program quietly with the status a
+/// shell shows for a C tool killed by SIGPIPE (141), instead of a panic and a backtrace. Rust
+/// ignores SIGPIPE so that a write to a dead socket is an error, not death; `println!` then
+/// panics on the broken pipe, and this hook turns exactly that panic into the exit. (Child
+/// processes die with the runner: `PR_SET_PDEATHSIG`, docs/architecture.md §7.2.)
+fn quiet_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let msg = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.starts_with("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default(info);
+    }));
 }

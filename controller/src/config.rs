@@ -5,8 +5,8 @@
 use crate::cycle::{Limits, Poles, Tuning};
 use crate::estimator::ObserverTuning;
 use crate::learning::LearningConfig;
-use crate::prefilter::PrefilterConfig;
 use crate::mapping::MappingFile;
+use crate::prefilter::PrefilterConfig;
 use crate::trajectory::{Geometry, LagCompensation, Lead, Shape, Trajectory};
 use can_protocol::{BusSpec, Profile};
 use serde::Deserialize;
@@ -433,9 +433,14 @@ impl ControllerConfig {
             land_time: pos("land_time_s", s.land_time_s)
                 .map_err(|_| bad("supervisor.land_time_s", "must be > 0".into()))?,
             max_bad_sets: s.max_bad_sets,
-            error_limit: s.error_limit_um * 1e-6,
-            innovation_limit: s.innovation_limit_um * 1e-6,
-            current_mismatch: s.current_mismatch_a,
+            error_limit: pos("error_limit_um", s.error_limit_um)
+                .map_err(|_| bad("supervisor.error_limit_um", "must be > 0".into()))?
+                * 1e-6,
+            innovation_limit: pos("innovation_limit_um", s.innovation_limit_um)
+                .map_err(|_| bad("supervisor.innovation_limit_um", "must be > 0".into()))?
+                * 1e-6,
+            current_mismatch: pos("current_mismatch_a", s.current_mismatch_a)
+                .map_err(|_| bad("supervisor.current_mismatch_a", "must be > 0".into()))?,
             current_mismatch_periods: s.current_mismatch_periods,
             disturbance_feedforward: s.disturbance_feedforward,
             stuck_samples: s.stuck_samples.max(2),
@@ -444,7 +449,8 @@ impl ControllerConfig {
         // The runout is identified for the learner and for the prefilter (which measures the
         // loop against the runout-free tool plane); only the learner learns.
         let runout_only = !lf.enabled && t.prefilter && lf.separate_runout;
-        let learning = if lf.enabled || runout_only {
+        // Checked whether on or not: a typo must not wait until the feature is switched on.
+        {
             if !(lf.gain > 0.0 && lf.gain < 2.0) {
                 return Err(bad(
                     "learning.gain",
@@ -475,21 +481,21 @@ impl ControllerConfig {
                     "runout_orders must be in 1..=32 and runout_revolutions ≥ 1".into(),
                 ));
             }
-            Some(LearningConfig {
-                learn: lf.enabled,
-                separate_runout: lf.separate_runout,
-                runout_orders: lf.runout_orders,
-                runout_revolutions: lf.runout_revolutions,
-                max_runout: lf.max_runout_um / 1e6,
-                max_frequency: lf.max_frequency_hz,
-                gain: lf.gain,
-                leak: lf.leak,
-            })
-        } else {
-            None
-        };
+        }
+        let learning = (lf.enabled || runout_only).then(|| LearningConfig {
+            learn: lf.enabled,
+            separate_runout: lf.separate_runout,
+            runout_orders: lf.runout_orders,
+            runout_revolutions: lf.runout_revolutions,
+            max_runout: lf.max_runout_um / 1e6,
+            max_frequency: lf.max_frequency_hz,
+            gain: lf.gain,
+            leak: lf.leak,
+        });
+
         let pf = &f.prefilter;
-        let prefilter = if t.prefilter {
+        // Checked whether on or not (the classic profile keeps it off by default).
+        {
             if pf.revolutions == 0 || pf.revolutions > 100 {
                 return Err(bad(
                     "prefilter.revolutions",
@@ -520,16 +526,15 @@ impl ControllerConfig {
                     format!("must be in (0, 90)°, got {}", pf.max_phase_deg),
                 ));
             }
-            Some(PrefilterConfig {
-                revolutions: pf.revolutions,
-                max_frequency: pf.max_frequency_hz,
-                min_share: pf.min_share,
-                max_gain: pf.max_gain,
-                max_phase: pf.max_phase_deg.to_radians(),
-            })
-        } else {
-            None
-        };
+        }
+        let prefilter = t.prefilter.then(|| PrefilterConfig {
+            revolutions: pf.revolutions,
+            max_frequency: pf.max_frequency_hz,
+            min_share: pf.min_share,
+            max_gain: pf.max_gain,
+            max_phase: pf.max_phase_deg.to_radians(),
+        });
+
         if !(f.bus.sensor_timeout_ms.is_finite() && f.bus.sensor_timeout_ms > 0.0) {
             return Err(bad("bus.sensor_timeout_ms", "must be > 0".into()));
         }
@@ -571,7 +576,8 @@ mod tests {
             })
         );
         let off = |extra: &[&str]| {
-            let set: Vec<spindle::file::Setting> = extra.iter().map(|s| s.parse().unwrap()).collect();
+            let set: Vec<spindle::file::Setting> =
+                extra.iter().map(|s| s.parse().unwrap()).collect();
             ControllerConfig::load(None, None, &set)
         };
         let plain = off(&["tuning.fd.prefilter=false"]).unwrap();

@@ -121,6 +121,15 @@ impl Tuning {
     pub fn force_delay(&self) -> f64 {
         self.loop_delay + self.period
     }
+
+    /// The highest frequency the learning compensation may learn, Hz: where the force path's
+    /// delay θ alone costs 45° of phase, f = 1/(8θ). The scalar learner converges only where
+    /// the loop's phase stays within ±90° (|1 − γT| < 1), and θ is the part of that phase the
+    /// model knows for certain (FD: θ = 456 µs, 274 Hz; classic: 1.83 ms, 68 Hz — beyond it a
+    /// 250 Hz limit made the learner diverge and the rotor touch down).
+    pub fn learning_limit(&self) -> f64 {
+        1.0 / (8.0 * self.force_delay())
+    }
 }
 
 /// One cycle's input.
@@ -287,8 +296,11 @@ impl Controller {
         s
     }
 
-    /// Switch the learning compensation on (see [`crate::learning`]).
-    pub fn enable_learning(&mut self, config: crate::learning::LearningConfig) {
+    /// Switch the learning compensation on (see [`crate::learning`]). The learned frequencies
+    /// stop at the loop model's robustness margin, [`Tuning::learning_limit`], whatever the
+    /// configuration asks.
+    pub fn enable_learning(&mut self, mut config: crate::learning::LearningConfig) {
+        config.max_frequency = config.max_frequency.min(self.tuning.learning_limit());
         self.learner = Some(crate::learning::Learner::new(config));
     }
 
@@ -298,28 +310,37 @@ impl Controller {
         self.prefilter = Some(crate::prefilter::Prefilter::new(config));
     }
 
-    /// The tool-plane y of an estimate (runout-free when the runout is separated), m.
-    fn tool_y(&self, est: &Estimate) -> f64 {
+    /// The tool-plane y the probes measure (runout-free when the runout is separated), m:
+    /// what the prefilter identifies the loop by and the learner learns from (one signal, so
+    /// that the response the prefilter hands to the learner is the learner's).
+    fn tool_y(&self, est: &Estimate, probes: &[f64; 5]) -> f64 {
+        let m = self.estimator.measured(probes, est.pose.x);
         let arm = self.spindle.layout.tool - est.pose.x;
-        est.pose.y + arm * est.pose.theta
+        m[1] + arm * m[4]
     }
 
     /// The prefilter's part of a cycle with a fresh sensor set: identify while tracking with
     /// compensation at full amplitude and before any cut is announced (the cutting force is
     /// not the loop's response).
     fn identify(&mut self, est: &Estimate, probes: &[f64; 5]) {
-        let m = self.estimator.measured(probes, est.pose.x);
-        let arm = self.spindle.layout.tool - est.pose.x;
-        let tool = m[1] + arm * m[4];
+        let tool = self.tool_y(est, probes);
         let Some(f) = self.prefilter.as_mut() else {
             return;
         };
         let t = &self.trajectory;
         if self.state != State::Tracking || t.scale < 1.0 || !t.compensate || self.cut.is_some() {
+            // A revolution is identified without a break or not at all.
+            f.interrupt();
             return;
         }
         let p = t.phase(est.phi);
-        if f.sample(p, est.omega, t.fundamental_order(), t.ideal(est.phi).0, tool) {
+        if f.sample(
+            p,
+            est.omega,
+            t.fundamental_order(),
+            t.ideal(est.phi).0,
+            tool,
+        ) {
             self.trajectory.prefilter = f.correction.clone();
             if f.done() {
                 // The learner's corrections pass through the same loop: it learns with the
@@ -482,6 +503,11 @@ impl Controller {
             Command::Compensation(c) => {
                 self.trajectory.comp = c;
                 self.trajectory.lead = Lead::Paper;
+                // The loop the prefilter identified had the other lead: identify it again.
+                self.trajectory.prefilter = Default::default();
+                if let Some(f) = self.prefilter.as_mut() {
+                    f.reset();
+                }
             }
             Command::Speed {
                 setpoint,
@@ -561,8 +587,8 @@ impl Controller {
 
     /// The learning compensation's part of a cycle with a fresh sensor set: runout
     /// identification in hover, learning while tracking at full amplitude.
-    fn learn(&mut self, est: &Estimate, currents: &[f64; COILS]) {
-        let tool_y = self.tool_y(est);
+    fn learn(&mut self, est: &Estimate, currents: &[f64; COILS], probes: &[f64; 5]) {
+        let tool_y = self.tool_y(est, probes);
         let Some(l) = self.learner.as_mut() else {
             return;
         };
@@ -599,7 +625,8 @@ impl Controller {
                     self.trajectory.learned = l.correction.clone();
                 }
             }
-            _ => {}
+            // A revolution is learned without a break or not at all.
+            _ => l.interrupt(),
         }
     }
 
@@ -633,9 +660,9 @@ impl Controller {
         // The spin: the cut's braking and the drive's speed loop pushing back against it (the
         // nominal spindle file's motor model at the estimated speed, with the machine's last
         // speed command), so that the angle loop expects the dip the plant has.
-        let drive = self
-            .speed_command
-            .map_or(0.0, |(set, limit)| self.spindle.motor.acceleration(set, limit, omega));
+        let drive = self.speed_command.map_or(0.0, |(set, limit)| {
+            self.spindle.motor.acceleration(set, limit, omega)
+        });
         self.estimator.angle.known_accel = model.spin_acceleration(&coming) + drive;
         (ff, force(0.0))
     }
@@ -727,10 +754,15 @@ impl Controller {
             };
             if crossed || self.state == State::Tracking {
                 self.trajectory.compensate = comp;
-                // A new tracking phase: the prefilter identifies the loop afresh.
+                // A new tracking phase: the prefilter identifies the loop afresh and the
+                // learner starts from nothing (both belong to the last phase's speed and lead).
                 self.trajectory.prefilter = Default::default();
+                self.trajectory.learned = Default::default();
                 if let Some(f) = self.prefilter.as_mut() {
                     f.reset();
+                }
+                if let Some(l) = self.learner.as_mut() {
+                    l.reset_learning();
                 }
                 if ramp > 0.0 {
                     self.trajectory.ramp_time = ramp;
@@ -772,7 +804,7 @@ impl Controller {
         v_ref[1] += r.v;
         a_ref[1] += r.a;
         if input.fresh {
-            self.learn(&est, &s.currents);
+            self.learn(&est, &s.currents, &probes);
             self.identify(&est, &probes);
         }
         out.ref_y = Reference {

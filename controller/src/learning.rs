@@ -413,15 +413,14 @@ impl Learner {
         false
     }
 
-    /// Correction of the y reference (position, velocity, acceleration) at φ, ω: to be
-    /// subtracted.
-    #[inline]
-    pub fn reference_correction(&self, phi: f64, omega: f64) -> (f64, f64, f64) {
-        if self.correction.orders() == 0 {
-            return (0.0, 0.0, 0.0);
+    /// A break in the tracking samples (not tracking at full amplitude, or waiting for the
+    /// prefilter): the revolution under way is dropped, and the next sample starts a new one
+    /// (its angle step is not taken from a sample revolutions old).
+    pub fn interrupt(&mut self) {
+        self.last_phi = None;
+        if self.error.orders() > 0 {
+            self.error = FourierAccumulator::new(self.error.orders());
         }
-        let (c, dc, ddc) = self.correction.eval(phi);
-        (c, omega * dc, omega * omega * ddc)
     }
 
     /// Forget the learned correction (tracking stopped); the runout stays.
@@ -463,6 +462,47 @@ mod tests {
             let h = 1e-5;
             assert!((dy - (f.eval(p + h).0 - f.eval(p - h).0) / (2.0 * h)).abs() < 1e-6);
             assert!((ddy - (f.eval(p + h).1 - f.eval(p - h).1) / (2.0 * h)).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn an_implausible_runout_is_rejected_and_a_plausible_one_kept() {
+        // Hover identification of a 1 × disturbance D_1 = −(Ω² + k) R_1 on y only, K = k I:
+        // R_1 = 5 µm is kept, 50 µm (a force in hover, not runout) rejected against the 20 µm
+        // bound, reported with its size. Probes read y directly (the identity geometry).
+        let (omega, k) = (10.47, 3.1e4);
+        for (r1, kept) in [(5e-6, true), (50e-6, false)] {
+            let mut l = Learner::new(LearningConfig {
+                runout_orders: 1,
+                runout_revolutions: 1,
+                ..LearningConfig::default()
+            });
+            l.phase = Phase::Identifying;
+            l.ident_omega = omega;
+            let d1 = -(omega * omega + k) * r1;
+            let n = 4000;
+            let dphi = TAU / n as f64;
+            for i in 0..=n {
+                let phi = i as f64 * dphi;
+                l.hover_sample(
+                    250e-6,
+                    phi,
+                    omega,
+                    &[d1 * phi.cos(), 0.0, 0.0, 0.0],
+                    &[0.0; 8],
+                );
+            }
+            l.finish_identification(&(Matrix4::identity() * k), |q| *q);
+            assert_eq!(l.phase, Phase::Ready);
+            let got = l.runout.axes[0].a.first().copied().unwrap_or(0.0);
+            if kept {
+                assert!((got - r1).abs() < 1e-3 * r1, "{got}");
+                assert_eq!(l.runout_rejected, None);
+            } else {
+                assert_eq!(l.runout.axes[0].orders(), 0, "nothing subtracted");
+                let rej = l.runout_rejected.expect("rejected");
+                assert!((rej - r1).abs() < 1e-3 * r1, "{rej}");
+            }
         }
     }
 
@@ -521,7 +561,12 @@ mod tests {
         let (omega, dt) = (10.0, 250e-6);
         let mut phi: f64 = 0.0;
         for _ in 0..(12.0 * TAU / omega / dt) as usize {
-            let e = e0(phi) - l.reference_correction(phi, omega).0;
+            let c = if l.correction.orders() > 0 {
+                l.correction.eval(phi).0
+            } else {
+                0.0
+            };
+            let e = e0(phi) - c;
             l.tracking_sample(phi.rem_euclid(TAU), omega, e);
             phi += omega * dt;
         }

@@ -148,6 +148,17 @@ impl Prefilter {
         self.revolutions >= self.config.revolutions
     }
 
+    /// A break in the samples (not tracking at full amplitude, or a cut announced): the
+    /// revolution under way is dropped; the next sample starts a new one.
+    pub fn interrupt(&mut self) {
+        self.last_p = None;
+        if self.ideal.orders() > 0 {
+            let n = self.ideal.orders();
+            self.ideal = FourierAccumulator::new(n);
+            self.output = FourierAccumulator::new(n);
+        }
+    }
+
     /// Forget everything (a new tracking phase: the speed or the geometry may differ).
     pub fn reset(&mut self) {
         *self = Prefilter::new(self.config);
@@ -155,7 +166,7 @@ impl Prefilter {
 
     /// One sample of tracking at full amplitude without cutting: the trajectory angle p (from
     /// the start of window 1), the speed ω, the trajectory's fundamental order m, the ideal
-    /// reference y_d(p) and the controller's tool-plane estimate. Returns true when a
+    /// reference y_d(p) and the tool-plane position the probes measure. Returns true when a
     /// revolution completed and the correction changed.
     pub fn sample(&mut self, p: f64, omega: f64, step: u32, ideal: f64, tool: f64) -> bool {
         if self.done() || step == 0 {
@@ -168,8 +179,7 @@ impl Prefilter {
         self.last_p = Some(p);
         let m = f64::from(step);
         if self.ideal.orders() == 0 {
-            let orders = ((self.config.max_frequency * TAU / omega.max(1e-3) / m).floor()
-                as usize)
+            let orders = ((self.config.max_frequency * TAU / omega.max(1e-3) / m).floor() as usize)
                 .clamp(1, 400);
             self.ideal = FourierAccumulator::new(orders);
             self.output = FourierAccumulator::new(orders);
@@ -206,21 +216,26 @@ impl Prefilter {
                 continue;
             };
             let (gain, phase) = (t.0.hypot(t.1), t.1.atan2(t.0));
+            let frequency = f64::from(order) * omega / TAU;
             let credible = order >= MIN_ORDER
+                && frequency <= self.config.max_frequency
                 && d.0.hypot(d.1) >= self.config.min_share * largest
                 && gain <= self.config.max_gain
                 && gain * self.config.max_gain >= 1.0
                 && phase.abs() <= self.config.max_phase;
-            if credible {
-                // C = Y_d (1 − 1/T̂).
+            // C = Y_d (1 − 1/T̂) where credible; elsewhere no correction (so the flag and the
+            // correction agree, also when a harmonic stops being credible).
+            let cc = if credible {
                 let inv = div((1.0, 0.0), t).unwrap_or((1.0, 0.0));
-                let cc = mul(d, (1.0 - inv.0, -inv.1));
-                c.a[k] = cc.0;
-                c.b[k] = -cc.1;
-            }
+                mul(d, (1.0 - inv.0, -inv.1))
+            } else {
+                (0.0, 0.0)
+            };
+            c.a[k] = cc.0;
+            c.b[k] = -cc.1;
             self.response.push(Response {
                 order,
-                frequency: f64::from(order) * omega / TAU,
+                frequency,
                 gain,
                 phase,
                 corrected: credible,
@@ -245,7 +260,11 @@ mod tests {
             15e-6 * psi.cos() + 0.6e-6 * (3.0 * psi).sin()
         };
         // The loop: harmonic 1 gain 0.88, lead 3.5°; harmonic 3 gain 1.1, lag 10°.
-        let t = [(0.88, 3.5f64.to_radians()), (1.0, 0.0), (1.1, -10f64.to_radians())];
+        let t = [
+            (0.88, 3.5f64.to_radians()),
+            (1.0, 0.0),
+            (1.1, -10f64.to_radians()),
+        ];
         let out = |p: f64, c: &Harmonics| {
             let psi = f64::from(m) * p;
             let mut y = 0.0;
@@ -269,21 +288,28 @@ mod tests {
         let mut f = Prefilter::new(PrefilterConfig::default());
         let mut p: f64 = 0.2;
         let mut revs = 0;
-        while revs < 2 {
+        while !f.done() {
             let y = out(p, &f.correction);
             if f.sample(p.rem_euclid(TAU), omega, m, yd(p), y) {
                 revs += 1;
                 if revs == 1 {
-                    let r = &f.response;
-                    assert!((r[0].gain - 0.88).abs() < 1e-3, "{:?}", r[0]);
-                    assert!((r[0].phase - 3.5f64.to_radians()).abs() < 1e-3, "{:?}", r[0]);
-                    assert!((r[2].gain - 1.1).abs() < 1e-2 && r[2].corrected, "{:?}", r[2]);
-                    // Harmonic 2 is absent from the reference: not corrected.
-                    assert!(!r[1].corrected);
+                    let at = |order: u32| {
+                        *f.response
+                            .iter()
+                            .find(|r| r.order == order)
+                            .unwrap_or_else(|| panic!("order {order} not identified"))
+                    };
+                    let (h1, h3) = (at(50), at(150));
+                    assert!((h1.gain - 0.88).abs() < 1e-3, "{h1:?}");
+                    assert!((h1.phase - 3.5f64.to_radians()).abs() < 1e-3, "{h1:?}");
+                    assert!((h3.gain - 1.1).abs() < 1e-2 && h3.corrected, "{h3:?}");
+                    // Harmonic 2 is absent from the reference: not corrected, if identified.
+                    assert!(f.response.iter().all(|r| r.order != 100 || !r.corrected));
                 }
             }
             p += omega * dt;
         }
+        assert_eq!(revs, PrefilterConfig::default().revolutions);
         // With the correction in place the output is the ideal to the accumulation's
         // discretisation (250 µs steps over one revolution).
         let worst = (0..1000)

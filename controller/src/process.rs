@@ -471,11 +471,12 @@ fn host_command(message: &str, get: &impl Fn(&str) -> f64) -> Option<Command> {
         })),
         "HOST_SPEED" => {
             let (setpoint, accel_limit) = (get("SpeedSetpoint"), get("AccelLimit"));
-            (setpoint.is_finite() && accel_limit.is_finite() && accel_limit >= 0.0)
-                .then_some(Command::Speed {
+            (setpoint.is_finite() && accel_limit.is_finite() && accel_limit >= 0.0).then_some(
+                Command::Speed {
                     setpoint,
                     accel_limit,
-                })
+                },
+            )
         }
         "HOST_CUT" => {
             let plan = crate::cutting::CutPlan {
@@ -487,5 +488,31 @@ fn host_command(message: &str, get: &impl Fn(&str) -> f64) -> Option<Command> {
             (plan.feed == 0.0 || plan.validate(f64::INFINITY).is_ok()).then_some(Command::Cut(plan))
         }
         _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn host_speed_is_the_drive_command_and_bad_values_are_refused() {
+        // amb.dbc HOST_SPEED: SpeedSetpoint rad/s, AccelLimit rad/s².
+        let frame = |set: f64, lim: f64| {
+            move |n: &str| match n {
+                "SpeedSetpoint" => set,
+                "AccelLimit" => lim,
+                _ => 0.0,
+            }
+        };
+        assert_eq!(
+            host_command("HOST_SPEED", &frame(10.472, 50.0)),
+            Some(Command::Speed {
+                setpoint: 10.472,
+                accel_limit: 50.0
+            })
+        );
+        assert_eq!(host_command("HOST_SPEED", &frame(f64::NAN, 0.0)), None);
+        assert_eq!(host_command("HOST_SPEED", &frame(10.0, -1.0)), None);
     }
 }

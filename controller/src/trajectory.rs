@@ -294,8 +294,8 @@ pub struct Trajectory {
     /// lead (so it passes through the same loop as the reference it corrects; see
     /// [`crate::prefilter`]).
     pub prefilter: Harmonics,
-    /// The learning compensation's correction (a series in the spin angle), subtracted
-    /// like the prefilter's (see [`crate::learning`]).
+    /// The learning compensation's correction (a series in the spin angle), subtracted in
+    /// [`Trajectory::reference`] (see [`crate::learning`]).
     pub learned: Fourier,
 }
 
@@ -340,15 +340,11 @@ impl Trajectory {
     }
 
     /// Reference at spin angle φ and speed ω without ramp or lead: the ideal one minus the
-    /// prefilter's and the learner's corrections.
+    /// prefilter's correction.
     #[inline]
     pub fn raw(&self, phi: f64, omega: f64) -> Reference {
         let (y, dy, ddy) = self.ideal(phi);
-        let (mut c, mut dc, mut ddc) = self.prefilter.eval(phi - self.angle_offset);
-        if self.learned.orders() > 0 {
-            let (l, dl, ddl) = self.learned.eval(phi);
-            (c, dc, ddc) = (c + l, dc + dl, ddc + ddl);
-        }
+        let (c, dc, ddc) = self.prefilter.eval(phi - self.angle_offset);
         Reference {
             y: y - c,
             v: omega * (dy - dc),
@@ -371,6 +367,21 @@ impl Trajectory {
                 }
                 Lead::Model { delay } => r.a = self.raw(phi + delay * omega, omega).a,
             }
+        }
+        // The learner's correction: through the model lead like the reference it corrects (its
+        // acceleration θ ahead, so the prefilter's identified response holds for it); with the
+        // paper's blend or without compensation it is subtracted as it is (the blend's
+        // response at the learned orders is not identified, and the learner assumes ≈ 1).
+        if self.learned.orders() > 0 {
+            let lead = match self.lead {
+                Lead::Model { delay } if self.compensate => delay,
+                _ => 0.0,
+            };
+            let (l, dl, _) = self.learned.eval(phi);
+            let ddl = self.learned.eval(phi + lead * omega).2;
+            r.y -= l;
+            r.v -= omega * dl;
+            r.a -= omega * omega * ddl;
         }
         // The amplitude factor follows a smooth (raised-cosine) ramp.
         let s = smooth_step(self.scale);

@@ -176,16 +176,31 @@ pub fn feed_m_per_min(p: &Point) -> anyhow::Result<f64> {
     Ok(p.geometry()?.flat_feed(p.omega()) * 60.0)
 }
 
+/// When the `speed` event is sent, s.
+const SPEED_AT: f64 = 0.1;
+
+/// When the nominal spindle's speed is constant to the learner's 0.5 % after the `speed`
+/// event at [`SPEED_AT`]: the drive accelerates at its limit until it is within a_max τ of the
+/// set speed, then closes the rest exponentially with τ (spindle/nominal.toml [motor]).
+pub fn speed_constant(p: &Point) -> f64 {
+    let m = spindle::Spindle::nominal().motor;
+    let (w, tau, amax) = (p.omega(), m.speed_time_constant, m.max_acceleration);
+    let limited = (w - amax * tau).max(0.0) / amax;
+    let left = w.min(amax * tau);
+    SPEED_AT + limited + tau * (left / (0.005 * w)).max(1.0).ln()
+}
+
 /// The timeline (see the module documentation).
 pub fn timeline(p: &Point, method: Method) -> anyhow::Result<Timeline> {
     let t = p.revolution();
     let learning = method == Method::Learning;
-    // Runout: speed constant ≈ 0.35 s, 0.2 s settling, two revolutions.
-    let runout_done = 0.6 + 2.0 * t;
+    let runout_revs = f64::from(controller::learning::LearningConfig::default().runout_revolutions);
+    let prefilter_revs = f64::from(controller::prefilter::PrefilterConfig::default().revolutions);
+    // Runout: the learner's 0.2 s of constant speed, then its revolutions (+ 50 ms margin).
+    let runout_done = speed_constant(p) + 0.2 + runout_revs * t;
     let track_on = runout_done + 0.05;
-    // The start angle is met within a revolution; the 50 ms ramp; three identified
-    // revolutions (controller.toml [prefilter] revolutions).
-    let identified = track_on + t + 0.05 + 3.0 * t;
+    // The start angle is met within a revolution; the 50 ms ramp; the prefilter's revolutions.
+    let identified = track_on + t + 0.05 + prefilter_revs * t;
     let w0 = identified + 0.02 + if learning { 3.0 * t } else { 0.0 };
     let tracking = (w0, w0 + t);
     let touch = tracking.1 + 0.1;
@@ -336,7 +351,7 @@ pub fn scenario_text(
     let _ = writeln!(
         s,
         "[[event]]\nat_s = 0.02\naction = \"levitate\"\n\n\
-         [[event]]\nat_s = 0.1\naction = \"speed\"\nrpm = {}\n\n\
+         [[event]]\nat_s = {SPEED_AT}\naction = \"speed\"\nrpm = {}\n\n\
          [[event]]\nat_s = {:.4}\naction = \"track_on\"\ncompensate = {}\nstart_angle_deg = 180.0\nramp_time_s = 0.05",
         p.rpm,
         tl.track_on,
@@ -354,7 +369,8 @@ pub fn scenario_text(
             Some("grid study: issue 11's target, measured")
         }
     };
-    let dy = p.omega() * g.chord() / 2.0;
+    // ẏ at the window edges: ω dy/dp at p = 0 (= ω R sin(φ_l/2) = ωL/2).
+    let dy = p.omega() * g.arc(0.0).1;
     check(
         &mut s,
         Metric::LagUs,
@@ -509,6 +525,8 @@ impl Cell {
             return "touchdown".into();
         }
         let [lag, over, win, surface, ..] = self.values;
+        // −0.4 µs is shown as 0, not "-0".
+        let lag = if lag.abs() < 0.5 { 0.0 } else { lag };
         let mark = |ok: bool| if ok { "" } else { "✗" };
         format!(
             "{lag:.0}{} µs / {over:.1}{} % / {win:.2} µm / **{surface:.1}**{} µm",
@@ -604,6 +622,17 @@ pub struct GridOptions {
 /// Run the grid: every point of [`GRID`] with every method; writes the scenario files, the
 /// runs, grid.csv and grid.md into the output directory and returns the cells.
 pub fn study(opts: &GridOptions) -> anyhow::Result<Vec<Cell>> {
+    for (k, m) in opts.methods.iter().enumerate() {
+        if opts.methods[..k].contains(m) {
+            anyhow::bail!(
+                "method {} given twice (each method is one column and one run per point)",
+                m.name()
+            );
+        }
+    }
+    if opts.methods.is_empty() {
+        anyhow::bail!("no method given");
+    }
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating {}", opts.out.display()))?;
     // Every scenario first: a bad one fails before anything runs.
@@ -631,6 +660,15 @@ pub fn study(opts: &GridOptions) -> anyhow::Result<Vec<Cell>> {
             Ok(cell)
         },
     );
+    // An interrupted study writes no table: the runs cut short would show values of windows
+    // they never reached.
+    if can_protocol::shell::stop_requested() {
+        let finished = results.iter().filter(|r| r.is_some()).count();
+        anyhow::bail!(
+            "interrupted: {finished} of {} runs had started; no table written",
+            runs.len()
+        );
+    }
     let mut cells = Vec::new();
     for r in results {
         match r {
@@ -671,22 +709,50 @@ mod tests {
 
     #[test]
     fn the_timeline_leaves_each_phase_its_revolutions() {
+        let m = spindle::Spindle::nominal().motor;
         for p in GRID {
-            for &m in Method::ALL {
-                let t = p.revolution();
-                let tl = timeline(p, m).unwrap();
-                // Runout identified (0.55 s + two revolutions) before tracking starts.
-                assert!(tl.track_on >= 0.55 + 2.0 * t, "{p:?}");
+            // The speed, integrated from rest with the drive's law (an independent answer to
+            // the closed form): within 0.5 % of the set speed by speed_constant().
+            let (mut w, mut t, dt) = (0.0, SPEED_AT, 1e-5);
+            while (p.omega() - w).abs() > 0.005 * p.omega() {
+                w += m.acceleration(p.omega(), 0.0, w) * dt;
+                t += dt;
+            }
+            let tc = speed_constant(p);
+            assert!((t - tc).abs() < 5e-3, "{p:?}: {t} vs {tc}");
+            for &me in Method::ALL {
+                let rev = p.revolution();
+                let tl = timeline(p, me).unwrap();
+                let sc = Scenario::from_toml_str(
+                    &scenario_text(Profile::Fd, p, me, false).unwrap(),
+                    Path::new("x.toml"),
+                )
+                .unwrap();
+                // Hover at constant speed for the learner's 0.2 s and two revolutions before
+                // tracking is switched on.
+                assert!(tl.track_on >= t + 0.2 + 2.0 * rev, "{p:?}");
                 // Start angle (≤ 1 revolution), ramp, three identified revolutions before the
                 // checked one.
-                assert!(tl.tracking.0 >= tl.track_on + 4.0 * t + 0.05, "{p:?}");
-                assert!((tl.tracking.1 - tl.tracking.0 - t).abs() < 1e-12);
-                // The cut is announced after the checked revolution (the prefilter is frozen
-                // by then) and the board arrives 1 mm later at f_z = L.
-                assert!(tl.cut_start > tl.tracking.1, "{p:?} {m:?}");
-                let feed = feed_m_per_min(p).unwrap() / 60.0;
-                assert!(((tl.touch - tl.cut_start) * feed - 1e-3).abs() < 1e-9);
-                assert!(tl.surface.0 > tl.touch && tl.surface.1 - tl.surface.0 >= 1.6 - 1e-12);
+                assert!(tl.tracking.0 >= tl.track_on + 4.0 * rev + 0.05, "{p:?}");
+                // The cut is announced after the prefilter's revolutions (it freezes then), the
+                // board touches after the checked revolution, and the surface window ends with
+                // the run.
+                let (start, feed) = sc.cut.unwrap();
+                assert!(
+                    start > tl.tracking.0 && tl.touch > tl.tracking.1,
+                    "{p:?} {me:?}"
+                );
+                assert!((tl.surface.1 - sc.duration).abs() < 1e-3);
+                // 1 mm of approach at the feed for f_z = L: L = 2R sin(π/2N) per edge.
+                let chord = 2.0
+                    * p.radius_mm
+                    * 1e-3
+                    * (std::f64::consts::PI / (2.0 * f64::from(p.positions))).sin();
+                let v = chord * f64::from(p.edges) * p.rpm / 60.0;
+                // (the file prints the feed to 1e-5 m/min: half of that is the rounding)
+                assert!((feed - 60.0 * v).abs() <= 0.5e-5 + 1e-12, "{p:?}: {feed}");
+                // (start_s is printed to 0.1 ms: half of that, at the feed)
+                assert!(((tl.touch - start) * v - 1e-3).abs() <= 0.5e-4 * v + 1e-9);
             }
         }
         // The paper point's feed: f_z = L = 3.93 mm, two edges, 100 rpm → 0.785 m/min (the
@@ -708,8 +774,12 @@ mod tests {
             }
             let name = catalog_name(Profile::Fd, p);
             let path = dir.join(format!("{name}.toml"));
-            let on_disk = std::fs::read_to_string(&path)
-                .unwrap_or_else(|e| panic!("{}: {e} (write it with `hil grid --write-catalog`)", path.display()));
+            let on_disk = std::fs::read_to_string(&path).unwrap_or_else(|e| {
+                panic!(
+                    "{}: {e} (write it with `hil grid --write-catalog`)",
+                    path.display()
+                )
+            });
             assert_eq!(
                 on_disk,
                 catalog_text(Profile::Fd, p).unwrap(),

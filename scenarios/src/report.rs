@@ -21,11 +21,6 @@ pub const REPORT_SCENARIOS: &[&str] = &[
     "paper_compensated",
     "paper_kc_plus30",
     "paper_kc_minus30",
-    "grid_fd_3edges",
-    "grid_fd_4edges",
-    "grid_fd_6edges_r80",
-    "grid_fd_r30",
-    "grid_fd_80rpm_r80",
     "oracle_paper_192v",
     "paper_smooth",
     "paper_windowed",
@@ -39,6 +34,14 @@ pub const REPORT_SCENARIOS: &[&str] = &[
     "ceiling_fd",
     "ceiling_classic",
 ];
+
+/// The paper-point scenarios' windows (`paper_compensated` and its variants), s: tracking
+/// only (the revolution after the prefilter's identification), the surface, the window error in
+/// the cut.
+const TRACK: f64 = 4.4;
+const TRACK_END: f64 = 5.0;
+const CUT: f64 = 5.2;
+const CUT_ERR: f64 = 5.3;
 
 /// Speed-ceiling studies: (label, base scenario, extra controller settings).
 const CEILINGS: &[(&str, &str, &[&str])] = &[
@@ -55,6 +58,23 @@ const CEILINGS: &[(&str, &str, &[&str])] = &[
         &["trajectory.shape=smooth"],
     ),
 ];
+
+/// The grid studies of the report: (label, profile, methods).
+const GRIDS: &[(&str, can_protocol::Profile, &[crate::grid::Method])] = {
+    use crate::grid::Method::*;
+    &[
+        (
+            "FD (4 kHz CAN FD)",
+            can_protocol::Profile::Fd,
+            &[Conventional, Paper, Model, Prefilter, Learning],
+        ),
+        (
+            "classic (1 kHz CAN)",
+            can_protocol::Profile::Classic,
+            &[Conventional, Paper, Prefilter, Learning],
+        ),
+    ]
+};
 
 /// Speed range of the ceiling studies: (lowest, highest, scan step, bisection tolerance), rpm.
 pub const CEILING_RANGE: (f64, f64, f64, f64) = (50.0, 300.0, 25.0, 2.0);
@@ -153,8 +173,25 @@ pub fn report(rt: &tokio::runtime::Runtime, opts: &ReportOptions) -> anyhow::Res
         );
         ceilings.push((label, r));
     }
+    let mut grids: Vec<GridTable> = Vec::new();
+    for (label, profile, methods) in GRIDS {
+        let opts = crate::grid::GridOptions {
+            profile: *profile,
+            methods: methods.to_vec(),
+            out: opts.runs.join(format!("grid-{}", profile.name())),
+            jobs: crate::shard::default_jobs(),
+            keep: false,
+        };
+        let cells = crate::grid::study(&opts)?;
+        eprintln!(
+            "report: grid {label}: {} of {} cells meet issue 11's targets",
+            cells.iter().filter(|c| c.meets_targets()).count(),
+            cells.len()
+        );
+        grids.push((label, cells, methods.to_vec()));
+    }
     draw(&runs, &ceilings, &figures)?;
-    let md = markdown(&runs, &ceilings, all_pass)?;
+    let md = markdown(&runs, &ceilings, &grids, all_pass)?;
     std::fs::write(&opts.doc, md).with_context(|| format!("{}", opts.doc.display()))?;
     Ok(all_pass)
 }
@@ -280,11 +317,17 @@ fn draw(runs: &Runs, ceilings: &[(&str, CeilingResult)], dir: &Path) -> anyhow::
         (
             "fig11_compensated.svg",
             "paper_compensated",
-            "Fig. 11: with the model lead (FD default)",
+            "Fig. 11: with the FD defaults (model lead and harmonic prefilter)",
         ),
     ] {
         let (sc, o) = runs.get(name)?;
-        let k = window_start(sc, o, 1.0).context("no cutting window after 1 s")?;
+        let t0 = if name == "paper_compensated" {
+            TRACK + 0.2
+        } else {
+            1.0
+        };
+        let k =
+            window_start(sc, o, t0).with_context(|| format!("no cutting window after {t0} s"))?;
         let tw = o.traces.t[k];
         let (a, b) = (tw - 0.015, tw + 0.025);
         figure(
@@ -368,8 +411,13 @@ fn draw(runs: &Runs, ceilings: &[(&str, CeilingResult)], dir: &Path) -> anyhow::
     {
         let (sc, o) = runs.get(name)?;
         let tr = &o.traces;
+        let (a, b) = if name == "paper_compensated" {
+            (TRACK, TRACK_END)
+        } else {
+            (0.6, 1.5)
+        };
         let pts = (0..tr.t.len())
-            .filter(|&i| tr.t[i] >= 0.6 && tr.t[i] <= 1.5)
+            .filter(|&i| tr.t[i] >= a && tr.t[i] <= b)
             .map(|i| {
                 let p = (tr.spin_angle[i] - sc.trajectory.angle_offset)
                     .rem_euclid(2.0 * g.phi_l)
@@ -382,7 +430,7 @@ fn draw(runs: &Runs, ceilings: &[(&str, CeilingResult)], dir: &Path) -> anyhow::
     figure(
         &dir.join("fig13_period_error.svg"),
         &[Panel {
-            title: "Fig. 13: tracking error over the oscillation period (0.6–1.5 s, tracking only); the window is 0–3.6°".into(),
+            title: "Fig. 13: tracking error over the oscillation period (tracking only: uncompensated 0.6–1.5 s, compensated 4.4–5.0 s); the window is 0–3.6°".into(),
             x_label: "angle within the period 2φ_l, °".into(),
             y_label: "true tool y − desired, µm".into(),
             series,
@@ -398,14 +446,14 @@ fn draw(runs: &Runs, ceilings: &[(&str, CeilingResult)], dir: &Path) -> anyhow::
     for (name, from, to, title) in [
         (
             "paper_compensated",
-            0.6,
-            3.2,
-            "compensated (cut from 1.5 s)",
+            TRACK,
+            CUT + 1.6,
+            "FD defaults (cut from 5.1 s)",
         ),
         (
             "paper_learning",
-            5.4,
-            7.2,
+            7.8,
+            9.6,
             "compensated + learning, in the cut",
         ),
     ] {
@@ -574,9 +622,17 @@ fn draw(runs: &Runs, ceilings: &[(&str, CeilingResult)], dir: &Path) -> anyhow::
     Ok(())
 }
 
+/// A grid study's table for the report: label, cells, methods.
+type GridTable = (
+    &'static str,
+    Vec<crate::grid::Cell>,
+    Vec<crate::grid::Method>,
+);
+
 fn markdown(
     runs: &Runs,
     ceilings: &[(&str, CeilingResult)],
+    grids: &[GridTable],
     all_pass: bool,
 ) -> anyhow::Result<String> {
     let (g, omega) = paper_geometry();
@@ -666,7 +722,7 @@ fn markdown(
     writeln!(w, "## Tracking: Figs. 9, 11, 13, 14\n")?;
     writeln!(
         w,
-        "| tracking only, 0.6–1.5 s (three cutting windows) | uncompensated | compensated |"
+        "| tracking only (uncompensated 0.6–1.5 s, compensated 4.4–5.0 s) | uncompensated | compensated (FD defaults) |"
     )?;
     writeln!(w, "|---|---|---|")?;
     for (m, label, d) in [
@@ -678,7 +734,7 @@ fn markdown(
             w,
             "| {label} | {} | {} |",
             fmt(c("paper_uncompensated", m, 0.6)?, d),
-            fmt(c("paper_compensated", m, 0.6)?, d)
+            fmt(c("paper_compensated", m, TRACK)?, d)
         )?;
     }
     writeln!(
@@ -691,26 +747,27 @@ fn markdown(
         w,
         "*Figs. 9 and 11*: desired and actual y around a cutting window (0–6 ms), tracking only \
          (`paper_uncompensated`, `paper_compensated`). Without compensation the rotor lags and \
-         overshoots as in the paper; the FD default lag compensation, the model lead (the \
-         acceleration feed-forward led by the loop model's force-path delay, loop delay + one \
-         period; nothing tuned — the paper's k1–k3 method stays selectable), makes the actual \
-         path meet the desired one in the window.\n"
+         overshoots as in the paper; the FD defaults — the model lead (the acceleration \
+         feed-forward led by the loop model's force-path delay) and the harmonic prefilter (the \
+         loop's response measured per harmonic of the trajectory over three revolutions of \
+         tracking and inverted into the reference; nothing tuned — the paper's k1–k3 method \
+         stays selectable) — make the actual path meet the desired one in the window.\n"
     )?;
     writeln!(w, "![Fig. 13](figures/fig13_period_error.svg)\n")?;
     writeln!(
         w,
-        "*Fig. 13*: the error over the oscillation period, all periods of 0.6–1.5 s. As in the \
-         paper, the adjustment makes the error small inside 0–3.6°; the return half (outside \
-         the cut) keeps the overshoot of eqs. 4–5's acceleration steps, which saturate the \
-         bridges (see the C2 trajectory below).\n"
+        "*Fig. 13*: the error over the oscillation period, every period of one revolution of \
+         tracking only. As in the paper, the adjustment makes the error small inside 0–3.6°; the \
+         prefilter also takes out most of what eqs. 4–5's acceleration steps leave in the return \
+         half, where they saturate the bridges (the model lead alone: 13.6 % overshoot).\n"
     )?;
     writeln!(w, "![Fig. 14](figures/fig14_revolutions.svg)\n")?;
     writeln!(
         w,
         "*Fig. 14*: the error over revolutions. The pattern repeats every revolution — the \
          paper's \"systematic noise due to structural inhomogeneity\": here the probe-target \
-         runout of `spindle/nominal.toml` (a few µm at orders 1–3) plus, from 1.5 s, the \
-         cutting force of each pass. Bottom: the learning compensation removes what repeats.\n"
+         runout of `spindle/nominal.toml` (a few µm at orders 1–3; the FD defaults identify it in \
+         hover and subtract it) plus, from 5.1 s, the cutting force of each pass. Bottom: the learning compensation removes what repeats.\n"
     )?;
 
     writeln!(w, "## Fig. 12 and the surface\n")?;
@@ -784,62 +841,59 @@ fn markdown(
         "\nWith the cutting-force feed-forward (the controller cuts its own board of its nominal \
          spindle file with its planned tips, feeds the predicted force the force path's delay \
          ahead into the flatness inverse, and tells its observers and its angle loop of the \
-         force and of the braking torque) the marks of `paper_compensated` are below the 10 µm \
-         a hand can feel without learning; in the cut its window error is {} µm rms ({} µm \
-         before the board). The torque matters most: each pass brakes the spindle against the \
-         motor's speed loop, and an angle loop that does not know it lags the speed dip and \
-         shifts the trajectory's phase N-fold (README gives the figures). Every cutting number \
+         force and of the braking torque, against which the drive's speed loop pushes back: the \
+         nominal motor model with the machine's HOST_SPEED command) the marks of \
+         `paper_compensated` are below the 10 µm a hand can feel without learning; in the cut its \
+         window error is {} µm rms ({} µm before the board). The torque matters most: each pass \
+         brakes the spindle against the motor's speed loop, and an angle loop that does not \
+         expect the dip, or expects the spindle to brake freely, shifts the trajectory's phase \
+         N-fold (at 60 rpm the free-braking model left 11.3 µm of marks, the drive's loop in the \
+         model 1.9 µm). Every cutting number \
          here is with the corrected chip of this release: the plant read the chip thickness at \
          the cell under the tip, which the step that brought the tip there had often carved \
          already, so the force dropped to zero every other step and averaged about half of \
          k_c b h (`spindle::workpiece` test \
          `the_force_does_not_flicker_while_an_edge_is_in_the_chip`); the previous release's \
          surfaces were cut with that half force.\n",
-        fmt(c("paper_compensated", "window_error_rms_um", 1.7)?, 1),
-        fmt(c("paper_compensated", "window_error_rms_um", 0.6)?, 1)
+        fmt(c("paper_compensated", "window_error_rms_um", CUT_ERR)?, 1),
+        fmt(c("paper_compensated", "window_error_rms_um", TRACK)?, 1)
     )?;
 
-    writeln!(w, "### Other operating points, same defaults\n")?;
+    writeln!(w, "### The operating grid (`hil grid`)\n")?;
     writeln!(
         w,
-        "| point (FD, f_z = L) | lag, µs | overshoot, % of Δ | window error, µm rms | surface p-v, µm | scenario |"
+        "Every point of issue 11's grid with every compensation method, f_z = L, the nominal \
+         spindle, no per-point tuning (`scenarios/src/grid.rs`: one timeline for every speed — \
+         runout identified in hover, three revolutions for the prefilter, one revolution of \
+         tracking only checked, then the cut). Each cell: lag of the fundamental / overshoot, % \
+         of Δ / window error tracking only, µm rms / **surface p-v**, µm; ✗ marks a value outside \
+         issue 11's targets (±20 µs, 5 %, < 10 µm up to 150 rpm). *conventional*: no \
+         compensation; *paper*: k1–k3 (§4) as tuned for the profile; *model*: the model lead \
+         alone; *prefilter*: the model lead (FD) or k1–k3 (classic) with the harmonic prefilter; \
+         *learning*: the profile's defaults plus the learning compensation (measured three \
+         learned revolutions later). The FD defaults' column is the catalog's `grid_fd_*` \
+         scenarios, whose checks hold these targets (the known limits are report rows with \
+         their measured cause).\n"
     )?;
-    writeln!(w, "|---|---|---|---|---|---|")?;
-    for (label, name) in [
-        (
-            "100 rpm, 2 edges, R 62.5 mm, N 50 (paper)",
-            "paper_compensated",
-        ),
-        ("100 rpm, 3 edges, R 62.5 mm, N 48", "grid_fd_3edges"),
-        ("100 rpm, 4 edges, R 62.5 mm, N 48", "grid_fd_4edges"),
-        ("100 rpm, 6 edges, R 80 mm, N 48", "grid_fd_6edges_r80"),
-        ("100 rpm, 2 edges, R 30 mm, N 50", "grid_fd_r30"),
-        ("80 rpm, 2 edges, R 80 mm, N 50", "grid_fd_80rpm_r80"),
-    ] {
-        writeln!(
-            w,
-            "| {label} | {} | {} | {} | {} | `{name}` |",
-            fmt(c(name, "lag_us", 0.6)?, 0),
-            fmt(c(name, "overshoot_pct", 0.6)?, 1),
-            fmt(c(name, "window_error_rms_um", 0.6)?, 2),
-            fmt(c(name, "surface_pv_um", 1.6)?, 1)
-        )?;
+    for (label, cells, methods) in grids {
+        writeln!(w, "**{label}**\n")?;
+        writeln!(w, "{}", crate::grid::markdown(cells, methods))?;
     }
     writeln!(
         w,
-        "\nNo point is tuned: the model lead, the feed-forward and the tool geometry come from \
-         the controller's configuration. Lag (±20 µs) and overshoot (5 %) are issue 11's \
-         targets, not reached everywhere. The overshoot is the bridges': eqs. 4–5's \
-         acceleration steps saturate them in the return half, and with a DC link that never \
-         saturates (`oracle_paper_192v`, 192 V instead of 48 V: an oracle, not the machine) \
-         it meets the 5 % target. The lag is the loop's: unsaturated, it leads (same scenario), \
-         and at 48 V the paper point meets ±20 µs only because saturation delays that lead; the \
-         reference itself is exact (in the in-process loop the angle estimate is within 0.1 µs \
-         of the true angle and y_ref equals the ideal), so the force path is not the model's \
-         pure delay and a single delay cannot cancel it at every speed, radius and amplitude. \
-         Six edges at R 80 mm leave marks above the feel threshold for a cause not isolated: \
-         neither the DC link nor the motor's torque (a 10× stronger motor still leaves \
-         16 µm).\n"
+        "Where FD misses a target: above the speed ceiling (150 and 200 rpm) the bridges \
+         saturate at eqs. 4–5's acceleration steps (3 % and 7 % of the duties) and the overshoot \
+         is theirs; at R 30 mm the overshoot (1.0 µm, 7 % of its small Δ) comes from harmonics \
+         above the prefilter's 400 Hz limit, which the loop amplifies (|T| 1.4 at 417 Hz, 2.0 at \
+         583 Hz) — corrected up to 1.5 kHz it is 3.2 %, but at the paper point, where the bridges \
+         saturate, that costs 16 µs of lag, so the default stays at 400 Hz; six edges at R 80 mm \
+         sag the spindle motor to 85 rpm in the cut, so the feed per edge is 1.17 L and the flats \
+         no longer meet (the ideal path at the sagging angle alone leaves about 7 µm; the plant's \
+         motor, not the bearing control). On the classic profile the prefilter is off by \
+         default: its identified response there (gain 0.6 at the fundamental, measured and \
+         estimated alike) makes tracking worse, not better (the *prefilter* column); the 1 kHz \
+         bus with k1–k3 does not reach the 10 µm target at most points (loop delay 830 µs, \
+         sensitivity zone D).\n"
     )?;
 
     writeln!(w, "## Beyond the paper\n")?;
@@ -847,29 +901,29 @@ fn markdown(
         w,
         "### A reference with continuous acceleration (`trajectory.shape = \"smooth\"`)\n"
     )?;
-    writeln!(w, "| 0.6–1.5 s, tracking | paper (C1) | C2 |")?;
+    writeln!(w, "| 4.4–5.0 s, tracking | paper (C1) | C2 |")?;
     writeln!(w, "|---|---|---|")?;
     writeln!(
         w,
         "| window error rms, µm | {} | {} |",
-        fmt(c("paper_compensated", "window_error_rms_um", 0.6)?, 2),
-        fmt(c("paper_smooth", "window_error_rms_um", 0.6)?, 2)
+        fmt(c("paper_compensated", "window_error_rms_um", TRACK)?, 2),
+        fmt(c("paper_smooth", "window_error_rms_um", TRACK)?, 2)
     )?;
     writeln!(
         w,
         "| samples at full duty, % | {} | {} |",
-        fmt(c("paper_compensated", "duty_saturated_pct", 0.6)?, 2),
-        fmt(c("paper_smooth", "duty_saturated_pct", 0.6)?, 2)
+        fmt(c("paper_compensated", "duty_saturated_pct", TRACK)?, 2),
+        fmt(c("paper_smooth", "duty_saturated_pct", TRACK)?, 2)
     )?;
     writeln!(
         w,
         "| peak duty, % | 100 (saturates) | {} |",
-        fmt(c("paper_smooth", "duty_peak_pct", 0.6)?, 1)
+        fmt(c("paper_smooth", "duty_peak_pct", TRACK)?, 1)
     )?;
     writeln!(
         w,
         "| peak coil current, A | — | {} |\n",
-        fmt(c("paper_smooth", "current_peak_a", 0.6)?, 2)
+        fmt(c("paper_smooth", "current_peak_a", TRACK)?, 2)
     )?;
     writeln!(
         w,
@@ -883,15 +937,15 @@ fn markdown(
         w,
         "### No oscillation outside the cutting windows (`trajectory.shape = \"windowed\"`)\n"
     )?;
-    writeln!(w, "| 0.6–1.5 s, tracking | paper | windowed | saved |")?;
+    writeln!(w, "| 4.4–5.0 s, tracking | paper | windowed | saved |")?;
     writeln!(w, "|---|---|---|---|")?;
     for (m, label) in [
         ("bearing_force_ac_rms_n", "bearing force fluctuation, N rms"),
         ("coil_current_ac_rms_a", "coil current fluctuation, A rms"),
     ] {
         let (a, b) = (
-            c("paper_compensated", m, 0.6)?,
-            c("paper_windowed", m, 0.6)?,
+            c("paper_compensated", m, TRACK)?,
+            c("paper_windowed", m, TRACK)?,
         );
         writeln!(
             w,
@@ -904,13 +958,13 @@ fn markdown(
     writeln!(
         w,
         "| window error rms, µm | {} | {} | |",
-        fmt(c("paper_compensated", "window_error_rms_um", 0.6)?, 2),
-        fmt(c("paper_windowed", "window_error_rms_um", 0.6)?, 2)
+        fmt(c("paper_compensated", "window_error_rms_um", TRACK)?, 2),
+        fmt(c("paper_windowed", "window_error_rms_um", TRACK)?, 2)
     )?;
     writeln!(
         w,
         "| error outside the windows (rotor still), µm rms | — | {} | |\n",
-        fmt(c("paper_windowed", "outside_error_rms_um", 0.6)?, 2)
+        fmt(c("paper_windowed", "outside_error_rms_um", TRACK)?, 2)
     )?;
     writeln!(
         w,
@@ -943,21 +997,21 @@ fn markdown(
     writeln!(
         w,
         "| window error in the cut: first revolution → after two learned ones | {} → {} µm rms | `paper_learning` |",
-        fmt(c("paper_learning", "window_error_rms_um", 4.4)?, 2),
-        fmt(c("paper_learning", "window_error_rms_um", 5.6)?, 2)
+        fmt(c("paper_learning", "window_error_rms_um", 6.8)?, 2),
+        fmt(c("paper_learning", "window_error_rms_um", 8.0)?, 2)
     )?;
     writeln!(
         w,
         "| window error, tracking only, learned (no learning, nominal runout: {} µm) | {} µm rms | `paper_learning` |",
-        fmt(c("paper_compensated", "window_error_rms_um", 0.6)?, 2),
-        fmt(c("paper_learning", "window_error_rms_um", 3.8)?, 2)
+        fmt(c("paper_compensated", "window_error_rms_um", TRACK)?, 2),
+        fmt(c("paper_learning", "window_error_rms_um", 6.2)?, 2)
     )?;
     writeln!(
         w,
         "| surface p-v: no learning (nominal runout) → runout separated → not separated | {} → {} → {} µm | `paper_compensated`, `paper_learning`, `paper_learning_naive` |\n",
-        fmt(c("paper_compensated", "surface_pv_um", 1.6)?, 1),
-        fmt(c("paper_learning", "surface_pv_um", 5.6)?, 1),
-        fmt(c("paper_learning_naive", "surface_pv_um", 5.6)?, 1)
+        fmt(c("paper_compensated", "surface_pv_um", CUT)?, 1),
+        fmt(c("paper_learning", "surface_pv_um", 8.0)?, 1),
+        fmt(c("paper_learning_naive", "surface_pv_um", 8.0)?, 1)
     )?;
     writeln!(
         w,
@@ -1117,8 +1171,8 @@ fn markdown(
         um(exact),
         fmt(c("cut_hover", "surface_pv_um", 1.0)?, 1),
         fmt(c("paper_uncompensated", "surface_pv_um", 1.6)?, 1),
-        fmt(c("paper_compensated", "surface_pv_um", 1.6)?, 1),
-        fmt(c("paper_learning", "surface_pv_um", 5.6)?, 1)
+        fmt(c("paper_compensated", "surface_pv_um", CUT)?, 1),
+        fmt(c("paper_learning", "surface_pv_um", 8.0)?, 1)
     )?;
     let ceil = |label: &str| {
         ceilings

@@ -425,10 +425,39 @@ impl Scenario {
             let action = match e.action.as_str() {
                 "levitate" => Action::Levitate,
                 "land" => Action::Land,
-                "speed" => Action::Speed {
-                    omega: plant_emulator::process::rpm(need(e.rpm, "rpm")?),
-                    accel: optional(e.accel_rad_s2, "accel_rad_s2", 0.0)?,
-                },
+                "speed" => {
+                    // The values go out in HOST_SPEED: they must fit its signals (amb.dbc).
+                    let fits = |v: f64, k: &str, signal: &str, shown: f64, unit: &str| {
+                        let range = can_protocol::Catalog::amb()
+                            .message("HOST_SPEED")
+                            .and_then(|m| m.signal(signal))
+                            .map(|g| (g.min, g.max))
+                            .map_err(|e| bad(&key(k), e.to_string()))?;
+                        if (range.0..=range.1).contains(&v) {
+                            Ok(v)
+                        } else {
+                            Err(bad(
+                                &key(k),
+                                format!(
+                                    "{shown} is outside what HOST_SPEED.{signal} carries ({:.1} to {:.1} {unit})",
+                                    range.0 * shown / v,
+                                    range.1 * shown / v
+                                ),
+                            ))
+                        }
+                    };
+                    let rpm = need(e.rpm, "rpm")?;
+                    let accel = optional(e.accel_rad_s2, "accel_rad_s2", 0.0)?;
+                    let omega = plant_emulator::process::rpm(rpm);
+                    Action::Speed {
+                        omega: fits(omega, "rpm", "SpeedSetpoint", rpm, "rpm")?,
+                        accel: if accel == 0.0 {
+                            0.0
+                        } else {
+                            fits(accel, "accel_rad_s2", "AccelLimit", accel, "rad/s²")?
+                        },
+                    }
+                }
                 "track_on" => Action::TrackOn {
                     compensate: e.compensate.unwrap_or(false),
                     start_angle: optional(e.start_angle_deg, "start_angle_deg", 0.0)?.to_radians(),

@@ -317,6 +317,24 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_drive_is_a_limited_proportional_speed_loop() {
+        // Nominal motor: τ = 0.05 s, a_max = 100 rad/s². 0.5 rad/s below the set speed:
+        // 0.5/0.05 = 10 rad/s²; 10 rad/s below: 200 rad/s², limited to 100; a commanded
+        // limit of 40 rad/s² limits it further; at the set speed nothing.
+        let m = Spindle::nominal().motor;
+        assert!(
+            (m.speed_time_constant - 0.05).abs() < 1e-12
+                && (m.max_acceleration - 100.0).abs() < 1e-12
+        );
+        assert!((m.acceleration(10.47, 0.0, 9.97) - 10.0).abs() < 1e-9);
+        assert!((m.acceleration(10.47, 0.0, 0.47) - 100.0).abs() < 1e-9);
+        assert!((m.acceleration(0.0, 0.0, 10.0) + 100.0).abs() < 1e-9);
+        assert!((m.acceleration(10.47, 40.0, 0.47) - 40.0).abs() < 1e-9);
+        assert!((m.acceleration(10.47, 500.0, 0.47) - 100.0).abs() < 1e-9);
+        assert_eq!(m.acceleration(10.47, 0.0, 10.47), 0.0);
+    }
+
+    #[test]
     fn nominal_file_is_valid_and_matches_design_table() {
         let s = Spindle::nominal();
         assert_eq!(s.rotor.mass, 10.0);
