@@ -51,6 +51,8 @@ struct File {
 struct PrefilterFile {
     revolutions: u32,
     max_frequency_hz: f64,
+    saturated_frequency_hz: f64,
+    saturation_share: f64,
     min_share: f64,
     max_gain: f64,
     max_phase_deg: f64,
@@ -62,6 +64,8 @@ impl Default for PrefilterFile {
         PrefilterFile {
             revolutions: d.revolutions,
             max_frequency_hz: d.max_frequency,
+            saturated_frequency_hz: d.saturated_frequency,
+            saturation_share: d.saturation_share,
             min_share: d.min_share,
             max_gain: d.max_gain,
             max_phase_deg: d.max_phase.to_degrees(),
@@ -502,10 +506,27 @@ impl ControllerConfig {
                     format!("must be in 1..=100, got {}", pf.revolutions),
                 ));
             }
-            if !(pf.max_frequency_hz > 0.0 && pf.max_frequency_hz < nyquist) {
+            if !(pf.max_frequency_hz.is_finite() && pf.max_frequency_hz > 0.0) {
                 return Err(bad(
                     "prefilter.max_frequency_hz",
-                    format!("must be in (0, {nyquist}) Hz, got {}", pf.max_frequency_hz),
+                    format!("must be > 0 Hz, got {}", pf.max_frequency_hz),
+                ));
+            }
+            if !(pf.saturated_frequency_hz > 0.0
+                && pf.saturated_frequency_hz <= pf.max_frequency_hz)
+            {
+                return Err(bad(
+                    "prefilter.saturated_frequency_hz",
+                    format!(
+                        "must be in (0, max_frequency_hz = {}] Hz, got {}",
+                        pf.max_frequency_hz, pf.saturated_frequency_hz
+                    ),
+                ));
+            }
+            if !(0.0..1.0).contains(&pf.saturation_share) {
+                return Err(bad(
+                    "prefilter.saturation_share",
+                    format!("must be in [0, 1), got {}", pf.saturation_share),
                 ));
             }
             if !(0.0..1.0).contains(&pf.min_share) {
@@ -529,7 +550,10 @@ impl ControllerConfig {
         }
         let prefilter = t.prefilter.then(|| PrefilterConfig {
             revolutions: pf.revolutions,
-            max_frequency: pf.max_frequency_hz,
+            // Below the profile's Nyquist frequency, with a margin (0.8).
+            max_frequency: pf.max_frequency_hz.min(0.8 * nyquist),
+            saturated_frequency: pf.saturated_frequency_hz.min(0.8 * nyquist),
+            saturation_share: pf.saturation_share,
             min_share: pf.min_share,
             max_gain: pf.max_gain,
             max_phase: pf.max_phase_deg.to_radians(),
@@ -584,7 +608,9 @@ mod tests {
         assert!(plain.learning.is_none() && plain.prefilter.is_none());
         for (key, bad) in [
             ("prefilter.revolutions", "0"),
-            ("prefilter.max_frequency_hz", "5000.0"),
+            ("prefilter.max_frequency_hz", "-5.0"),
+            ("prefilter.saturated_frequency_hz", "1e6"),
+            ("prefilter.saturation_share", "1.0"),
             ("prefilter.min_share", "1.5"),
             ("prefilter.max_gain", "0.5"),
             ("prefilter.max_phase_deg", "nan"),

@@ -208,6 +208,8 @@ pub struct Controller {
     /// The machine's last speed command to the drive (set speed rad/s, acceleration limit
     /// rad/s²), heard on the bus.
     pub speed_command: Option<(f64, f64)>,
+    /// Duties of the last cycle at their limit (|d| ≥ 99.9 %, the bridges' full voltage).
+    saturated: u32,
 }
 
 /// Imposed error dynamics (14) per flat output (x, y, z, ψ, θ) with the corrected eq. (13):
@@ -281,6 +283,7 @@ impl Controller {
             cut_feedforward: true,
             cut: None,
             speed_command: None,
+            saturated: 0,
         }
     }
 
@@ -340,6 +343,7 @@ impl Controller {
             t.fundamental_order(),
             t.ideal(est.phi).0,
             tool,
+            self.saturated,
         ) {
             self.trajectory.prefilter = f.correction.clone();
             if f.done() {
@@ -880,6 +884,7 @@ impl Controller {
         out.duties = self
             .current
             .step(&i_ref, &s.currents, &est.pose, &est.rate, input.dc_link);
+        self.saturated = out.duties.iter().filter(|d| d.abs() >= 0.999).count() as u32;
         self.last_current_ref = i_ref;
         out
     }

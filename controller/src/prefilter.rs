@@ -35,8 +35,16 @@ pub const MIN_ORDER: u32 = 5;
 pub struct PrefilterConfig {
     /// Revolutions identified (each one updates the correction), then frozen.
     pub revolutions: u32,
-    /// Highest frequency corrected, Hz.
+    /// Highest frequency corrected, Hz, while the bridges stay linear …
     pub max_frequency: f64,
+    /// … and while more than `saturation_share` of the identified duty samples are at their limit,
+    /// Hz: the harmonics far above the fundamental are then not the linear response the
+    /// inverse assumes (measured: correcting them up to 1.5 kHz at the paper point, whose
+    /// acceleration steps saturate 1 % of the duties, cost 16 µs of lag).
+    pub saturated_frequency: f64,
+    /// Share of the duty samples at their limit (all coils, the definition of the runner's
+    /// `duty_saturated_pct`) above which `saturated_frequency` applies.
+    pub saturation_share: f64,
     /// A harmonic is corrected only when its amplitude in the ideal reference is at least
     /// this share of the largest one (below it the identified ratio is mostly noise).
     pub min_share: f64,
@@ -51,8 +59,10 @@ impl Default for PrefilterConfig {
     fn default() -> Self {
         PrefilterConfig {
             revolutions: 3,
-            max_frequency: 400.0,
-            min_share: 0.01,
+            max_frequency: 1500.0,
+            saturated_frequency: 400.0,
+            saturation_share: 0.005,
+            min_share: 0.001,
             max_gain: 2.0,
             max_phase: 60f64.to_radians(),
         }
@@ -107,6 +117,13 @@ pub struct Prefilter {
     pub revolutions: u32,
     /// The response identified in the last revolution.
     pub response: Vec<Response>,
+    /// The frequency limit that revolution used, Hz (`max_frequency` or, the bridges
+    /// saturating, `saturated_frequency`).
+    pub limit: f64,
+    /// The share of that revolution's duty samples at their limit.
+    pub saturated_share: f64,
+    cycles: u32,
+    saturated: u32,
     ideal: FourierAccumulator,
     output: FourierAccumulator,
     last_p: Option<f64>,
@@ -137,6 +154,10 @@ impl Prefilter {
             correction: Harmonics::default(),
             revolutions: 0,
             response: Vec::new(),
+            limit: config.max_frequency,
+            saturated_share: 0.0,
+            cycles: 0,
+            saturated: 0,
             ideal: FourierAccumulator::new(0),
             output: FourierAccumulator::new(0),
             last_p: None,
@@ -152,6 +173,7 @@ impl Prefilter {
     /// revolution under way is dropped; the next sample starts a new one.
     pub fn interrupt(&mut self) {
         self.last_p = None;
+        (self.cycles, self.saturated) = (0, 0);
         if self.ideal.orders() > 0 {
             let n = self.ideal.orders();
             self.ideal = FourierAccumulator::new(n);
@@ -166,9 +188,18 @@ impl Prefilter {
 
     /// One sample of tracking at full amplitude without cutting: the trajectory angle p (from
     /// the start of window 1), the speed ω, the trajectory's fundamental order m, the ideal
-    /// reference y_d(p) and the tool-plane position the probes measure. Returns true when a
-    /// revolution completed and the correction changed.
-    pub fn sample(&mut self, p: f64, omega: f64, step: u32, ideal: f64, tool: f64) -> bool {
+    /// reference y_d(p), the tool-plane position the probes measure, and how many of the
+    /// last cycle's duties were at their limit (of `spindle::COILS`). Returns true when a revolution completed and the
+    /// correction changed.
+    pub fn sample(
+        &mut self,
+        p: f64,
+        omega: f64,
+        step: u32,
+        ideal: f64,
+        tool: f64,
+        saturated: u32,
+    ) -> bool {
         if self.done() || step == 0 {
             return false;
         }
@@ -188,6 +219,8 @@ impl Prefilter {
                 series: Fourier::zeros(orders),
             };
         }
+        self.cycles += spindle::COILS as u32;
+        self.saturated += saturated;
         self.ideal.add(m * p, m * dp, ideal);
         self.output.add(m * p, m * dp, tool);
         // One revolution of p is m periods of ψ.
@@ -195,6 +228,14 @@ impl Prefilter {
             return false;
         }
         let (yd, y) = (self.ideal.take(), self.output.take());
+        let share = f64::from(self.saturated) / f64::from(self.cycles.max(1));
+        self.saturated_share = share;
+        self.limit = if share > self.config.saturation_share {
+            self.config.saturated_frequency
+        } else {
+            self.config.max_frequency
+        };
+        (self.cycles, self.saturated) = (0, 0);
         self.update(&yd, &y, omega, step);
         self.revolutions += 1;
         true
@@ -218,7 +259,7 @@ impl Prefilter {
             let (gain, phase) = (t.0.hypot(t.1), t.1.atan2(t.0));
             let frequency = f64::from(order) * omega / TAU;
             let credible = order >= MIN_ORDER
-                && frequency <= self.config.max_frequency
+                && frequency <= self.limit
                 && d.0.hypot(d.1) >= self.config.min_share * largest
                 && gain <= self.config.max_gain
                 && gain * self.config.max_gain >= 1.0
@@ -290,7 +331,7 @@ mod tests {
         let mut revs = 0;
         while !f.done() {
             let y = out(p, &f.correction);
-            if f.sample(p.rem_euclid(TAU), omega, m, yd(p), y) {
+            if f.sample(p.rem_euclid(TAU), omega, m, yd(p), y, 0) {
                 revs += 1;
                 if revs == 1 {
                     let at = |order: u32| {
@@ -321,7 +362,7 @@ mod tests {
         assert!(worst < 0.05e-6, "{worst}");
         // Frozen after the configured revolutions.
         assert!(f.done());
-        assert!(!f.sample(0.1, omega, m, 0.0, 0.0));
+        assert!(!f.sample(0.1, omega, m, 0.0, 0.0, 0));
     }
 
     #[test]

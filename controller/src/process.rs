@@ -58,6 +58,11 @@ pub struct ControllerReport {
     pub prefilter_revolutions: u32,
     /// The loop response the prefilter identified last, per harmonic of the trajectory.
     pub prefilter: Vec<PrefilterTerm>,
+    /// The frequency limit of the prefilter's last revolution, Hz (lower while the bridges
+    /// saturate).
+    pub prefilter_limit_hz: f64,
+    /// The share of the prefilter's last revolution's duty samples at their limit, %.
+    pub prefilter_saturated_pct: f64,
 }
 
 /// One harmonic of the loop's reference-to-tool response as the prefilter identified it.
@@ -384,6 +389,8 @@ pub async fn run(
         .map(|r| r * 1e6);
     if let Some(f) = &ctl.prefilter {
         report.prefilter_revolutions = f.revolutions;
+        report.prefilter_limit_hz = f.limit;
+        report.prefilter_saturated_pct = 100.0 * f.saturated_share;
         report.prefilter = f
             .response
             .iter()

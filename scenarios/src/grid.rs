@@ -239,16 +239,8 @@ type LimitKey = (Profile, u32, u32, f64, Metric);
 /// catalog runs' and the experiments named in docs/validation.md.
 const LIMITS: &[(LimitKey, &str)] = &[
     (
-        (Profile::Fd, 100, 2, 30.0, Metric::OvershootPct),
-        "target of issue 11, not reached: measured 7.0 %; cause: the harmonics above the prefilter's \
-         400 Hz limit, which the loop amplifies (|T| 1.4 at 417 Hz, 2.0 at 583 Hz): corrected up to \
-         1.5 kHz it is 3.2 % here, but at the paper point, where the bridges saturate at the \
-         acceleration steps, that costs 16 us of lag; not the probe noise (7.0, 6.0, 6.7 % at 0.2, \
-         0.1, 0.05 um rms)",
-    ),
-    (
         (Profile::Fd, 150, 2, 62.5, Metric::OvershootPct),
-        "target of issue 11, not reached: measured 16.0 %; cause: the bridges saturate in 3.1 % of the \
+        "target of issue 11, not reached: measured 15.7 %; cause: the bridges saturate in 3.1 % of the \
          duties (eqs. 4-5's acceleration steps, 2.25 times the paper point's): above the FD speed \
          ceiling (docs/validation.md)",
     ),
@@ -259,20 +251,20 @@ const LIMITS: &[(LimitKey, &str)] = &[
     ),
     (
         (Profile::Fd, 200, 2, 62.5, Metric::OvershootPct),
-        "target of issue 11, not reached: measured 64 %; cause: the bridges saturate in 7.3 % of the \
+        "target of issue 11, not reached: measured 59 %; cause: the bridges saturate in 7.3 % of the \
          duties, far above the FD speed ceiling",
     ),
     (
         (Profile::Fd, 200, 2, 62.5, Metric::WindowErrorRmsUm),
-        "not reached: measured 16.6 um rms; cause: the bridges saturate in 7.3 % of the duties, far \
+        "not reached: measured 17.1 um rms; cause: the bridges saturate in 7.3 % of the duties, far \
          above the FD speed ceiling",
     ),
     (
         (Profile::Fd, 100, 6, 80.0, Metric::SurfacePvUm),
-        "target of issue 11, not reached: measured 11.0 um; cause: the spindle motor: the speed sags \
-         to 85 rpm in the cut (6 edges at R 80 mm brake it most), so the feed per edge is 1.17 L and \
+        "target of issue 11, not reached: measured 11.9 um; cause: the spindle motor: the speed sags \
+         to 86 rpm in the cut (6 edges at R 80 mm brake it most), so the feed per edge is 1.17 L and \
          the flats no longer meet (the ideal path at the sagging angle alone leaves about 7 um); \
-         not the tracking (cut window error 0.94 um rms)",
+         not the tracking (cut window error 1.1 um rms)",
     ),
 ];
 

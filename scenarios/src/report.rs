@@ -802,31 +802,31 @@ fn markdown(
             1.6,
         ),
         (
-            "paper trajectory, model lead + cutting-force feed-forward",
+            "paper trajectory, FD defaults (model lead, prefilter, cutting-force feed-forward)",
             "paper_compensated",
-            1.6,
+            CUT,
         ),
         (
             "… with the wood 30 % harder than the controller's model",
             "paper_kc_plus30",
-            1.6,
+            CUT,
         ),
         (
             "… with the wood 30 % softer than the controller's model",
             "paper_kc_minus30",
-            1.6,
+            CUT,
         ),
-        ("C2 trajectory, compensated", "paper_smooth", 1.6),
-        ("windowed trajectory, compensated", "paper_windowed", 1.6),
+        ("C2 trajectory, compensated", "paper_smooth", CUT),
+        ("windowed trajectory, compensated", "paper_windowed", CUT),
         (
             "compensated + learning, runout separated",
             "paper_learning",
-            5.6,
+            8.0,
         ),
         (
             "compensated + learning, runout not separated",
             "paper_learning_naive",
-            5.6,
+            8.0,
         ),
     ];
     for (label, name, from) in sv {
@@ -883,11 +883,11 @@ fn markdown(
         w,
         "Where FD misses a target: above the speed ceiling (150 and 200 rpm) the bridges \
          saturate at eqs. 4–5's acceleration steps (3 % and 7 % of the duties) and the overshoot \
-         is theirs; at R 30 mm the overshoot (1.0 µm, 7 % of its small Δ) comes from harmonics \
-         above the prefilter's 400 Hz limit, which the loop amplifies (|T| 1.4 at 417 Hz, 2.0 at \
-         583 Hz) — corrected up to 1.5 kHz it is 3.2 %, but at the paper point, where the bridges \
-         saturate, that costs 16 µs of lag, so the default stays at 400 Hz; six edges at R 80 mm \
-         sag the spindle motor to 85 rpm in the cut, so the feed per edge is 1.17 L and the flats \
+         is theirs (the prefilter corrects harmonics up to 1.5 kHz, only up to 400 Hz in a \
+         revolution where more than 0.5 % of its own duties were at their limit: at R 30 mm, \
+         which saturates 0.3 %, the wider correction took the overshoot from 7.0 to 3.2 %; at \
+         the paper point, 1.0 %, it had cost 16 µs of lag); six edges at R 80 mm \
+         sag the spindle motor to 86 rpm in the cut, so the feed per edge is 1.17 L and the flats \
          no longer meet (the ideal path at the sagging angle alone leaves about 7 µm; the plant's \
          motor, not the bearing control). On the classic profile the prefilter is off by \
          default: its identified response there (gain 0.6 at the fundamental, measured and \
