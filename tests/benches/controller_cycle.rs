@@ -15,11 +15,17 @@ use controller::{Command, Controller, Input};
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use std::time::Instant;
 
-/// (controller snapshot, the inputs it then saw); `learn`: with the learning compensation
-/// (runout identified in hover, then learning while tracking); `cut`: cutting at f_z = L
-/// with the cutting-force feed-forward (HOST_CUT to the controller, the board to the plant).
-fn record(track: bool, learn: bool, cut: bool) -> (Controller, Vec<Input>) {
+/// (controller snapshot, the inputs it then saw); `prefilter`: with the harmonic prefilter
+/// (the FD default: recorded while it identifies, or with its correction in place when
+/// learning too); `learn`: with the learning compensation (runout identified in hover, then
+/// learning while tracking); `cut`: cutting at f_z = L with the cutting-force feed-forward
+/// (HOST_CUT to the controller, the board to the plant).
+fn record(track: bool, prefilter: bool, learn: bool, cut: bool) -> (Controller, Vec<Input>) {
     let mut l = Loop::new(Profile::Fd, 1);
+    if prefilter {
+        l.ctl
+            .enable_prefilter(controller::prefilter::PrefilterConfig::default());
+    }
     if learn {
         l.ctl
             .enable_learning(controller::learning::LearningConfig::default());
@@ -33,7 +39,9 @@ fn record(track: bool, learn: bool, cut: bool) -> (Controller, Vec<Input>) {
             start_angle: 0.0,
             ramp_time: 0.05,
         });
-        l.run(0.8);
+        // With the prefilter and learning: past the prefilter's three revolutions (1.8 s at
+        // 100 rpm after the ramp), so that its correction is in place and the learner learns.
+        l.run(if prefilter && learn { 3.0 } else { 0.8 });
     }
     if cut {
         let feed = 0.785 / 60.0;
@@ -84,15 +92,21 @@ fn percentiles(name: &str, snap: &Controller, inputs: &[Input]) {
 }
 
 fn bench(cr: &mut Criterion) {
-    let (hover, hin) = record(false, false, false);
-    let (track, tin) = record(true, false, false);
-    let (learn, lin) = record(true, true, false);
-    let (cut, cin) = record(true, true, true);
+    let (hover, hin) = record(false, false, false, false);
+    let (track, tin) = record(true, false, false, false);
+    let (ident, iin) = record(true, true, false, false);
+    let (learn, lin) = record(true, true, true, false);
+    let (cut, cin) = record(true, true, true, true);
     percentiles("hover", &hover, &hin);
     percentiles("tracking", &track, &tin);
-    percentiles("tracking with learning (150 harmonics)", &learn, &lin);
+    percentiles("tracking, the prefilter identifying", &ident, &iin);
     percentiles(
-        "tracking, learning and cutting-force feed-forward (every part on)",
+        "tracking with the prefilter's correction and learning (150 harmonics)",
+        &learn,
+        &lin,
+    );
+    percentiles(
+        "tracking, prefilter, learning and cutting-force feed-forward (every part on)",
         &cut,
         &cin,
     );
