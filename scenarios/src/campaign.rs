@@ -15,7 +15,7 @@
 //! `[[check]]`s) that `hil run` loads and reproduces the run with.
 
 use crate::metrics::Metric;
-use crate::run::{run, RunOptions, RunOutcome};
+use crate::run::RunOutcome;
 use crate::scenario::{Scenario, ScenarioError};
 use crate::shard::{self, Shard};
 use anyhow::Context;
@@ -1246,30 +1246,11 @@ pub struct CampaignOptions {
     pub shrink_budget: usize,
 }
 
-/// The outputs a run keeps when `--keep` is not given: the rest is what the results table,
-/// the JUnit file and a reproduction need.
-fn strip(dir: &Path) {
-    for f in ["run.rrd", "bus.log", "surface.csv"] {
-        let _ = std::fs::remove_file(dir.join(f));
-    }
-}
-
 fn run_rendered(r: &Rendered, dir: &Path, keep: bool) -> anyhow::Result<RunOutcome> {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    let opts = RunOptions {
-        bus: None,
-        clock: None,
-        out: dir.to_path_buf(),
-        spawn: false,
-        progress: false,
-    };
-    let o = rt.block_on(run(&r.scenario, &opts))?;
-    if !keep {
-        strip(dir);
-    }
-    Ok(o)
+    crate::study::run_trial(&rt, &r.scenario, dir, keep)
 }
 
 /// The invariants a run failed, `run completes` first.

@@ -14,7 +14,7 @@
 //! ([`catalog_text`]); a test holds them equal, so the timeline is defined here only.
 
 use crate::metrics::Metric;
-use crate::run::{run, RunOptions, RunOutcome};
+use crate::run::RunOutcome;
 use crate::scenario::Scenario;
 use anyhow::Context;
 use can_protocol::Profile;
@@ -177,11 +177,11 @@ pub fn feed_m_per_min(p: &Point) -> anyhow::Result<f64> {
 }
 
 /// When the `speed` event is sent, s.
-const SPEED_AT: f64 = 0.1;
+pub const SPEED_AT: f64 = 0.1;
 
 /// When the nominal spindle's speed is constant to the learner's 0.5 % after the `speed`
 /// event at [`SPEED_AT`]: the drive accelerates at its limit until it is within a_max τ of the
-/// set speed, then closes the rest exponentially with τ (spindle/nominal.toml [motor]).
+/// set speed, then closes the rest exponentially with τ (`[motor]` of spindle/nominal.toml).
 pub fn speed_constant(p: &Point) -> f64 {
     let m = spindle::Spindle::nominal().motor;
     let (w, tau, amax) = (p.omega(), m.speed_time_constant, m.max_acceleration);
@@ -677,22 +677,7 @@ fn run_one(sc: &Scenario, out: &Path, keep: bool) -> anyhow::Result<RunOutcome> 
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    let opts = RunOptions {
-        bus: None,
-        clock: None,
-        out: out.to_path_buf(),
-        spawn: false,
-        progress: false,
-    };
-    let o = rt
-        .block_on(run(sc, &opts))
-        .with_context(|| format!("grid run {}", sc.name))?;
-    if !keep {
-        for f in ["run.rrd", "bus.log", "surface.csv"] {
-            let _ = std::fs::remove_file(out.join(f));
-        }
-    }
-    Ok(o)
+    crate::study::run_trial(&rt, sc, out, keep)
 }
 
 #[cfg(test)]

@@ -211,7 +211,10 @@ pub struct StudyOptions {
     pub keep: bool,
 }
 
-fn run_trial(
+/// Run one scenario of a study, campaign or grid into `out`, quietly (no progress, no viewer,
+/// a fresh bus); without `keep` the recording, the bus log and the surface table are removed
+/// afterwards (the metrics and the JUnit file stay).
+pub(crate) fn run_trial(
     rt: &tokio::runtime::Runtime,
     sc: &Scenario,
     out: &Path,
