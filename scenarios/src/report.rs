@@ -890,10 +890,16 @@ fn markdown(
          sag the spindle motor to 86 rpm in the cut, so the feed per edge is 1.17 L and the flats \
          no longer meet (the ideal path at the sagging angle alone leaves about 7 µm; the plant's \
          motor, not the bearing control). On the classic profile the prefilter is off by \
-         default: its identified response there (gain 0.6 at the fundamental, measured and \
-         estimated alike) makes tracking worse, not better (the *prefilter* column); the 1 kHz \
-         bus with k1–k3 does not reach the 10 µm target at most points (loop delay 830 µs, \
-         sensitivity zone D).\n"
+         default, though it does what it should there: with k1–k3 the true rotor follows the \
+         fundamental with gain 0.60 (the probes measure it to 0.1 %), and the prefilter brings \
+         it to 1.00; but both runs carry a constant offset of the tool (+8 µm with k1–k3, +13 µm \
+         with the prefilter: the controller's mean bearing force is 1 N short of gravity while \
+         tracking at 1 kHz, not isolated further), which no part of the loop removes and which \
+         the overshoot (one-sided) and window-error (cutting windows only) metrics score as \
+         overshoot for the prefilter and hide for k1–k3 (the *prefilter* column). About the \
+         centred response the prefilter tracks better (2.5 against 9.5 µm rms over a \
+         revolution, helper analysis, not a catalog check). The 1 kHz bus with k1–k3 does not \
+         reach the 10 µm target at most points (loop delay 830 µs, sensitivity zone D).\n"
     )?;
 
     writeln!(w, "## Beyond the paper\n")?;
