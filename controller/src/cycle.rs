@@ -313,6 +313,14 @@ impl Controller {
         self.prefilter = Some(crate::prefilter::Prefilter::new(config));
     }
 
+    /// Drop the prefilter's correction and identify the loop afresh.
+    fn restart_prefilter(&mut self) {
+        self.trajectory.prefilter = Default::default();
+        if let Some(f) = self.prefilter.as_mut() {
+            f.reset();
+        }
+    }
+
     /// The tool-plane y the probes measure (runout-free when the runout is separated), m:
     /// what the prefilter identifies the loop by and the learner learns from (one signal, so
     /// that the response the prefilter hands to the learner is the learner's).
@@ -325,8 +333,7 @@ impl Controller {
     /// The prefilter's part of a cycle with a fresh sensor set: identify while tracking with
     /// compensation at full amplitude and before any cut is announced (the cutting force is
     /// not the loop's response).
-    fn identify(&mut self, est: &Estimate, probes: &[f64; 5]) {
-        let tool = self.tool_y(est, probes);
+    fn identify(&mut self, est: &Estimate, tool: f64) {
         let Some(f) = self.prefilter.as_mut() else {
             return;
         };
@@ -508,10 +515,7 @@ impl Controller {
                 self.trajectory.comp = c;
                 self.trajectory.lead = Lead::Paper;
                 // The loop the prefilter identified had the other lead: identify it again.
-                self.trajectory.prefilter = Default::default();
-                if let Some(f) = self.prefilter.as_mut() {
-                    f.reset();
-                }
+                self.restart_prefilter();
             }
             Command::Speed {
                 setpoint,
@@ -591,8 +595,7 @@ impl Controller {
 
     /// The learning compensation's part of a cycle with a fresh sensor set: runout
     /// identification in hover, learning while tracking at full amplitude.
-    fn learn(&mut self, est: &Estimate, currents: &[f64; COILS], probes: &[f64; 5]) {
-        let tool_y = self.tool_y(est, probes);
+    fn learn(&mut self, est: &Estimate, currents: &[f64; COILS], tool_y: f64) {
         let Some(l) = self.learner.as_mut() else {
             return;
         };
@@ -760,11 +763,8 @@ impl Controller {
                 self.trajectory.compensate = comp;
                 // A new tracking phase: the prefilter identifies the loop afresh and the
                 // learner starts from nothing (both belong to the last phase's speed and lead).
-                self.trajectory.prefilter = Default::default();
+                self.restart_prefilter();
                 self.trajectory.learned = Default::default();
-                if let Some(f) = self.prefilter.as_mut() {
-                    f.reset();
-                }
                 if let Some(l) = self.learner.as_mut() {
                     l.reset_learning();
                 }
@@ -808,8 +808,9 @@ impl Controller {
         v_ref[1] += r.v;
         a_ref[1] += r.a;
         if input.fresh {
-            self.learn(&est, &s.currents, &probes);
-            self.identify(&est, &probes);
+            let tool = self.tool_y(&est, &probes);
+            self.learn(&est, &s.currents, tool);
+            self.identify(&est, tool);
         }
         out.ref_y = Reference {
             y: q_ref[1],

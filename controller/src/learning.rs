@@ -67,6 +67,18 @@ impl Default for LearningConfig {
     }
 }
 
+/// The angle increment from the `last` sample to `phi` (wrap-aware, in [−π, π); 0 for the
+/// first sample), and `phi` kept as the last one: the weight of a sample in a
+/// [`FourierAccumulator`] over whole revolutions.
+pub(crate) fn angle_step(last: &mut Option<f64>, phi: f64) -> f64 {
+    let d = match *last {
+        Some(p) => (phi - p + TAU / 2.0).rem_euclid(TAU) - TAU / 2.0,
+        None => 0.0,
+    };
+    *last = Some(phi);
+    d
+}
+
 /// A real Fourier series in the angle: Σ a_k cos kφ + b_k sin kφ, k = 1..=n.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Fourier {
@@ -272,12 +284,7 @@ impl Learner {
 
     /// Angle increment since the last call (wrap-aware).
     fn dphi(&mut self, phi: f64) -> f64 {
-        let d = match self.last_phi {
-            Some(p) => (phi - p + TAU / 2.0).rem_euclid(TAU) - TAU / 2.0,
-            None => 0.0,
-        };
-        self.last_phi = Some(phi);
-        d
+        angle_step(&mut self.last_phi, phi)
     }
 
     /// One hover sample for the identification: spin angle and speed, the observers'
@@ -389,12 +396,11 @@ impl Learner {
             let mut e = self.error.take();
             // Phase correction: E ← T̂⁻¹ E on the orders with an identified response (the
             // phasor of a cos kφ + b sin kφ is a − jb).
-            for &(order, (ir, ii)) in &self.inverse {
+            for &(order, inv) in &self.inverse {
                 let k = order as usize - 1;
                 if k < e.orders() {
-                    let (er, ei) = (e.a[k], -e.b[k]);
-                    e.a[k] = er * ir - ei * ii;
-                    e.b[k] = -(er * ii + ei * ir);
+                    let c = crate::prefilter::mul(crate::prefilter::phasor(e.a[k], e.b[k]), inv);
+                    (e.a[k], e.b[k]) = (c.0, -c.1);
                 }
             }
             let (g, l) = (self.config.gain, self.config.leak);

@@ -131,12 +131,13 @@ pub struct Prefilter {
 
 /// x = a cos kψ + b sin kψ as the phasor a − jb (x = Re{X e^{jkψ}}).
 #[inline]
-fn phasor(a: f64, b: f64) -> (f64, f64) {
+pub(crate) fn phasor(a: f64, b: f64) -> (f64, f64) {
     (a, -b)
 }
 
+/// The complex product x·y of (re, im) pairs.
 #[inline]
-fn mul(x: (f64, f64), y: (f64, f64)) -> (f64, f64) {
+pub(crate) fn mul(x: (f64, f64), y: (f64, f64)) -> (f64, f64) {
     (x.0 * y.0 - x.1 * y.1, x.0 * y.1 + x.1 * y.0)
 }
 
@@ -203,11 +204,7 @@ impl Prefilter {
         if self.done() || step == 0 {
             return false;
         }
-        let dp = match self.last_p {
-            Some(q) => (p - q + TAU / 2.0).rem_euclid(TAU) - TAU / 2.0,
-            None => 0.0,
-        };
-        self.last_p = Some(p);
+        let dp = crate::learning::angle_step(&mut self.last_p, p);
         let m = f64::from(step);
         if self.ideal.orders() == 0 {
             let orders = ((self.config.max_frequency * TAU / omega.max(1e-3) / m).floor() as usize)
