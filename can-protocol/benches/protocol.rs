@@ -1,5 +1,6 @@
 //! Benchmarks: codec of each profile's sensor set, E2E check, wire-bit count, and the
-//! `local:` bus round trip between two processes (with p50/p99 printed).
+//! round trip between two processes on `local:` (sleeping or spinning) and on `local-sock:`
+//! (with p50/p99 printed).
 
 // criterion_group! expands to an undocumented `pub fn`.
 #![allow(missing_docs)]
@@ -7,8 +8,7 @@
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-use can_protocol::bus::local::LocalBus;
-use can_protocol::bus::{BusItem, BusOptions};
+use can_protocol::bus::{Bus, BusItem, BusOptions, BusSpec};
 use can_protocol::frame::{CanFrame, CanId};
 use can_protocol::{e2e, wire, Catalog, DutySet, Profile, ProfileCodec, SensorSet};
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -41,44 +41,56 @@ fn codec(c: &mut Criterion) {
     });
 }
 
-fn round_trip(c: &mut Criterion) {
+/// Round trip between this process and an `amb-can echo` on `spec`'s transport, both sides
+/// spinning `spin_us` before they sleep (0: sleep at once, woken by the transport).
+fn round_trip_on(c: &mut Criterion, scheme: &str, spin_us: u32) {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .unwrap();
-    let name = format!("bench-rt-{}", std::process::id());
+    let name = format!("bench-rt-{}-{scheme}-{spin_us}", std::process::id());
+    let spec: BusSpec = format!("{scheme}:{name}").parse().unwrap();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_amb-can"))
-        .args(["echo", &format!("local:{name}")])
+        .args(["echo", &spec.to_string(), "--spin-us", &spin_us.to_string()])
         .spawn()
         .expect("amb-can");
-    let mut bus = rt
-        .block_on(async { LocalBus::open(&name, BusOptions::default()) })
-        .unwrap();
-    while bus.peer_count() == 0 {
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let opts = BusOptions {
+        spin: Duration::from_micros(u64::from(spin_us)),
+        ..BusOptions::default()
+    };
+    let mut bus = rt.block_on(Bus::open(&spec, opts)).unwrap();
     let frame = CanFrame::fd(CanId::Standard(0x120), &[0x5A; 32], true).unwrap();
-    let mut samples = Vec::new();
-    let one = |bus: &mut LocalBus| -> Duration {
+    let one = |bus: &mut Bus| -> Option<Duration> {
         rt.block_on(async {
             let t = Instant::now();
-            bus.send(&frame).unwrap();
+            bus.send(&frame).await.unwrap();
             loop {
-                if let BusItem::Frame(_) = bus.recv().await.unwrap() {
-                    return t.elapsed();
+                match tokio::time::timeout(Duration::from_millis(100), bus.recv()).await {
+                    Ok(Ok(BusItem::Frame(_))) => return Some(t.elapsed()),
+                    Ok(_) => {}
+                    Err(_) => return None,
                 }
             }
         })
     };
-    // Warm up until the echo is connected both ways.
-    for _ in 0..100 {
-        one(&mut bus);
+    // Until the echo has joined and answers.
+    let mut answered = 0;
+    for _ in 0..10_000 {
+        if one(&mut bus).is_some() {
+            answered += 1;
+            if answered == 100 {
+                break;
+            }
+        }
     }
-    c.bench_function("local: round trip, 2 processes (FD 32 B)", |b| {
+    assert_eq!(answered, 100, "the echo on {spec} never answered");
+    let mut samples = Vec::new();
+    let label = format!("{scheme}: round trip, 2 processes, spin {spin_us} us (FD 32 B)");
+    c.bench_function(&label, |b| {
         b.iter_custom(|iters| {
             let mut total = Duration::ZERO;
             for _ in 0..iters {
-                let d = one(&mut bus);
+                let d = one(&mut bus).expect("echo answers");
                 samples.push(d);
                 total += d;
             }
@@ -89,7 +101,7 @@ fn round_trip(c: &mut Criterion) {
     if !samples.is_empty() {
         let q = |p: f64| samples[((samples.len() - 1) as f64 * p) as usize].as_secs_f64() * 1e6;
         println!(
-            "local: round trip over {} samples: p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+            "{label}: over {} samples: p50 {:.1} us, p99 {:.1} us, max {:.1} us",
             samples.len(),
             q(0.5),
             q(0.99),
@@ -98,6 +110,16 @@ fn round_trip(c: &mut Criterion) {
     }
     let _ = child.kill();
     let _ = child.wait();
+}
+
+fn round_trip(c: &mut Criterion) {
+    round_trip_on(c, "local", 0);
+    round_trip_on(
+        c,
+        "local",
+        can_protocol::bus::LOCKSTEP_SPIN.as_micros() as u32,
+    );
+    round_trip_on(c, "local-sock", 0);
 }
 
 criterion_group!(benches, codec, round_trip);

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use can_protocol::bus::local::LocalBus;
+use can_protocol::bus::shm::ShmBus;
 use can_protocol::bus::{BusItem, BusOptions};
 use can_protocol::frame::{CanFrame, CanId};
 
@@ -147,6 +147,11 @@ struct Bench {
 
 impl Bench {
     fn new(tag: &str) -> Bench {
+        Self::on("local", tag)
+    }
+
+    /// A bench on the given local transport (`local` or `local-sock`).
+    fn on(scheme: &str, tag: &str) -> Bench {
         let pid = std::process::id();
         let xdg = std::env::temp_dir().join(format!("amb-cli-{tag}-{pid}"));
         let _ = std::fs::remove_dir_all(&xdg);
@@ -154,12 +159,12 @@ impl Bench {
         Bench {
             xdg,
             bus: format!("{tag}-{pid}"),
-            spec: format!("local:{tag}-{pid}"),
+            spec: format!("{scheme}:{tag}-{pid}"),
             files: Cell::new(0),
         }
     }
 
-    /// `local:NAME` of this test's bus.
+    /// `local:NAME` (or `local-sock:NAME`) of this test's bus.
     fn spec(&self) -> &str {
         &self.spec
     }
@@ -226,8 +231,8 @@ impl Bench {
     }
 
     /// This test's bus as an in-process node (the `local:` base the children use).
-    fn node(&self) -> LocalBus {
-        LocalBus::open_in(&self.xdg.join("amb-hil"), &self.bus, BusOptions::default()).unwrap()
+    fn node(&self) -> ShmBus {
+        ShmBus::open_in(&self.xdg.join("amb-hil"), &self.bus, BusOptions::default()).unwrap()
     }
 }
 
@@ -580,13 +585,14 @@ fn send_rejects_bad_frames_and_sends_nothing() {
     );
 }
 
-/// Frames that overflow a stalled listener: the transport drops them (docs/architecture.md
-/// §3.1: "a full connection loses the frame and counts tx_dropped").
+/// Frames that overflow a stalled listener of `local-sock:`: the transport drops them
+/// (docs/architecture.md §3.1a: "a full connection loses the frame and counts tx_dropped").
+/// On `local:` only the reader can know (see `dump_reports_frames_lost_a_whole_ring_behind`).
 const OVERFLOW: usize = 30_000;
 
 #[test]
 fn send_does_not_exit_0_silently_when_frames_are_lost() {
-    let b = Bench::new("sendloss");
+    let b = Bench::on("local-sock", "sendloss");
     let dump = b.peer("dump", &["--idle-timeout", "3"]);
     stop(dump.pid());
     let frames: Vec<String> = (0..OVERFLOW)
@@ -894,7 +900,7 @@ fn play_does_not_exit_0_silently_when_frames_are_lost() {
     // A listening dump that cannot keep up (here: stopped while the log plays; a running
     // dump that writes to a file also lost 12 % of a 100000-frame --fast play on the
     // development machine, silently).
-    let b = Bench::new("playloss");
+    let b = Bench::on("local-sock", "playloss");
     let text: String = (0..OVERFLOW)
         .map(|i| format!("(1.{i:06}) can0 {:03X}#{:08X}\n", i % 0x800, i))
         .collect();
@@ -917,6 +923,45 @@ fn play_does_not_exit_0_silently_when_frames_are_lost() {
 
 // ---------------------------------------------------------------------------------------------
 // decode
+
+#[test]
+fn dump_reports_frames_lost_a_whole_ring_behind() {
+    // On `local:` a writer never waits and never learns of a slow reader: the reader that fell
+    // a whole ring behind must say so itself, with the exact count, and fail.
+    let ring = can_protocol::bus::shm::RING_SLOTS as usize;
+    let n = ring + 4321;
+    let b = Bench::new("ringloss");
+    let text: String = (0..n)
+        .map(|i| format!("(1.{i:06}) can0 {:03X}#{:08X}\n", i % 0x800, i))
+        .collect();
+    let file = b.file("big.log", &text);
+    let dump = b.peer("dump", &["--idle-timeout", "3"]);
+    stop(dump.pid());
+    let played = b.run(&["play", b.spec(), arg(&file), "--fast"]);
+    resume(dump.pid());
+    assert!(played.status.success(), "{played:?}");
+    let out = dump.finish();
+    assert!(!out.status.success(), "the dump has holes and must fail");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!("missed {} frames", n - ring)),
+        "{err}"
+    );
+    let lines = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(
+        lines.lines().count(),
+        ring,
+        "the newest ring of frames is kept"
+    );
+    assert!(
+        lines
+            .lines()
+            .next()
+            .unwrap()
+            .ends_with(&format!("#{:08X}", n - ring)),
+        "the oldest kept frame follows the gap"
+    );
+}
 
 /// `NAME: Sig=v unit, …` of one decoded line, as (signal, value, unit).
 fn decoded(body: &str) -> (String, Vec<(String, f64, String)>) {
@@ -1111,7 +1156,7 @@ fn decode_rejects_bad_input() {
 // echo
 
 /// The next frame a node receives, within [`DEADLINE`].
-async fn next(n: &mut LocalBus) -> Result<CanFrame, tokio::time::error::Elapsed> {
+async fn next(n: &mut ShmBus) -> Result<CanFrame, tokio::time::error::Elapsed> {
     tokio::time::timeout(DEADLINE, async {
         loop {
             if let BusItem::Frame(r) = n.recv().await.unwrap() {

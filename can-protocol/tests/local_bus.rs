@@ -1,5 +1,7 @@
-//! The `local:` bus: ordering, loopback, filters, isolation, privacy, stalled and dead nodes,
-//! and frames crossing process boundaries (the `amb-can` tool as the other process).
+//! The two local transports, `local:` (shared-memory rings) and `local-sock:` (Unix sockets):
+//! ordering, loopback, filters, isolation, privacy, stalled and dead nodes, and frames crossing
+//! process boundaries (the `amb-can` tool as the other process). The tests both must pass are
+//! written once (`both!`) and instantiated for each.
 
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
@@ -7,6 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use can_protocol::bus::local::{max_name_len, LocalBus};
+use can_protocol::bus::shm::{ShmBus, RING_SLOTS};
 use can_protocol::bus::{BusEvent, BusItem, BusOptions, Filter, MAX_NAME_LEN};
 use can_protocol::candump::format_frame;
 use can_protocol::frame::{CanFrame, CanId};
@@ -37,7 +40,48 @@ fn rt() -> tokio::runtime::Runtime {
         .unwrap()
 }
 
-async fn recv_frame(b: &mut LocalBus) -> CanFrame {
+/// The API both transports have (the tests below use nothing else).
+trait Node: Sized {
+    fn open_in(
+        base: &Path,
+        name: &str,
+        opts: BusOptions,
+    ) -> Result<Self, can_protocol::bus::BusError>;
+    fn send(&mut self, f: &CanFrame) -> Result<(), can_protocol::bus::BusError>;
+    async fn recv(&mut self) -> Result<BusItem, can_protocol::bus::BusError>;
+    fn try_recv(&mut self) -> Result<Option<BusItem>, can_protocol::bus::BusError>;
+    fn stats(&self) -> can_protocol::bus::BusStats;
+}
+
+macro_rules! node {
+    ($t:ty) => {
+        impl Node for $t {
+            fn open_in(
+                base: &Path,
+                name: &str,
+                opts: BusOptions,
+            ) -> Result<Self, can_protocol::bus::BusError> {
+                <$t>::open_in(base, name, opts)
+            }
+            fn send(&mut self, f: &CanFrame) -> Result<(), can_protocol::bus::BusError> {
+                <$t>::send(self, f)
+            }
+            async fn recv(&mut self) -> Result<BusItem, can_protocol::bus::BusError> {
+                <$t>::recv(self).await
+            }
+            fn try_recv(&mut self) -> Result<Option<BusItem>, can_protocol::bus::BusError> {
+                <$t>::try_recv(self)
+            }
+            fn stats(&self) -> can_protocol::bus::BusStats {
+                <$t>::stats(self)
+            }
+        }
+    };
+}
+node!(LocalBus);
+node!(ShmBus);
+
+async fn recv_frame<B: Node>(b: &mut B) -> CanFrame {
     loop {
         match tokio::time::timeout(Duration::from_secs(5), b.recv())
             .await
@@ -50,11 +94,10 @@ async fn recv_frame(b: &mut LocalBus) -> CanFrame {
     }
 }
 
-#[test]
-fn order_loopback_filters_isolation_privacy() {
+fn order_loopback_filters_isolation_privacy<B: Node>(tag: &str) {
     rt().block_on(async {
-        let base = tmp_base("basic");
-        let mut a = LocalBus::open_in(
+        let base = tmp_base(&format!("basic-{tag}"));
+        let mut a = B::open_in(
             &base,
             "one",
             BusOptions {
@@ -63,8 +106,8 @@ fn order_loopback_filters_isolation_privacy() {
             },
         )
         .unwrap();
-        let mut b = LocalBus::open_in(&base, "one", BusOptions::default()).unwrap();
-        let mut c = LocalBus::open_in(
+        let mut b = B::open_in(&base, "one", BusOptions::default()).unwrap();
+        let mut c = B::open_in(
             &base,
             "one",
             BusOptions {
@@ -73,7 +116,7 @@ fn order_loopback_filters_isolation_privacy() {
             },
         )
         .unwrap();
-        let mut other = LocalBus::open_in(&base, "two", BusOptions::default()).unwrap();
+        let mut other = B::open_in(&base, "two", BusOptions::default()).unwrap();
         for d in [base.clone(), base.join("one")] {
             let mode = std::fs::metadata(&d).unwrap().permissions().mode() & 0o777;
             assert_eq!(mode, 0o700, "{}", d.display());
@@ -110,8 +153,77 @@ fn order_loopback_filters_isolation_privacy() {
     });
 }
 
+fn the_last_node_to_leave_removes_the_bus_directory<B: Node>(tag: &str) {
+    rt().block_on(async {
+        let base = tmp_base(&format!("rmdir-{tag}"));
+        let dir = base.join("gone");
+        let a = B::open_in(&base, "gone", BusOptions::default()).unwrap();
+        let b = B::open_in(&base, "gone", BusOptions::default()).unwrap();
+        drop(a);
+        assert!(dir.is_dir(), "a node is still on the bus");
+        drop(b);
+        assert!(!dir.exists(), "{} left behind", dir.display());
+        // A node joining later creates it again, and takes it away again.
+        let c = B::open_in(&base, "gone", BusOptions::default()).unwrap();
+        assert!(dir.is_dir());
+        drop(c);
+        assert!(!dir.exists());
+        let _ = std::fs::remove_dir_all(&base);
+    });
+}
+
+fn a_name_of_the_advertised_length_fits_the_socket_path<B: Node>(tag: &str) {
+    rt().block_on(async {
+        // A base long enough that the socket path, not MAX_NAME_LEN, limits the name.
+        let mut base = tmp_base(&format!("limit-{tag}")).into_os_string();
+        while base.len() < 60 {
+            base.push("x");
+        }
+        let base = PathBuf::from(base);
+        let _ = std::fs::remove_dir_all(&base);
+        let max = max_name_len(&base);
+        assert!(max > 0 && max < MAX_NAME_LEN, "{max}");
+        let fits = B::open_in(&base, &"n".repeat(max), BusOptions::default());
+        assert!(fits.is_ok(), "{:?}", fits.as_ref().err());
+        drop(fits);
+        let e = B::open_in(&base, &"n".repeat(max + 1), BusOptions::default());
+        assert!(e.is_err(), "one byte more must not fit");
+        let _ = std::fs::remove_dir_all(&base);
+    });
+}
+
 #[test]
-fn stalled_receiver_never_blocks_others_and_drops_are_counted() {
+fn sock_order_loopback_filters_isolation_privacy() {
+    order_loopback_filters_isolation_privacy::<LocalBus>("sock");
+}
+
+#[test]
+fn shm_order_loopback_filters_isolation_privacy() {
+    order_loopback_filters_isolation_privacy::<ShmBus>("shm");
+}
+
+#[test]
+fn sock_the_last_node_to_leave_removes_the_bus_directory() {
+    the_last_node_to_leave_removes_the_bus_directory::<LocalBus>("sock");
+}
+
+#[test]
+fn shm_the_last_node_to_leave_removes_the_bus_directory() {
+    the_last_node_to_leave_removes_the_bus_directory::<ShmBus>("shm");
+}
+
+#[test]
+fn sock_a_name_of_the_advertised_length_fits_the_socket_path() {
+    a_name_of_the_advertised_length_fits_the_socket_path::<LocalBus>("sock");
+}
+
+#[test]
+fn shm_a_name_of_the_advertised_length_fits_the_socket_path() {
+    a_name_of_the_advertised_length_fits_the_socket_path::<ShmBus>("shm");
+}
+
+#[test]
+fn sock_stalled_receiver_never_blocks_others_and_drops_are_counted() {
     rt().block_on(async {
         let base = tmp_base("stall");
         let mut tx = LocalBus::open_in(&base, "s", BusOptions::default()).unwrap();
@@ -171,52 +283,11 @@ fn stalled_receiver_never_blocks_others_and_drops_are_counted() {
     });
 }
 
-#[test]
-fn the_last_node_to_leave_removes_the_bus_directory() {
-    rt().block_on(async {
-        let base = tmp_base("rmdir");
-        let dir = base.join("gone");
-        let a = LocalBus::open_in(&base, "gone", BusOptions::default()).unwrap();
-        let b = LocalBus::open_in(&base, "gone", BusOptions::default()).unwrap();
-        drop(a);
-        assert!(dir.is_dir(), "a node is still on the bus");
-        drop(b);
-        assert!(!dir.exists(), "{} left behind", dir.display());
-        // A node joining later creates it again, and takes it away again.
-        let c = LocalBus::open_in(&base, "gone", BusOptions::default()).unwrap();
-        assert!(dir.is_dir());
-        drop(c);
-        assert!(!dir.exists());
-        let _ = std::fs::remove_dir_all(&base);
-    });
-}
-
-#[test]
-fn a_name_of_the_advertised_length_fits_the_socket_path() {
-    rt().block_on(async {
-        // A base long enough that the socket path, not MAX_NAME_LEN, limits the name.
-        let mut base = tmp_base("limit").into_os_string();
-        while base.len() < 60 {
-            base.push("x");
-        }
-        let base = PathBuf::from(base);
-        let _ = std::fs::remove_dir_all(&base);
-        let max = max_name_len(&base);
-        assert!(max > 0 && max < MAX_NAME_LEN, "{max}");
-        let fits = LocalBus::open_in(&base, &"n".repeat(max), BusOptions::default());
-        assert!(fits.is_ok(), "{:?}", fits.as_ref().err());
-        drop(fits);
-        let e = LocalBus::open_in(&base, &"n".repeat(max + 1), BusOptions::default());
-        assert!(e.is_err(), "one byte more must not fit");
-        let _ = std::fs::remove_dir_all(&base);
-    });
-}
-
 fn spawn_dump(base: &Path, bus: &str, n: usize, ready: &Path) -> std::process::Child {
     Command::new(env!("CARGO_BIN_EXE_amb-can"))
         .args([
             "dump",
-            &format!("local:{bus}"),
+            bus,
             "-n",
             &n.to_string(),
             "--idle-timeout",
@@ -241,17 +312,17 @@ fn wait_for(p: &Path) {
 }
 
 #[test]
-fn frames_cross_processes_in_order_and_dead_nodes_are_dropped() {
-    let xdg = tmp_base("proc");
+fn sock_frames_cross_processes_in_order_and_dead_nodes_are_dropped() {
+    let xdg = tmp_base("proc-sock");
     std::fs::create_dir_all(&xdg).unwrap();
     let base = xdg.join("amb-hil");
     let ready = xdg.join("ready");
     let n = 200;
-    let child = spawn_dump(&xdg, "p", n, &ready);
+    let child = spawn_dump(&xdg, "local-sock:p", n, &ready);
     wait_for(&ready);
     // A second process that dies without cleaning up.
     let ready2 = xdg.join("ready2");
-    let mut doomed = spawn_dump(&xdg, "p", 1_000_000, &ready2);
+    let mut doomed = spawn_dump(&xdg, "local-sock:p", 1_000_000, &ready2);
     wait_for(&ready2);
     doomed.kill().unwrap();
     doomed.wait().unwrap();
@@ -266,6 +337,147 @@ fn frames_cross_processes_in_order_and_dead_nodes_are_dropped() {
         assert_eq!(tx.stats().peers_removed, 1, "the dead node is dropped");
         assert_eq!(tx.peer_count(), 1, "and its socket file removed");
         tx.send(&frame(n as u32 - 1)).unwrap();
+    });
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), n);
+    for (i, l) in lines.iter().enumerate() {
+        let want = format_frame(&frame(i as u32));
+        assert!(
+            l.ends_with(&format!(" p {want}")),
+            "line {i}: {l} (want {want})"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&xdg);
+}
+
+#[test]
+fn shm_a_reader_a_whole_ring_behind_sees_the_gap_and_nobody_waits() {
+    rt().block_on(async {
+        let base = tmp_base("stall-shm");
+        let mut tx = ShmBus::open_in(&base, "s", BusOptions::default()).unwrap();
+        let mut live = ShmBus::open_in(&base, "s", BusOptions::default()).unwrap();
+        let mut stalled = ShmBus::open_in(&base, "s", BusOptions::default()).unwrap();
+        while tx.peer_count() < 2 || live.peer_count() < 2 || stalled.peer_count() < 2 {
+            tokio::task::yield_now().await;
+        }
+        // The stalled node reads the first frame, then nothing while the sender writes a
+        // whole ring and 5000 frames more; the live node keeps up.
+        let n = RING_SLOTS as u32 + 5000;
+        tx.send(&frame(0)).unwrap();
+        assert_eq!(recv_frame(&mut stalled).await, frame(0));
+        let mut got = 0u32;
+        for i in 1..n {
+            tx.send(&frame(i)).unwrap();
+            if i % 1000 == 0 {
+                while let Some(it) = live.try_recv().unwrap() {
+                    if let BusItem::Frame(r) = it {
+                        assert_eq!(r.frame, frame(got));
+                        got += 1;
+                    }
+                }
+            }
+        }
+        while got < n {
+            assert_eq!(recv_frame(&mut live).await, frame(got));
+            got += 1;
+        }
+        assert_eq!(
+            tx.stats().tx_dropped,
+            0,
+            "a writer never knows of slow readers"
+        );
+        // What was overwritten before the stalled node read it: frames 1 .. n - RING_SLOTS,
+        // one Missed event with that count from the sender, then the last RING_SLOTS frames.
+        let want_missed = u64::from(n) - RING_SLOTS - 1;
+        match stalled.try_recv().unwrap().unwrap() {
+            BusItem::Event(BusEvent::Missed { sender, frames }) => {
+                assert_eq!(sender, tx.node_id());
+                assert_eq!(frames, want_missed);
+            }
+            e => panic!("{e:?}"),
+        }
+        for i in (n - RING_SLOTS as u32)..n {
+            match stalled.try_recv().unwrap().unwrap() {
+                BusItem::Frame(r) => assert_eq!(r.frame, frame(i), "frame {i}"),
+                e => panic!("{e:?}"),
+            }
+        }
+        assert!(stalled.try_recv().unwrap().is_none());
+        assert_eq!(stalled.stats().rx_missed, want_missed);
+        let _ = std::fs::remove_dir_all(&base);
+    });
+}
+
+#[test]
+fn shm_a_node_that_joins_sends_and_leaves_at_once_is_read_to_the_end() {
+    rt().block_on(async {
+        let base = tmp_base("brief-shm");
+        let mut stay = ShmBus::open_in(&base, "b", BusOptions::default()).unwrap();
+        {
+            let mut brief = ShmBus::open_in(&base, "b", BusOptions::default()).unwrap();
+            for i in 0..50 {
+                brief.send(&frame(i)).unwrap();
+            }
+        }
+        // Its bell is gone and it never heard from us: its ring came with its hello.
+        for i in 0..50 {
+            assert_eq!(recv_frame(&mut stay).await, frame(i));
+        }
+        assert!(stay.try_recv().unwrap().is_none());
+        assert_eq!(stay.peer_count(), 0, "and it is let go");
+        let _ = std::fs::remove_dir_all(&base);
+    });
+}
+
+#[test]
+fn shm_frames_cross_processes_in_order_and_dead_nodes_are_removed() {
+    let xdg = tmp_base("proc-shm");
+    std::fs::create_dir_all(&xdg).unwrap();
+    let base = xdg.join("amb-hil");
+    let ready = xdg.join("ready");
+    let n = 200;
+    let child = spawn_dump(&xdg, "local:p", n, &ready);
+    wait_for(&ready);
+    // A second process that dies without cleaning up: its bell stays behind.
+    let ready2 = xdg.join("ready2");
+    let mut doomed = spawn_dump(&xdg, "local:p", 1_000_000, &ready2);
+    wait_for(&ready2);
+    doomed.kill().unwrap();
+    doomed.wait().unwrap();
+    let bells = |dir: &Path| {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "bell")
+            })
+            .count()
+    };
+    assert_eq!(
+        bells(&base.join("p")),
+        2,
+        "the live dump's and the dead one's"
+    );
+    rt().block_on(async {
+        let mut tx = ShmBus::open_in(&base, "p", BusOptions::default()).unwrap();
+        assert_eq!(tx.stats().peers_removed, 1, "the dead node's bell refused");
+        assert_eq!(bells(&base.join("p")), 2, "the dump's and ours");
+        while tx.peer_count() < 1 {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        // Pauses let the dump park, so that frames also wake it through its bell.
+        for i in 0..n as u32 {
+            tx.send(&frame(i)).unwrap();
+            if i % 20 == 0 {
+                tokio::time::sleep(Duration::from_millis(3)).await;
+            }
+        }
     });
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success());

@@ -219,6 +219,9 @@ pub struct ControllerConfig {
     pub cut_feedforward: bool,
     /// Harmonic prefilter of the compensated trajectory (None: off).
     pub prefilter: Option<PrefilterConfig>,
+    /// How long to spin on a `local:` bus before sleeping (`--bus-spin-us`; the runner sets
+    /// it in lockstep, zero otherwise: see `can_protocol::bus::LOCKSTEP_SPIN`).
+    pub bus_spin: std::time::Duration,
 }
 
 /// Worst-case wire time of one sensor set and one duty set of the profile plus 20 µs of
@@ -576,6 +579,7 @@ impl ControllerConfig {
             learning,
             cut_feedforward: f.cutting.feedforward,
             prefilter,
+            bus_spin: std::time::Duration::ZERO,
         })
     }
 }

@@ -142,7 +142,11 @@ pub async fn run(
         .clone()
         .unwrap_or_else(|| MappedCodec::builtin(cfg.profile));
     let mut codec = MappedCodec::new(&catalog, &mapping).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut bus = Bus::open(&cfg.bus, BusOptions::default())
+    let opts = BusOptions {
+        spin: cfg.bus_spin,
+        ..BusOptions::default()
+    };
+    let mut bus = Bus::open(&cfg.bus, opts)
         .await
         .with_context(|| format!("joining {}", cfg.bus))?;
     let enc = Encoders {

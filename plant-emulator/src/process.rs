@@ -897,7 +897,15 @@ impl Node {
 
 /// Run a plant until its duration, a host shutdown or a stop signal.
 pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
-    let bus = Bus::open(&cfg.bus, BusOptions::default())
+    let opts = BusOptions {
+        // Lockstep: the duty set comes back within the controller's compute time.
+        spin: match cfg.clock {
+            Clock::Lockstep => can_protocol::bus::LOCKSTEP_SPIN,
+            Clock::Realtime => std::time::Duration::ZERO,
+        },
+        ..BusOptions::default()
+    };
+    let bus = Bus::open(&cfg.bus, opts)
         .await
         .with_context(|| format!("joining {}", cfg.bus))?;
     let cat = Catalog::amb();

@@ -31,8 +31,10 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// How the runner paces a lockstep plant: the host acknowledges this much simulated time
-/// ahead (HB_HOST.Uptime), but never past the hold point of the next timeline event.
-pub const PACE: f64 = 0.005;
+/// ahead (HB_HOST.Uptime), but never past the hold point of the next timeline event. The
+/// recorder may lag the plant by this much: 50 ms let the paper scenario run 1.7× faster
+/// than 5 ms (9.1× against 5.4× real time, `local:`, 2 cores), with the same metrics.
+pub const PACE: f64 = 0.05;
 
 /// Resolution of HB_HOST.Uptime, s.
 const UPTIME_LSB: f64 = 0.001;
@@ -66,9 +68,14 @@ pub struct RunOptions {
     pub progress: bool,
 }
 
+/// Telemetry frames [`SimStamps`] keeps: a second of simulated time at 4 kHz, far more than a
+/// frame can be late (the recorder reads the senders one after the other, and the plant never
+/// runs more than [`PACE`] ahead of what the recorder has seen).
+const STAMP_HISTORY: usize = 4096;
+
 /// The simulated time of recorded frames: that of the latest plant telemetry *sent* before
-/// them. A frame that reaches the recorder after a later telemetry frame (its sender was
-/// descheduled between peers) still gets its own period, so the record is repeatable.
+/// them. A frame that reaches the recorder after later telemetry frames (its sender's ring was
+/// read after the plant's) still gets its own period, so the record is repeatable.
 #[derive(Default)]
 struct SimStamps {
     recent: std::collections::VecDeque<(u64, f64)>,
@@ -78,7 +85,7 @@ impl SimStamps {
     /// A telemetry frame sent at `ts_ns` for simulated time `sim`.
     fn telemetry(&mut self, ts_ns: u64, sim: f64) {
         self.recent.push_back((ts_ns, sim));
-        if self.recent.len() > 64 {
+        if self.recent.len() > STAMP_HISTORY {
             self.recent.pop_front();
         }
     }
@@ -296,6 +303,9 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let mut idle_since = Instant::now();
     let mut started = false;
     let mut sim_moved = (0.0f64, Instant::now());
+    // The plant exited: how the run ended, once what it sent before is all recorded (a
+    // recorder behind by up to PACE would otherwise lose the end of the run).
+    let mut plant_gone: Option<RunEnd> = None;
     loop {
         if sim != sim_moved.0 {
             sim_moved = (sim, Instant::now());
@@ -314,13 +324,14 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             end = RunEnd::PlantKilled { at: sim };
             break;
         }
-        if let Some(s) = kids.died(Process::Plant) {
-            end = if s.success() {
-                RunEnd::PlantFinished
-            } else {
-                RunEnd::Failed(exited("plant", s))
-            };
-            break;
+        if plant_gone.is_none() {
+            if let Some(s) = kids.died(Process::Plant) {
+                plant_gone = Some(if s.success() {
+                    RunEnd::PlantFinished
+                } else {
+                    RunEnd::Failed(exited("plant", s))
+                });
+            }
         }
         if !kids.killed(Process::Controller) {
             if let Some(s) = kids.died(Process::Controller) {
@@ -342,14 +353,25 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             host.send(&f).await?;
             idle_since = Instant::now();
         }
-        let item = match tokio::time::timeout(Duration::from_millis(50), host.recv()).await {
-            Ok(r) => r?,
-            Err(_) => {
-                if wall0.elapsed() > Duration::from_secs(30) && !started {
-                    end = RunEnd::Failed("the plant never started".into());
+        let item = if let Some(e) = &plant_gone {
+            // The plant is gone and its frames are in: what is left can only be queued.
+            match host.try_recv()? {
+                Some(it) => it,
+                None => {
+                    end = e.clone();
                     break;
                 }
-                continue;
+            }
+        } else {
+            match tokio::time::timeout(Duration::from_millis(50), host.recv()).await {
+                Ok(r) => r?,
+                Err(_) => {
+                    if wall0.elapsed() > Duration::from_secs(30) && !started {
+                        end = RunEnd::Failed("the plant never started".into());
+                        break;
+                    }
+                    continue;
+                }
             }
         };
         let r = match item {

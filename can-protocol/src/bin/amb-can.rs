@@ -93,6 +93,10 @@ enum Cmd {
         /// Create this file once joined.
         #[arg(long)]
         ready_file: Option<PathBuf>,
+        /// On `local:`, spin this long for the next frame before sleeping (µs; 0: sleep at
+        /// once), as plant and controller do in lockstep.
+        #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=1_000_000))]
+        spin_us: u32,
     },
     /// Exact bits and wire time of a frame (cansend syntax).
     Bits {
@@ -328,8 +332,13 @@ async fn run(cli: Cli) -> Result<()> {
             bus,
             count,
             ready_file,
+            spin_us,
         } => {
-            let mut b = Bus::open(&bus, BusOptions::default()).await?;
+            let opts = BusOptions {
+                spin: std::time::Duration::from_micros(u64::from(spin_us)),
+                ..BusOptions::default()
+            };
+            let mut b = Bus::open(&bus, opts).await?;
             touch(&ready_file)?;
             let mut n = 0u64;
             while count.is_none_or(|c| n < c) {

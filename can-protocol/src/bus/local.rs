@@ -1,8 +1,10 @@
-//! `local:NAME`: an embedded userspace CAN bus between processes on one host. No root, no
-//! daemon, no network.
+//! `local-sock:NAME`: the embedded userspace CAN bus between processes on one host over Unix
+//! sockets, the transport `local:` had before shared memory ([`super::shm`]); kept selectable
+//! to compare against. No root, no daemon, no network. Also the home of what both local
+//! transports share: the bus directory, its privacy checks, the socket helpers and the
+//! receive side (`Rx`).
 //!
-//! A bus is a directory (mode 0700, owned by the user) under `$XDG_RUNTIME_DIR/amb-hil/` or
-//! `/tmp/amb-hil-<uid>/`, removed by the last node to leave. Each node listens on one Unix
+//! A bus is a directory (mode 0700, owned by the user) under [`base_dir`], removed by the last node to leave. Each node listens on one Unix
 //! `SOCK_SEQPACKET` socket `<node-id>.sock` in it, connects to every other node's socket, and
 //! writes every frame to each connection. A packet is a 24-byte header (magic `AMB1`, sender id, sequence number,
 //! send time) followed by the kernel's own `can_frame` (16 B) or `canfd_frame` (72 B), so this
@@ -32,23 +34,27 @@ use tokio::io::unix::AsyncFd;
 use super::{now_ns, BusError, BusEvent, BusItem, BusOptions, BusStats, Received};
 use crate::frame::{CanFrame, KernelFrame, CANFD_MTU};
 
-const MAGIC: &[u8; 4] = b"AMB1";
-const HEADER: usize = 24;
+pub(crate) const MAGIC: &[u8; 4] = b"AMB1";
+pub(crate) const HEADER: usize = 24;
 /// Rescan the directory at least this often even when its mtime did not change.
-const RESCAN: Duration = Duration::from_millis(200);
+pub(crate) const RESCAN: Duration = Duration::from_millis(200);
 /// A directory mtime younger than this may hide further changes in the same clock tick.
-const RECENT: Duration = Duration::from_millis(50);
+pub(crate) const RECENT: Duration = Duration::from_millis(50);
 /// Send buffer asked for on each connection (the kernel caps it at `wmem_max`).
 const SNDBUF: libc::c_int = 4 << 20;
 
-static NODE_COUNTER: AtomicU32 = AtomicU32::new(0);
+pub(crate) static NODE_COUNTER: AtomicU32 = AtomicU32::new(0);
 
-/// The directory that holds all local buses of this user.
+/// The directory that holds all local buses of this user: `$XDG_RUNTIME_DIR/amb-hil`, else
+/// `/dev/shm/amb-hil-<uid>` (memory, like the runtime directory: the shared-memory rings of
+/// `local:` must not be written back to a disk), else `/tmp/amb-hil-<uid>`.
 pub fn base_dir() -> PathBuf {
+    // SAFETY: getuid has no preconditions and cannot fail.
+    let uid = unsafe { libc::getuid() };
     match std::env::var_os("XDG_RUNTIME_DIR") {
         Some(x) if Path::new(&x).is_dir() => Path::new(&x).join("amb-hil"),
-        // SAFETY: getuid has no preconditions and cannot fail.
-        _ => PathBuf::from(format!("/tmp/amb-hil-{}", unsafe { libc::getuid() })),
+        _ if Path::new("/dev/shm").is_dir() => PathBuf::from(format!("/dev/shm/amb-hil-{uid}")),
+        _ => PathBuf::from(format!("/tmp/amb-hil-{uid}")),
     }
 }
 
@@ -72,7 +78,7 @@ pub fn max_name_len(base: &Path) -> usize {
 }
 
 /// Create (or check) a private directory: a real directory, owned by us, mode 0700.
-fn private_dir(path: &Path) -> Result<(), BusError> {
+pub(crate) fn private_dir(path: &Path) -> Result<(), BusError> {
     let derr = |why: String| BusError::Directory {
         path: path.display().to_string(),
         why,
@@ -101,7 +107,7 @@ fn private_dir(path: &Path) -> Result<(), BusError> {
     Ok(())
 }
 
-fn cvt(r: libc::c_int) -> io::Result<libc::c_int> {
+pub(crate) fn cvt(r: libc::c_int) -> io::Result<libc::c_int> {
     if r < 0 {
         Err(io::Error::last_os_error())
     } else {
@@ -140,7 +146,7 @@ fn seqpacket() -> io::Result<OwnedFd> {
     Ok(unsafe { OwnedFd::from_raw_fd(fd) })
 }
 
-fn listen_at(path: &Path) -> io::Result<OwnedFd> {
+pub(crate) fn listen_at(path: &Path) -> io::Result<OwnedFd> {
     // Bind and listen under a private name, then give the socket its public name with
     // link(2): a peer scanning the directory never finds a socket that is bound but not yet
     // listening (it would be refused and taken for a dead node's leftover).
@@ -163,7 +169,7 @@ fn listen_at(path: &Path) -> io::Result<OwnedFd> {
     }
 }
 
-fn connect_to(path: &Path) -> io::Result<OwnedFd> {
+pub(crate) fn connect_to(path: &Path) -> io::Result<OwnedFd> {
     let fd = seqpacket()?;
     let (a, len) = sockaddr(path)?;
     // SAFETY: a is a valid sockaddr_un of length len.
@@ -185,9 +191,9 @@ fn connect_to(path: &Path) -> io::Result<OwnedFd> {
 /// Packets read from one connection per poll at most (the rest wait for the next poll). Large
 /// enough to drain any socket buffer: the merge by send time holds only among the packets of
 /// one poll.
-const PER_POLL: usize = 65536;
+pub(crate) const PER_POLL: usize = 65536;
 
-fn send_packet(fd: RawFd, buf: &[u8]) -> io::Result<usize> {
+pub(crate) fn send_packet(fd: RawFd, buf: &[u8]) -> io::Result<usize> {
     // SAFETY: buf is valid for buf.len() bytes.
     let r = unsafe {
         libc::send(
@@ -204,7 +210,7 @@ fn send_packet(fd: RawFd, buf: &[u8]) -> io::Result<usize> {
     }
 }
 
-fn recv_packet(fd: RawFd, buf: &mut [u8]) -> io::Result<usize> {
+pub(crate) fn recv_packet(fd: RawFd, buf: &mut [u8]) -> io::Result<usize> {
     // SAFETY: buf is valid for buf.len() bytes.
     let r = unsafe {
         libc::recv(
@@ -221,7 +227,7 @@ fn recv_packet(fd: RawFd, buf: &mut [u8]) -> io::Result<usize> {
     }
 }
 
-struct Epoll(OwnedFd);
+pub(crate) struct Epoll(OwnedFd);
 
 impl AsRawFd for Epoll {
     fn as_raw_fd(&self) -> RawFd {
@@ -230,13 +236,13 @@ impl AsRawFd for Epoll {
 }
 
 impl Epoll {
-    fn new() -> io::Result<Epoll> {
+    pub(crate) fn new() -> io::Result<Epoll> {
         // SAFETY: plain syscall; the fd is owned below.
         let fd = cvt(unsafe { libc::epoll_create1(libc::EPOLL_CLOEXEC) })?;
         // SAFETY: fresh valid fd.
         Ok(Epoll(unsafe { OwnedFd::from_raw_fd(fd) }))
     }
-    fn add(&self, fd: RawFd) -> io::Result<()> {
+    pub(crate) fn add(&self, fd: RawFd) -> io::Result<()> {
         let mut ev = libc::epoll_event {
             events: libc::EPOLLIN as u32,
             u64: fd as u64,
@@ -245,7 +251,7 @@ impl Epoll {
         cvt(unsafe { libc::epoll_ctl(self.0.as_raw_fd(), libc::EPOLL_CTL_ADD, fd, &mut ev) })
             .map(|_| ())
     }
-    fn del(&self, fd: RawFd) {
+    pub(crate) fn del(&self, fd: RawFd) {
         // SAFETY: removing an fd; errors (already closed) are harmless.
         unsafe {
             libc::epoll_ctl(
@@ -254,6 +260,119 @@ impl Epoll {
                 fd,
                 std::ptr::null_mut(),
             );
+        }
+    }
+}
+
+/// The receive side both local transports share: filters, the packets of one poll merged by
+/// send time, sequence-gap detection per sender, and the counters.
+pub(crate) struct Rx {
+    pub(crate) opts: BusOptions,
+    pub(crate) pending: VecDeque<BusItem>,
+    /// Packets of one poll, merged by their send time before they join `pending`.
+    batch: Vec<(u64, BusItem)>,
+    /// The next sequence number expected from each sender.
+    rx_seq: HashMap<u32, u64>,
+    pub(crate) stats: BusStats,
+}
+
+impl Rx {
+    pub(crate) fn new(opts: BusOptions) -> Rx {
+        Rx {
+            opts,
+            pending: VecDeque::new(),
+            batch: Vec::new(),
+            rx_seq: HashMap::new(),
+            stats: BusStats::default(),
+        }
+    }
+
+    /// Expect `seq` next from `sender`: a later first packet shows the frames before it as
+    /// missed (without this, the first packet of a sender only sets where counting starts).
+    pub(crate) fn expect(&mut self, sender: u32, seq: u64) {
+        self.rx_seq.insert(sender, seq);
+    }
+
+    pub(crate) fn passes(&self, frame: &CanFrame) -> bool {
+        self.opts.filters.is_empty() || self.opts.filters.iter().any(|f| f.matches(frame))
+    }
+
+    /// Queue our own frame (with `receive_own`).
+    pub(crate) fn own(&mut self, frame: &CanFrame, ts: u64) {
+        if self.opts.receive_own && self.passes(frame) {
+            self.pending.push_back(BusItem::Frame(Received {
+                frame: *frame,
+                timestamp_ns: ts,
+                own: true,
+            }));
+        }
+    }
+
+    /// Move the packets of this poll to `pending`, merged by send time. Stable: a sender's
+    /// own packets keep their order (a gap event before its frame).
+    pub(crate) fn flush(&mut self) {
+        self.batch.sort_by_key(|(ts, _)| *ts);
+        self.pending
+            .extend(self.batch.drain(..).map(|(_, item)| item));
+    }
+
+    /// Parse one packet (24-byte header + kernel frame bytes) into the batch, a gap event
+    /// before its frame.
+    pub(crate) fn take(&mut self, d: &[u8]) {
+        let n = d.len();
+        if n < HEADER || &d[0..4] != MAGIC {
+            self.stats.rx_malformed += 1;
+            return;
+        }
+        let word = |r: std::ops::Range<usize>| {
+            d[r].iter()
+                .rev()
+                .fold(0u64, |a, &b| (a << 8) | u64::from(b))
+        };
+        let sender = word(4..8) as u32;
+        let seq = word(8..16);
+        let ts = word(16..24);
+        let frame = match CanFrame::from_kernel_bytes(&d[HEADER..]) {
+            Ok(KernelFrame::Data(f)) => f,
+            Ok(KernelFrame::Error { class, data }) => {
+                self.batch.push((
+                    ts,
+                    BusItem::Event(BusEvent::ErrorFrame {
+                        class,
+                        data,
+                        timestamp_ns: ts,
+                    }),
+                ));
+                return;
+            }
+            Err(_) => {
+                self.stats.rx_malformed += 1;
+                return;
+            }
+        };
+        if let Some(next) = self.rx_seq.insert(sender, seq + 1) {
+            if seq > next {
+                let missed = seq - next;
+                self.stats.rx_missed += missed;
+                self.batch.push((
+                    ts,
+                    BusItem::Event(BusEvent::Missed {
+                        sender,
+                        frames: missed,
+                    }),
+                ));
+            }
+        }
+        if self.passes(&frame) {
+            self.stats.rx_frames += 1;
+            self.batch.push((
+                ts,
+                BusItem::Frame(Received {
+                    frame,
+                    timestamp_ns: ts,
+                    own: false,
+                }),
+            ));
         }
     }
 }
@@ -276,12 +395,7 @@ pub struct LocalBus {
     peers: Vec<Peer>,
     dir_mtime: Option<SystemTime>,
     last_scan: Instant,
-    opts: BusOptions,
-    pending: VecDeque<BusItem>,
-    /// Packets of one poll, merged by their send time before they join `pending`.
-    batch: Vec<(u64, BusItem)>,
-    rx_seq: HashMap<u32, u64>,
-    stats: BusStats,
+    rx: Rx,
     packet: [u8; HEADER + CANFD_MTU],
     rbuf: [u8; HEADER + CANFD_MTU + 8],
 }
@@ -298,7 +412,7 @@ impl LocalBus {
         let dir = base.join(name);
         private_dir(&dir)?;
         let io = |err: io::Error| BusError::Io {
-            bus: format!("local:{name}"),
+            bus: format!("local-sock:{name}"),
             err,
         };
         let pid = std::process::id();
@@ -345,11 +459,7 @@ impl LocalBus {
             peers: Vec::new(),
             dir_mtime: None,
             last_scan: Instant::now(),
-            opts,
-            pending: VecDeque::new(),
-            batch: Vec::new(),
-            rx_seq: HashMap::new(),
-            stats: BusStats::default(),
+            rx: Rx::new(opts),
             packet: [0; HEADER + CANFD_MTU],
             rbuf: [0; HEADER + CANFD_MTU + 8],
         };
@@ -377,7 +487,7 @@ impl LocalBus {
 
     /// Counters.
     pub fn stats(&self) -> BusStats {
-        self.stats
+        self.rx.stats
     }
 
     fn refresh_peers(&mut self, force: bool) {
@@ -429,7 +539,7 @@ impl LocalBus {
                     Ok(c) => peer.conn = Some(c),
                     Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
                         // Its accept backlog is full: it is not keeping up.
-                        self.stats.tx_dropped += 1;
+                        self.rx.stats.tx_dropped += 1;
                         i += 1;
                         continue;
                     }
@@ -438,7 +548,7 @@ impl LocalBus {
                             let _ = std::fs::remove_file(&peer.path);
                         }
                         self.peers.remove(i);
-                        self.stats.peers_removed += 1;
+                        self.rx.stats.peers_removed += 1;
                         continue;
                     }
                 }
@@ -447,7 +557,7 @@ impl LocalBus {
             match send_packet(fd, &self.packet[..len]) {
                 Ok(_) => i += 1,
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
-                    self.stats.tx_dropped += 1;
+                    self.rx.stats.tx_dropped += 1;
                     i += 1;
                 }
                 Err(_) => {
@@ -456,82 +566,13 @@ impl LocalBus {
                     if connect_to(&dead.path).is_err() {
                         let _ = std::fs::remove_file(&dead.path);
                     }
-                    self.stats.peers_removed += 1;
+                    self.rx.stats.peers_removed += 1;
                 }
             }
         }
-        self.stats.tx_frames += 1;
-        if self.opts.receive_own && self.passes(frame) {
-            self.pending.push_back(BusItem::Frame(Received {
-                frame: *frame,
-                timestamp_ns: ts,
-                own: true,
-            }));
-        }
+        self.rx.stats.tx_frames += 1;
+        self.rx.own(frame, ts);
         Ok(())
-    }
-
-    fn passes(&self, frame: &CanFrame) -> bool {
-        self.opts.filters.is_empty() || self.opts.filters.iter().any(|f| f.matches(frame))
-    }
-
-    /// Parse one packet of `n` bytes in `rbuf` into `pending` (a gap event before its frame).
-    fn take(&mut self, n: usize) {
-        let d = &self.rbuf[..n];
-        if n < HEADER || &d[0..4] != MAGIC {
-            self.stats.rx_malformed += 1;
-            return;
-        }
-        let word = |r: std::ops::Range<usize>| {
-            d[r].iter()
-                .rev()
-                .fold(0u64, |a, &b| (a << 8) | u64::from(b))
-        };
-        let sender = word(4..8) as u32;
-        let seq = word(8..16);
-        let ts = word(16..24);
-        let frame = match CanFrame::from_kernel_bytes(&d[HEADER..]) {
-            Ok(KernelFrame::Data(f)) => f,
-            Ok(KernelFrame::Error { class, data }) => {
-                self.batch.push((
-                    ts,
-                    BusItem::Event(BusEvent::ErrorFrame {
-                        class,
-                        data,
-                        timestamp_ns: ts,
-                    }),
-                ));
-                return;
-            }
-            Err(_) => {
-                self.stats.rx_malformed += 1;
-                return;
-            }
-        };
-        if let Some(prev) = self.rx_seq.insert(sender, seq) {
-            if seq > prev + 1 {
-                let missed = seq - prev - 1;
-                self.stats.rx_missed += missed;
-                self.batch.push((
-                    ts,
-                    BusItem::Event(BusEvent::Missed {
-                        sender,
-                        frames: missed,
-                    }),
-                ));
-            }
-        }
-        if self.passes(&frame) {
-            self.stats.rx_frames += 1;
-            self.batch.push((
-                ts,
-                BusItem::Frame(Received {
-                    frame,
-                    timestamp_ns: ts,
-                    own: false,
-                }),
-            ));
-        }
     }
 
     /// Accept new connections and read what is queued, without waiting: everything queued on
@@ -541,7 +582,7 @@ impl LocalBus {
     /// repeatable (a host command never overtakes the sensor set it followed).
     fn poll_sockets(&mut self) -> Result<bool, BusError> {
         let ioerr = |name: &str, err: io::Error| BusError::Io {
-            bus: format!("local:{name}"),
+            bus: format!("local-sock:{name}"),
             err,
         };
         loop {
@@ -584,7 +625,7 @@ impl LocalBus {
                         break;
                     }
                     Ok(n) => {
-                        self.take(n);
+                        self.rx.take(&self.rbuf[..n]);
                         any = true;
                     }
                     Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
@@ -601,24 +642,21 @@ impl LocalBus {
                 idx += 1;
             }
         }
-        // Stable: a sender's own packets keep their order (a gap event before its frame).
-        self.batch.sort_by_key(|(ts, _)| *ts);
-        self.pending
-            .extend(self.batch.drain(..).map(|(_, item)| item));
+        self.rx.flush();
         Ok(any)
     }
 
     /// Receive the next frame or event.
     pub async fn recv(&mut self) -> Result<BusItem, BusError> {
         loop {
-            if let Some(it) = self.pending.pop_front() {
+            if let Some(it) = self.rx.pending.pop_front() {
                 return Ok(it);
             }
             if self.poll_sockets()? {
                 continue;
             }
             let mut guard = self.epoll.readable().await.map_err(|err| BusError::Io {
-                bus: format!("local:{}", self.name),
+                bus: format!("local-sock:{}", self.name),
                 err,
             })?;
             // Level-triggered epoll: ask it whether anything is ready; clear the cached
@@ -637,7 +675,7 @@ impl LocalBus {
     /// Receive without waiting.
     pub fn try_recv(&mut self) -> Result<Option<BusItem>, BusError> {
         loop {
-            if let Some(it) = self.pending.pop_front() {
+            if let Some(it) = self.rx.pending.pop_front() {
                 return Ok(Some(it));
             }
             if !self.poll_sockets()? {

@@ -1,8 +1,10 @@
 //! Bus transports behind one async interface, chosen by one string used everywhere (CLI and
-//! TOML): `local:NAME` (the embedded userspace bus, the default) or `socketcan:IFACE`
-//! (kernel SocketCAN: `vcan0`, `can0`).
+//! TOML): `local:NAME` (the embedded userspace bus over shared memory, the default),
+//! `local-sock:NAME` (the same bus over Unix sockets, the transport before shared memory, kept
+//! for comparison) or `socketcan:IFACE` (kernel SocketCAN: `vcan0`, `can0`).
 
 pub mod local;
+pub mod shm;
 #[cfg(target_os = "linux")]
 pub mod socketcan;
 
@@ -27,8 +29,10 @@ pub fn name_byte_ok(c: u8) -> bool {
 /// Which bus to join.
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub enum BusSpec {
-    /// The embedded userspace bus of that name (per user, per host).
+    /// The embedded userspace bus of that name (per user, per host), over shared memory.
     Local(String),
+    /// The embedded userspace bus of that name over Unix sockets (`local-sock:`).
+    LocalSock(String),
     /// A kernel SocketCAN interface.
     SocketCan(String),
 }
@@ -42,7 +46,7 @@ impl FromStr for BusSpec {
         };
         let (kind, name) = s
             .split_once(':')
-            .ok_or_else(|| bad("expected 'local:NAME' or 'socketcan:IFACE'"))?;
+            .ok_or_else(|| bad("expected 'local:NAME', 'local-sock:NAME' or 'socketcan:IFACE'"))?;
         let valid = !name.is_empty()
             && name.len() <= MAX_NAME_LEN
             && name.bytes().all(name_byte_ok)
@@ -54,13 +58,16 @@ impl FromStr for BusSpec {
         }
         match kind {
             "local" => Ok(BusSpec::Local(name.to_string())),
+            "local-sock" => Ok(BusSpec::LocalSock(name.to_string())),
             "socketcan" => {
                 if name.len() > 15 {
                     return Err(bad("interface names have at most 15 characters"));
                 }
                 Ok(BusSpec::SocketCan(name.to_string()))
             }
-            _ => Err(bad("unknown transport (expected 'local' or 'socketcan')")),
+            _ => Err(bad(
+                "unknown transport (expected 'local', 'local-sock' or 'socketcan')",
+            )),
         }
     }
 }
@@ -69,6 +76,7 @@ impl fmt::Display for BusSpec {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             BusSpec::Local(n) => write!(f, "local:{n}"),
+            BusSpec::LocalSock(n) => write!(f, "local-sock:{n}"),
             BusSpec::SocketCan(n) => write!(f, "socketcan:{n}"),
         }
     }
@@ -78,7 +86,7 @@ impl BusSpec {
     /// The interface name used in candump logs: the SocketCAN interface, or the local bus name.
     pub fn iface_name(&self) -> &str {
         match self {
-            BusSpec::Local(n) | BusSpec::SocketCan(n) => n,
+            BusSpec::Local(n) | BusSpec::LocalSock(n) | BusSpec::SocketCan(n) => n,
         }
     }
 }
@@ -127,6 +135,11 @@ impl Filter {
     }
 }
 
+/// How long plant and controller spin on `local:` before they sleep in a lockstep run
+/// ([`BusOptions::spin`]): the other side answers within its compute time (tens of µs), and a
+/// sleep costs a wake-up of tens of µs on a VM. Measured in `hil bench` (README).
+pub const LOCKSTEP_SPIN: std::time::Duration = std::time::Duration::from_micros(200);
+
 /// How to join a bus.
 #[derive(Clone, Debug)]
 pub struct BusOptions {
@@ -136,6 +149,10 @@ pub struct BusOptions {
     pub filters: Vec<Filter>,
     /// Receive error frames and bus-state events (SocketCAN); always on for `local:`.
     pub error_frames: bool,
+    /// `local:` only: how long `recv` polls the rings before it sleeps. Worth it where an
+    /// answer comes within microseconds (the lockstep handoff between plant and controller);
+    /// zero (the default) sleeps at once, which costs a wake-up of tens of µs per sleep.
+    pub spin: std::time::Duration,
 }
 
 impl Default for BusOptions {
@@ -144,6 +161,7 @@ impl Default for BusOptions {
             receive_own: false,
             filters: Vec::new(),
             error_frames: true,
+            spin: std::time::Duration::ZERO,
         }
     }
 }
@@ -253,8 +271,10 @@ pub fn now_ns() -> u64 {
 
 /// A joined bus.
 pub enum Bus {
-    /// The embedded userspace bus.
-    Local(Box<local::LocalBus>),
+    /// The embedded userspace bus over shared memory.
+    Local(Box<shm::ShmBus>),
+    /// The embedded userspace bus over Unix sockets.
+    LocalSock(Box<local::LocalBus>),
     /// Kernel SocketCAN.
     #[cfg(target_os = "linux")]
     SocketCan(socketcan::SocketCanBus),
@@ -264,7 +284,10 @@ impl Bus {
     /// Join the bus named by `spec`. Must be called inside a tokio runtime.
     pub async fn open(spec: &BusSpec, opts: BusOptions) -> Result<Bus, BusError> {
         match spec {
-            BusSpec::Local(name) => Ok(Bus::Local(Box::new(local::LocalBus::open(name, opts)?))),
+            BusSpec::Local(name) => Ok(Bus::Local(Box::new(shm::ShmBus::open(name, opts)?))),
+            BusSpec::LocalSock(name) => {
+                Ok(Bus::LocalSock(Box::new(local::LocalBus::open(name, opts)?)))
+            }
             #[cfg(target_os = "linux")]
             BusSpec::SocketCan(iface) => {
                 Ok(Bus::SocketCan(socketcan::SocketCanBus::open(iface, opts)?))
@@ -278,6 +301,7 @@ impl Bus {
     pub async fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         match self {
             Bus::Local(b) => b.send(frame),
+            Bus::LocalSock(b) => b.send(frame),
             #[cfg(target_os = "linux")]
             Bus::SocketCan(b) => b.send(frame).await,
         }
@@ -287,6 +311,7 @@ impl Bus {
     pub async fn recv(&mut self) -> Result<BusItem, BusError> {
         match self {
             Bus::Local(b) => b.recv().await,
+            Bus::LocalSock(b) => b.recv().await,
             #[cfg(target_os = "linux")]
             Bus::SocketCan(b) => b.recv().await,
         }
@@ -296,6 +321,7 @@ impl Bus {
     pub fn try_recv(&mut self) -> Result<Option<BusItem>, BusError> {
         match self {
             Bus::Local(b) => b.try_recv(),
+            Bus::LocalSock(b) => b.try_recv(),
             #[cfg(target_os = "linux")]
             Bus::SocketCan(b) => b.try_recv(),
         }
@@ -305,6 +331,7 @@ impl Bus {
     pub fn stats(&self) -> BusStats {
         match self {
             Bus::Local(b) => b.stats(),
+            Bus::LocalSock(b) => b.stats(),
             #[cfg(target_os = "linux")]
             Bus::SocketCan(b) => b.stats(),
         }
@@ -314,6 +341,7 @@ impl Bus {
     pub fn spec(&self) -> BusSpec {
         match self {
             Bus::Local(b) => BusSpec::Local(b.name().to_string()),
+            Bus::LocalSock(b) => BusSpec::LocalSock(b.name().to_string()),
             #[cfg(target_os = "linux")]
             Bus::SocketCan(b) => BusSpec::SocketCan(b.iface().to_string()),
         }
@@ -347,6 +375,11 @@ mod tests {
             assert!(e.to_string().contains(bad), "{e}");
         }
         assert_eq!(BusSpec::Local("x".into()).to_string(), "local:x");
+        assert_eq!(
+            "local-sock:x".parse::<BusSpec>().unwrap(),
+            BusSpec::LocalSock("x".into())
+        );
+        assert_eq!(BusSpec::LocalSock("x".into()).to_string(), "local-sock:x");
     }
 
     #[test]

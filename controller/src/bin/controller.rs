@@ -33,6 +33,10 @@ struct Cli {
     /// Write the run report (JSON) at the end.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// On a `local:` bus, spin this long for the next sensor set before sleeping (lockstep
+    /// runs, where it comes within the plant's compute time); 0 sleeps at once.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=1_000_000))]
+    bus_spin_us: u32,
 }
 
 fn main() -> std::process::ExitCode {
@@ -46,6 +50,7 @@ fn try_main() -> anyhow::Result<()> {
     if let Some(b) = cli.bus {
         cfg.bus = b;
     }
+    cfg.bus_spin = std::time::Duration::from_micros(u64::from(cli.bus_spin_us));
     if let Some(s) = &cli.spindle {
         cfg.spindle = spindle::Spindle::from_file(s)?;
     }

@@ -196,6 +196,20 @@ enum Cmd {
         runs: PathBuf,
     },
     /// List the catalog, one line per scenario.
+    /// How fast a lockstep run goes on this machine: the scenario on `local:` and on
+    /// `local-sock:`, and the in-process loop for the same simulated time, each RUNS times,
+    /// interleaved; prints the median real-time factors and their ratios.
+    Bench {
+        /// Scenario file.
+        #[arg(default_value = "scenarios/catalog/paper_compensated.toml")]
+        scenario: PathBuf,
+        /// Runs of each way (the median is reported).
+        #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u16).range(1..=100))]
+        runs: u16,
+        /// Output directory of the runs.
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
+    },
     List {
         /// Catalog directory.
         #[arg(long, default_value = "scenarios/catalog")]
@@ -265,6 +279,17 @@ fn try_main() -> anyhow::Result<()> {
             } else {
                 std::process::exit(1)
             }
+        }
+        Cmd::Bench {
+            scenario,
+            runs,
+            out,
+        } => {
+            let sc = Scenario::from_file(&scenario)?;
+            let rt = runtime()?;
+            let ways = scenarios::speed::bench(&rt, &sc, usize::from(runs), &out)?;
+            print!("{}", scenarios::speed::table(&sc, &ways));
+            Ok(())
         }
         Cmd::Merge { dirs, out } => {
             let m = scenarios::merge::merge(&dirs, &out)?;

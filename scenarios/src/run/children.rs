@@ -158,6 +158,12 @@ impl Children {
             "--report".into(),
             out.join("controller.json").display().to_string(),
         ]);
+        if clock == Clock::Lockstep {
+            ctl_args.extend([
+                "--bus-spin-us".into(),
+                can_protocol::bus::LOCKSTEP_SPIN.as_micros().to_string(),
+            ]);
+        }
         let mut plant_args: Vec<String> = vec![
             "--bus".into(),
             bus.to_string(),

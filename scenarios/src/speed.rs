@@ -1,0 +1,181 @@
+//! `hil bench`: how fast a lockstep run goes here, against the same machine's in-process
+//! figure, measured in one go so that the ratio means something on a noisy machine.
+//!
+//! Three ways of running the same physics and controller, each `runs` times, median taken:
+//! - the in-process loop (`inprocess-loop`: plant and controller library joined through real
+//!   frames, no bus, no recorder) for the scenario's simulated time;
+//! - the scenario on `local:` (shared-memory rings, three processes, full recording);
+//! - the scenario on `local-sock:` (Unix sockets, the transport before the rings).
+//!
+//! The real-time factor of a run is the one in its metrics.json (simulated time over the
+//! wall time of the run loop: process start and the writing of the recording excluded); the
+//! end-to-end wall time of each run is printed next to it.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use can_protocol::BusSpec;
+
+use crate::run::{bin_dir, run, RunOptions};
+use crate::scenario::Scenario;
+
+/// One way of running, measured.
+#[derive(Clone, Debug)]
+pub struct Way {
+    /// What ran.
+    pub name: String,
+    /// Real-time factor of each run.
+    pub factors: Vec<f64>,
+    /// End-to-end wall time of each run, s.
+    pub walls: Vec<f64>,
+}
+
+impl Way {
+    /// Median real-time factor.
+    pub fn median(&self) -> f64 {
+        median(&self.factors)
+    }
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    match s.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => s[n / 2],
+        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
+    }
+}
+
+/// The in-process loop for `seconds` of simulated time: its real-time factor.
+fn in_process(seconds: f64) -> anyhow::Result<f64> {
+    let exe: PathBuf = bin_dir().join("inprocess-loop");
+    let out = std::process::Command::new(&exe)
+        .args(["--seconds", &seconds.to_string()])
+        .output()
+        .with_context(|| format!("starting {}", exe.display()))?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "{} failed ({}): {}",
+            exe.display(),
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .with_context(|| format!("{}: not the JSON it prints", exe.display()))?;
+    v["real_time_factor"]
+        .as_f64()
+        .context("inprocess-loop: no real_time_factor")
+}
+
+/// Measure `sc` `runs` times each way, runs interleaved (in-process, `local:`, `local-sock:`,
+/// then again) so that a change of the machine's load hits every way alike.
+pub fn bench(
+    rt: &tokio::runtime::Runtime,
+    sc: &Scenario,
+    runs: usize,
+    out: &Path,
+) -> anyhow::Result<Vec<Way>> {
+    let mut ways = vec![
+        Way {
+            name: "in-process loop".into(),
+            factors: vec![],
+            walls: vec![],
+        },
+        Way {
+            name: "local: (shared memory)".into(),
+            factors: vec![],
+            walls: vec![],
+        },
+        Way {
+            name: "local-sock: (Unix sockets)".into(),
+            factors: vec![],
+            walls: vec![],
+        },
+    ];
+    for i in 0..runs {
+        let t = Instant::now();
+        let f = in_process(sc.duration)?;
+        ways[0].factors.push(f);
+        ways[0].walls.push(t.elapsed().as_secs_f64());
+        for (k, scheme) in [(1, "local"), (2, "local-sock")] {
+            let name = format!("bench-{}-{scheme}-{i}", std::process::id());
+            let bus: BusSpec = format!("{scheme}:{name}")
+                .parse()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let opts = RunOptions {
+                bus: Some(bus),
+                clock: None,
+                out: out.join(format!("{scheme}-{i}")),
+                spawn: false,
+                progress: false,
+            };
+            let t = Instant::now();
+            let o = rt.block_on(run(sc, &opts))?;
+            if !o.pass {
+                anyhow::bail!(
+                    "{} on {scheme}: the run failed ({:?}); a benchmark of a failing run means \
+                     nothing",
+                    sc.name,
+                    o.end
+                );
+            }
+            ways[k].factors.push(o.real_time_factor);
+            ways[k].walls.push(t.elapsed().as_secs_f64());
+        }
+        if can_protocol::shell::stop_requested() {
+            anyhow::bail!("interrupted");
+        }
+    }
+    Ok(ways)
+}
+
+/// The table `hil bench` prints.
+pub fn table(sc: &Scenario, ways: &[Way]) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{}: {:.2} s simulated, {} runs each (median real-time factor; all runs; end-to-end \
+         wall s)",
+        sc.name,
+        sc.duration,
+        ways.first().map_or(0, |w| w.factors.len())
+    );
+    let base = ways.first().map_or(f64::NAN, Way::median);
+    for w in ways {
+        let all: Vec<String> = w.factors.iter().map(|f| format!("{f:.1}")).collect();
+        let walls: Vec<String> = w.walls.iter().map(|f| format!("{f:.2}")).collect();
+        let _ = writeln!(
+            s,
+            "  {:<28} {:>7.1}×  ({:.2} of in-process)  [{}]  [{}]",
+            w.name,
+            w.median(),
+            w.median() / base,
+            all.join(" "),
+            walls.join(" ")
+        );
+    }
+    if let (Some(new), Some(old)) = (ways.get(1), ways.get(2)) {
+        let _ = writeln!(
+            s,
+            "  local: / local-sock: = {:.2}",
+            new.median() / old.median()
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert!(median(&[]).is_nan());
+    }
+}
