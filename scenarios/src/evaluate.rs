@@ -5,7 +5,7 @@
 use crate::metrics::{self, Metric};
 use crate::record::Table;
 use crate::scenario::{Check, Scenario};
-use can_protocol::{wire, CanFrame, Catalog, DutySet, ProfileCodec, SensorSet};
+use can_protocol::{Catalog, DutySet, ProfileCodec, SensorSet};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -163,8 +163,9 @@ pub(crate) struct RunData<'a> {
     pub sensitivity: &'a [SensitivityPoint],
     /// Frames the recorder missed.
     pub missed: u64,
-    /// The control frames (sensor and duty) with their simulated time.
-    pub control_frames: &'a [(f64, CanFrame)],
+    /// The control frames (sensor and duty): simulated time and exact wire time, s (the
+    /// bits of each frame counted once, when it was recorded).
+    pub control_frames: &'a [(f64, f64)],
 }
 
 impl RunData<'_> {
@@ -474,17 +475,15 @@ impl RunData<'_> {
             Metric::LatencyMeanUs => num("latency_mean_s") * 1e6,
             Metric::MissedFrames => self.missed as f64,
             Metric::BusLoadPct | Metric::BusLoadModelErrorPct => {
-                let rates = self.sc.profile.bitrates();
-                let frames: Vec<CanFrame> = self
+                let (n, wire) = self
                     .control_frames
                     .iter()
                     .filter(|(t, _)| *t >= from && *t <= to)
-                    .map(|(_, f)| *f)
-                    .collect();
-                if frames.is_empty() {
+                    .fold((0usize, 0.0), |(n, w), (_, d)| (n + 1, w + d));
+                if n == 0 {
                     return nan;
                 }
-                let measured = wire::wire_time(&frames, rates) / (to - from);
+                let measured = wire / (to - from);
                 if metric == Metric::BusLoadPct {
                     return measured * 100.0;
                 }

@@ -36,6 +36,10 @@ use std::time::{Duration, Instant};
 /// than 5 ms (9.1× against 5.4× real time, `local:`, 2 cores), with the same metrics.
 pub const PACE: f64 = 0.05;
 
+/// How long the recorder sleeps when it has read everything: it reads the bus in batches of
+/// about this much wall time (the plant runs on meanwhile, up to [`PACE`] ahead).
+const RECORDER_BATCH: Duration = Duration::from_millis(1);
+
 /// Resolution of HB_HOST.Uptime, s.
 const UPTIME_LSB: f64 = 0.001;
 
@@ -273,7 +277,10 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let mut counters: BTreeMap<&'static str, u8> = BTreeMap::new();
     let mut frames: u64 = 0;
     let mut missed: u64 = 0;
-    let mut control_frames: Vec<(f64, CanFrame)> = Vec::new();
+    let mut control_frames: Vec<(f64, f64)> = Vec::new();
+    let rates = sc.profile.bitrates();
+    // Children are looked at this often (each look is a system call per child).
+    let mut kids_seen = Instant::now() - Duration::from_secs(1);
     let mut last_sensor_ns: u64 = 0;
     let mut load_mark = (0usize, 0.0f64);
     let codec = ProfileCodec::new(cat, sc.profile)?;
@@ -324,7 +331,11 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             end = RunEnd::PlantKilled { at: sim };
             break;
         }
-        if plant_gone.is_none() {
+        let look = kids_seen.elapsed() >= Duration::from_millis(2);
+        if look {
+            kids_seen = Instant::now();
+        }
+        if look && plant_gone.is_none() {
             if let Some(s) = kids.died(Process::Plant) {
                 plant_gone = Some(if s.success() {
                     RunEnd::PlantFinished
@@ -333,7 +344,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                 });
             }
         }
-        if !kids.killed(Process::Controller) {
+        if look && !kids.killed(Process::Controller) {
             if let Some(s) = kids.died(Process::Controller) {
                 // Not the timeline's doing: the run is over (a plant still waiting for its
                 // controller would wait forever), and the crash is its end.
@@ -363,13 +374,16 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                 }
             }
         } else {
-            match tokio::time::timeout(Duration::from_millis(50), host.recv()).await {
-                Ok(r) => r?,
-                Err(_) => {
+            match host.try_recv()? {
+                Some(it) => it,
+                None => {
+                    // Nothing queued: look again after RECORDER_BATCH. The recorder reads in
+                    // batches, never woken per frame (a wake-up costs more than a frame).
                     if wall0.elapsed() > Duration::from_secs(30) && !started {
                         end = RunEnd::Failed("the plant never started".into());
                         break;
                     }
+                    tokio::time::sleep(RECORDER_BATCH).await;
                     continue;
                 }
             }
@@ -409,7 +423,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         }
         let stamp = stamps.at(r.timestamp_ns);
         if codec.message_of(&f).is_some() {
-            control_frames.push((stamp, f));
+            control_frames.push((stamp, wire::frame_bits(&f).duration(rates)));
             if codec.is_sensor_frame(&f) {
                 last_sensor_ns = r.timestamp_ns;
             } else if last_sensor_ns > 0 && r.timestamp_ns >= last_sensor_ns {
@@ -490,12 +504,8 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                     idle_since = Instant::now();
                 }
                 if sim - load_mark.1 >= 0.05 {
-                    let frames: Vec<CanFrame> = control_frames[load_mark.0..]
-                        .iter()
-                        .map(|(_, f)| *f)
-                        .collect();
-                    let load =
-                        wire::wire_time(&frames, sc.profile.bitrates()) / (sim - load_mark.1);
+                    let wire: f64 = control_frames[load_mark.0..].iter().map(|(_, d)| d).sum();
+                    let load = wire / (sim - load_mark.1);
                     rec.push("timing/bus_load_pct", sim, load * 100.0);
                     load_mark = (control_frames.len(), sim);
                 }
