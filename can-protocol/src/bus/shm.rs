@@ -710,7 +710,7 @@ impl ShmBus {
                 let until = Instant::now() + self.rx.opts.spin;
                 let mut n = 0u32;
                 // The clock is read every 16 polls, the core yielded every 64.
-                while !self.rings_ready() && (n % 16 != 0 || Instant::now() < until) {
+                while !self.rings_ready() && (!n.is_multiple_of(16) || Instant::now() < until) {
                     n = n.wrapping_add(1);
                     if n.is_multiple_of(64) {
                         std::thread::yield_now();
