@@ -615,7 +615,16 @@ impl Node {
         let out = self.faults.outgoing(t, frames);
         self.sensor_wire = wire::wire_time(&out.frames, self.cfg.profile.bitrates());
         self.period_start = t;
-        let mut all = out.frames;
+        // In lockstep, status, heartbeat and telemetry go out before the sensor set: whatever
+        // answers the sensor set (the duty set) is then always sent after this period's
+        // telemetry, which the recorder stamps it with. In real time the sensor set goes
+        // first: on a wire, frames before it would delay it.
+        let sensors_first = self.cfg.clock == Clock::Realtime;
+        let mut all = Vec::with_capacity(out.frames.len() + 4);
+        let mut sensors = out.frames;
+        if sensors_first {
+            all.append(&mut sensors);
+        }
         let period = self.cfg.profile.period();
         let status = (self.bridge_mask(), self.drive_fault);
         // Status 10 times per 100 periods and at every change.
@@ -684,6 +693,7 @@ impl Node {
                 c,
             ));
         }
+        all.extend(sensors);
         self.send_all(&all).await?;
         Ok(out.complete)
     }

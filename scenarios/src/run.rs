@@ -313,6 +313,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     // The plant exited: how the run ended, once what it sent before is all recorded (a
     // recorder behind by up to PACE would otherwise lose the end of the run).
     let mut plant_gone: Option<RunEnd> = None;
+    let mut quiet = false;
     loop {
         if sim != sim_moved.0 {
             sim_moved = (sim, Instant::now());
@@ -344,7 +345,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                 });
             }
         }
-        if look && !kids.killed(Process::Controller) {
+        if look && plant_gone.is_none() && !kids.killed(Process::Controller) {
             if let Some(s) = kids.died(Process::Controller) {
                 // Not the timeline's doing: the run is over (a plant still waiting for its
                 // controller would wait forever), and the crash is its end.
@@ -358,16 +359,27 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             }
         }
         // Heartbeat with the acknowledged time (pacing), also while waiting for the start.
-        if !started || idle_since.elapsed() > Duration::from_millis(50) {
+        let since = idle_since.elapsed();
+        if (!started && since > Duration::from_millis(5)) || since > Duration::from_millis(50) {
             let f = hb_host(HostState::Running, ack, hb_counter)?;
             hb_counter = hb_counter.wrapping_add(1);
             host.send(&f).await?;
             idle_since = Instant::now();
         }
         let item = if let Some(e) = &plant_gone {
-            // The plant is gone and its frames are in: what is left can only be queued.
+            // The plant is gone and its frames are in: what is left can only be queued, but
+            // the controller's answer to its last frames may still be on its way: the run
+            // ends after one batch time without a frame.
             match host.try_recv()? {
-                Some(it) => it,
+                Some(it) => {
+                    quiet = false;
+                    it
+                }
+                None if !quiet => {
+                    quiet = true;
+                    tokio::time::sleep(RECORDER_BATCH).await;
+                    continue;
+                }
                 None => {
                     end = e.clone();
                     break;

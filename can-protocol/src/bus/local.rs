@@ -350,7 +350,7 @@ impl Rx {
                 return;
             }
         };
-        if let Some(next) = self.rx_seq.insert(sender, seq + 1) {
+        if let Some(next) = self.rx_seq.insert(sender, seq.wrapping_add(1)) {
             if seq > next {
                 let missed = seq - next;
                 self.stats.rx_missed += missed;

@@ -55,9 +55,10 @@ use super::local::{
 use super::{now_ns, BusError, BusItem, BusOptions, BusStats};
 use crate::frame::{CanFrame, CANFD_MTU};
 
-/// Slots per ring: 65 536 frames, 8 MiB. At the plant's rate in a lockstep run at 15× real
-/// time (about 30 000 frames per simulated second) a reader may fall behind by well over a
-/// second of wall time before it loses a frame.
+/// Slots per ring: 65 536 frames, 8 MiB. The plant of the paper scenario writes about 16 000
+/// frames per simulated second; in a lockstep run at 15× real time a reader may fall behind
+/// by about a quarter of a second of wall time before it loses a frame (the recorder never
+/// lags more than the runner's pace, 50 ms simulated).
 pub const RING_SLOTS: u64 = 1 << 16;
 const SLOT_BYTES: usize = 128;
 /// Packet words per slot (24-byte header + the largest kernel frame, rounded up).
@@ -119,7 +120,14 @@ impl Ring {
             .mode(0o600)
             .open(path)?;
         let len = Self::bytes(RING_SLOTS);
-        f.set_len(len as u64)?;
+        // Allocated now, not on first touch: a full tmpfs fails the join with an error
+        // instead of killing the writer with SIGBUS in the middle of a run.
+        // SAFETY: posix_fallocate on our own fd.
+        let r = unsafe { libc::posix_fallocate(f.as_raw_fd(), 0, len as libc::off_t) };
+        if r != 0 {
+            let _ = std::fs::remove_file(path);
+            return Err(io::Error::from_raw_os_error(r));
+        }
         let ring = Self::map(f.as_raw_fd(), len)?;
         let h = ring.header();
         h.slots.store(RING_SLOTS, Ordering::Relaxed);
@@ -624,6 +632,13 @@ impl ShmBus {
                             match Ring::open(&ring_fd, id) {
                                 Some(ring) => {
                                     self.rx.expect(id, 0);
+                                    // It may have parked before we knew it, waiting for a
+                                    // frame we already sent: wake it.
+                                    fence(Ordering::SeqCst);
+                                    if ring.header().parked.swap(0, Ordering::AcqRel) != 0 {
+                                        let fd = self.conns[idx].fd.as_raw_fd();
+                                        let _ = send_packet(fd, &[1]);
+                                    }
                                     self.peers.push(Peer {
                                         id,
                                         ring,
@@ -667,10 +682,22 @@ impl ShmBus {
     }
 
     /// Read every peer's ring into `pending`; whether any frame was there.
+    ///
+    /// The rings are read one after the other, so a frame read from a later ring may answer
+    /// one that an earlier ring received after it was read (the controller's duty set to a
+    /// sensor set). A second look at all rings but the last catches those: every frame
+    /// delivered comes with the frames of other senders it could have been a reaction to,
+    /// and the merge by send time puts them first.
     fn poll_rings(&mut self) -> bool {
         let mut any = false;
         for p in &mut self.peers {
             any |= Self::read_peer(&mut self.rx, p, &mut self.slot_buf);
+        }
+        let n = self.peers.len();
+        if any && n > 1 {
+            for p in &mut self.peers[..n - 1] {
+                Self::read_peer(&mut self.rx, p, &mut self.slot_buf);
+            }
         }
         self.rx.flush();
         any
@@ -765,6 +792,17 @@ impl Drop for ShmBus {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.bell_path);
         let _ = std::fs::remove_file(&self.ring_path);
+        // Dead nodes' leftovers (a killed process removes nothing): their bells refuse.
+        if let Ok(rd) = std::fs::read_dir(&self.dir) {
+            for p in rd.filter_map(|e| e.ok()).map(|e| e.path()) {
+                if p.extension().is_some_and(|x| x == "bell")
+                    && connect_to(&p).is_err_and(|e| e.kind() == io::ErrorKind::ConnectionRefused)
+                {
+                    let _ = std::fs::remove_file(&p);
+                    let _ = std::fs::remove_file(p.with_extension("ring"));
+                }
+            }
+        }
         // The last node to leave removes the bus directory (see `local::LocalBus`'s Drop).
         let _ = std::fs::remove_dir(&self.dir);
     }
