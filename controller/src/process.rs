@@ -211,6 +211,18 @@ pub async fn run(
         *c = c.wrapping_add(1);
         f
     };
+    // The frames besides the sensor set that the controller acts on.
+    let wanted: Vec<can_protocol::CanId> = [
+        "HB_PLANT",
+        "HOST_MODE",
+        "HOST_TRAJ",
+        "HOST_COMP",
+        "HOST_CUT",
+        "HOST_SPEED",
+    ]
+    .iter()
+    .map(|n| amb.message(n).map(|m| m.id))
+    .collect::<Result<_, _>>()?;
     let first = hb(&ctl, &mut counters[1]);
     bus.send(&first).await?;
     let end: String = loop {
@@ -331,7 +343,11 @@ pub async fn run(
                 continue;
             }
         }
-        // Not a sensor frame: heartbeats and host commands (always in amb.dbc).
+        // Not a sensor frame: heartbeats and host commands (always in amb.dbc). Anything else
+        // (the plant's telemetry, other nodes' frames) is not decoded at all.
+        if !wanted.contains(&frame.id()) {
+            continue;
+        }
         let Some(res) = decode_named(amb, &frame) else {
             continue;
         };

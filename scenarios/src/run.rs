@@ -33,7 +33,8 @@ use std::time::{Duration, Instant};
 /// How the runner paces a lockstep plant: the host acknowledges this much simulated time
 /// ahead (HB_HOST.Uptime), but never past the hold point of the next timeline event. The
 /// recorder may lag the plant by this much: 50 ms let the paper scenario run 1.7× faster
-/// than 5 ms (9.1× against 5.4× real time, `local:`, 2 cores), with the same metrics.
+/// than 5 ms (9.1× against 5.4× real time, `local:`, 2 cores, before the recorder read in
+/// batches), with the same metrics.
 pub const PACE: f64 = 0.05;
 
 /// How long the recorder sleeps when it has read everything: it reads the bus in batches of
