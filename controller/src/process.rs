@@ -297,6 +297,11 @@ pub async fn run(
                 let counter = codec.last_counter().unwrap_or(counters[0]);
                 codec.encode_duties(&DutySet { duties: out.duties }, counter, &mut frames);
                 counters[0] = counters[0].wrapping_add(1);
+                // A state change of this cycle is announced before the duty set: the plant
+                // starts its next period on the duty set, so a heartbeat after it would race
+                // that period's telemetry, and the recorder would stamp the change one period
+                // late in some runs (fault_sensor_stuck's detection time: 9.75 or 10 ms).
+                announce(&mut ctl, &mut bus, &hb, &mut counters[1], &mut report).await?;
                 for f in &frames {
                     bus.send(f).await?;
                 }

@@ -315,6 +315,8 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     // recorder behind by up to PACE would otherwise lose the end of the run).
     let mut plant_gone: Option<RunEnd> = None;
     let mut quiet = false;
+    // A restarted controller is not on the bus yet: the plant is held.
+    let mut restarting = false;
     loop {
         if sim != sim_moved.0 {
             sim_moved = (sim, Instant::now());
@@ -455,6 +457,16 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         record_row(&mut tables, m, &v, stamp);
         match name {
             "HB_CTL" => {
+                let limit = hold_ack(next_event);
+                if restarting && limit > ack + 1e-9 {
+                    // The restarted controller is here: let the plant run on.
+                    ack = (ack + PACE).max(sim + PACE).min(limit);
+                    let f = hb_host(HostState::Running, ack, hb_counter)?;
+                    hb_counter = hb_counter.wrapping_add(1);
+                    host.send(&f).await?;
+                    idle_since = Instant::now();
+                }
+                restarting = false;
                 let st = v[m.signal_index("State").unwrap_or(0)];
                 let cause = v[m.signal_index("Cause").unwrap_or(0)];
                 if last_state != Some(st) {
@@ -498,6 +510,11 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                 {
                     let e = timeline[next_event].clone();
                     next_event += 1;
+                    if matches!(e.action, Action::Restart(Process::Controller)) {
+                        // Hold the plant until the new process is on the bus (its first
+                        // heartbeat), or how far it runs meanwhile depends on the machine.
+                        restarting = true;
+                    }
                     do_event(
                         &e.action,
                         e.at,
@@ -509,7 +526,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                     .await?;
                 }
                 let limit = hold_ack(next_event);
-                if sim + PACE >= ack - 1e-9 && limit > ack + 1e-9 {
+                if !restarting && sim + PACE >= ack - 1e-9 && limit > ack + 1e-9 {
                     ack = (ack + PACE).max(sim + PACE).min(limit);
                     let f = hb_host(HostState::Running, ack, hb_counter)?;
                     hb_counter = hb_counter.wrapping_add(1);

@@ -63,6 +63,15 @@ fn a_run_writes_every_output_and_a_failed_check_fails_the_run() {
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(m["pass"], true);
+    // The run is recorded to its end: the last telemetry the runner took into its tables is
+    // that of the last period of the scenario's duration (liftoff.toml: 1.0 s, FD: 250 µs
+    // periods, telemetry every period). A recorder that stopped when the plant exited lost
+    // the frames it had not read yet.
+    let sim = m["sim_time_s"].as_f64().unwrap();
+    assert!(
+        (sim - (1.0 - 250e-6)).abs() < 1e-9,
+        "recorded up to {sim} s of 1.0 s"
+    );
     // The bus log is a complete candump file: as many records as frames recorded.
     let recs = read_log(
         std::io::BufReader::new(std::fs::File::open(dir.join("bus.log")).unwrap()),
