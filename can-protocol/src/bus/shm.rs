@@ -55,11 +55,12 @@ use super::local::{
 use super::{now_ns, BusError, BusItem, BusOptions, BusStats};
 use crate::frame::{CanFrame, CANFD_MTU};
 
-/// Slots per ring: 65 536 frames, 8 MiB. The plant of the paper scenario writes about 16 000
-/// frames per simulated second; in a lockstep run at 15× real time a reader may fall behind
-/// by about a quarter of a second of wall time before it loses a frame (the recorder never
-/// lags more than the runner's pace, 50 ms simulated).
-pub const RING_SLOTS: u64 = 1 << 16;
+/// Slots per ring: 16 384 frames, 2 MiB (a container's `/dev/shm` is often 64 MiB, and a
+/// campaign with `-j 2` has six nodes). The plant of the paper scenario writes about 16 000
+/// frames per simulated second: a second of simulated time, or about 90 ms of wall time at
+/// 11× real time, that a reader may fall behind before it loses a frame. The recorder never
+/// lags more than the runner's pace (50 ms simulated, about 800 frames).
+pub const RING_SLOTS: u64 = 1 << 14;
 const SLOT_BYTES: usize = 128;
 /// Packet words per slot (24-byte header + the largest kernel frame, rounded up).
 const SLOT_WORDS: usize = (HEADER + CANFD_MTU).div_ceil(8);
