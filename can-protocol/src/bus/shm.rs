@@ -469,7 +469,18 @@ impl ShmBus {
                 .file_stem()
                 .and_then(|s| s.to_str())
                 .and_then(|s| u32::from_str_radix(s, 16).ok());
-            match connect_to(&path) {
+            // A full accept backlog (a node busy for a moment) is waited for, up to 20 ms.
+            let mut connected = connect_to(&path);
+            for _ in 0..20 {
+                match &connected {
+                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                        std::thread::sleep(Duration::from_millis(1));
+                        connected = connect_to(&path);
+                    }
+                    _ => break,
+                }
+            }
+            match connected {
                 Ok(c) => {
                     let (Some(id), Some(ring)) =
                         (id, id.and_then(|i| Ring::open_path(&ring_path, i)))
@@ -494,7 +505,8 @@ impl ShmBus {
                     let _ = std::fs::remove_file(&ring_path);
                     self.rx.stats.peers_removed += 1;
                 }
-                // A full accept backlog (a node not keeping up) or one leaving right now.
+                // A backlog still full after 20 ms (a node not keeping up) or a node leaving
+                // right now: that pair will not hear each other (docs/architecture.md §3.1).
                 Err(_) => {}
             }
         }
