@@ -895,13 +895,10 @@ fn play_rejects_bad_input() {
     }
 }
 
-#[test]
-fn play_does_not_exit_0_silently_when_frames_are_lost() {
-    // A listening dump that cannot keep up (here: stopped while the log plays; a running
-    // dump that writes to a file also lost 12 % of a 100000-frame --fast play on the
-    // development machine, silently).
-    let b = Bench::on("local-sock", "playloss");
-    let text: String = (0..OVERFLOW)
+/// `play --fast` a log of `n` frames (frame i: id i mod 0x800, data i as 8 hex digits) while
+/// a listening dump is stopped; the dump is resumed after the play. Both outputs.
+fn play_past_a_stopped_dump(b: &Bench, n: usize) -> (Output, Output) {
+    let text: String = (0..n)
         .map(|i| format!("(1.{i:06}) can0 {:03X}#{:08X}\n", i % 0x800, i))
         .collect();
     let file = b.file("big.log", &text);
@@ -909,7 +906,17 @@ fn play_does_not_exit_0_silently_when_frames_are_lost() {
     stop(dump.pid());
     let played = b.run(&["play", b.spec(), arg(&file), "--fast"]);
     resume(dump.pid());
-    let got = dump_lines(&dump.finish()).len();
+    (played, dump.finish())
+}
+
+#[test]
+fn play_does_not_exit_0_silently_when_frames_are_lost() {
+    // A listening dump that cannot keep up (here: stopped while the log plays; a running
+    // dump that writes to a file also lost 12 % of a 100000-frame --fast play on the
+    // development machine, silently).
+    let b = Bench::on("local-sock", "playloss");
+    let (played, dumped) = play_past_a_stopped_dump(&b, OVERFLOW);
+    let got = dump_lines(&dumped).len();
     assert!(
         got < OVERFLOW,
         "precondition: the stopped dump's connection overflows ({got} of {OVERFLOW} arrived)"
@@ -931,16 +938,8 @@ fn dump_reports_frames_lost_a_whole_ring_behind() {
     let ring = can_protocol::bus::shm::RING_SLOTS as usize;
     let n = ring + 4321;
     let b = Bench::new("ringloss");
-    let text: String = (0..n)
-        .map(|i| format!("(1.{i:06}) can0 {:03X}#{:08X}\n", i % 0x800, i))
-        .collect();
-    let file = b.file("big.log", &text);
-    let dump = b.peer("dump", &["--idle-timeout", "3"]);
-    stop(dump.pid());
-    let played = b.run(&["play", b.spec(), arg(&file), "--fast"]);
-    resume(dump.pid());
+    let (played, out) = play_past_a_stopped_dump(&b, n);
     assert!(played.status.success(), "{played:?}");
-    let out = dump.finish();
     assert!(!out.status.success(), "the dump has holes and must fail");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(

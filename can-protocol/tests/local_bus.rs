@@ -192,35 +192,31 @@ fn a_name_of_the_advertised_length_fits_the_socket_path<B: Node>(tag: &str) {
     });
 }
 
-#[test]
-fn sock_order_loopback_filters_isolation_privacy() {
-    order_loopback_filters_isolation_privacy::<LocalBus>("sock");
-}
+/// The tests both transports must pass, once per transport (`sock::…`, `shm::…`).
+macro_rules! both {
+    ($m:ident, $t:ty) => {
+        mod $m {
+            use super::*;
 
-#[test]
-fn shm_order_loopback_filters_isolation_privacy() {
-    order_loopback_filters_isolation_privacy::<ShmBus>("shm");
-}
+            #[test]
+            fn order_loopback_filters_isolation_privacy() {
+                super::order_loopback_filters_isolation_privacy::<$t>(stringify!($m));
+            }
 
-#[test]
-fn sock_the_last_node_to_leave_removes_the_bus_directory() {
-    the_last_node_to_leave_removes_the_bus_directory::<LocalBus>("sock");
-}
+            #[test]
+            fn the_last_node_to_leave_removes_the_bus_directory() {
+                super::the_last_node_to_leave_removes_the_bus_directory::<$t>(stringify!($m));
+            }
 
-#[test]
-fn shm_the_last_node_to_leave_removes_the_bus_directory() {
-    the_last_node_to_leave_removes_the_bus_directory::<ShmBus>("shm");
+            #[test]
+            fn a_name_of_the_advertised_length_fits_the_socket_path() {
+                super::a_name_of_the_advertised_length_fits_the_socket_path::<$t>(stringify!($m));
+            }
+        }
+    };
 }
-
-#[test]
-fn sock_a_name_of_the_advertised_length_fits_the_socket_path() {
-    a_name_of_the_advertised_length_fits_the_socket_path::<LocalBus>("sock");
-}
-
-#[test]
-fn shm_a_name_of_the_advertised_length_fits_the_socket_path() {
-    a_name_of_the_advertised_length_fits_the_socket_path::<ShmBus>("shm");
-}
+both!(sock, LocalBus);
+both!(shm, ShmBus);
 
 #[test]
 fn sock_stalled_receiver_never_blocks_others_and_drops_are_counted() {

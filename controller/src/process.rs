@@ -340,7 +340,6 @@ pub async fn run(
                 );
                 counters[2] = counters[2].wrapping_add(1);
                 bus.send(&tel).await?;
-                announce(&mut ctl, &mut bus, &hb, &mut counters[1], &mut report).await?;
                 if report.cycles % ((0.1 / period).round() as u64).max(1) == 0 {
                     let f = hb(&ctl, &mut counters[1]);
                     bus.send(&f).await?;

@@ -619,12 +619,7 @@ impl Node {
         // answers the sensor set (the duty set) is then always sent after this period's
         // telemetry, which the recorder stamps it with. In real time the sensor set goes
         // first: on a wire, frames before it would delay it.
-        let sensors_first = self.cfg.clock == Clock::Realtime;
-        let mut all = Vec::with_capacity(out.frames.len() + 4);
-        let mut sensors = out.frames;
-        if sensors_first {
-            all.append(&mut sensors);
-        }
+        let mut all = Vec::with_capacity(4);
         let period = self.cfg.profile.period();
         let status = (self.bridge_mask(), self.drive_fault);
         // Status 10 times per 100 periods and at every change.
@@ -693,7 +688,11 @@ impl Node {
                 c,
             ));
         }
-        all.extend(sensors);
+        let at = match self.cfg.clock {
+            Clock::Realtime => 0,
+            Clock::Lockstep => all.len(),
+        };
+        all.splice(at..at, out.frames);
         self.send_all(&all).await?;
         Ok(out.complete)
     }

@@ -58,6 +58,12 @@ pub fn hold_point(at: f64, period: f64) -> (f64, f64) {
     (ack, last)
 }
 
+/// The next acknowledgement: PACE beyond the last one and beyond the plant's time `sim`,
+/// never past `limit` (the next event's hold point).
+fn next_ack(ack: f64, sim: f64, limit: f64) -> f64 {
+    (ack + PACE).max(sim + PACE).min(limit)
+}
+
 /// Options of one run.
 #[derive(Clone, Debug)]
 pub struct RunOptions {
@@ -460,7 +466,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                 let limit = hold_ack(next_event);
                 if restarting && limit > ack + 1e-9 {
                     // The restarted controller is here: let the plant run on.
-                    ack = (ack + PACE).max(sim + PACE).min(limit);
+                    ack = next_ack(ack, sim, limit);
                     let f = hb_host(HostState::Running, ack, hb_counter)?;
                     hb_counter = hb_counter.wrapping_add(1);
                     host.send(&f).await?;
@@ -527,7 +533,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                 }
                 let limit = hold_ack(next_event);
                 if !restarting && sim + PACE >= ack - 1e-9 && limit > ack + 1e-9 {
-                    ack = (ack + PACE).max(sim + PACE).min(limit);
+                    ack = next_ack(ack, sim, limit);
                     let f = hb_host(HostState::Running, ack, hb_counter)?;
                     hb_counter = hb_counter.wrapping_add(1);
                     host.send(&f).await?;

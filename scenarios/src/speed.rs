@@ -78,23 +78,18 @@ pub fn bench(
     runs: usize,
     out: &Path,
 ) -> anyhow::Result<Vec<Way>> {
-    let mut ways = vec![
-        Way {
-            name: "in-process loop".into(),
-            factors: vec![],
-            walls: vec![],
-        },
-        Way {
-            name: "local: (shared memory)".into(),
-            factors: vec![],
-            walls: vec![],
-        },
-        Way {
-            name: "local-sock: (Unix sockets)".into(),
-            factors: vec![],
-            walls: vec![],
-        },
-    ];
+    let mut ways: Vec<Way> = [
+        "in-process loop",
+        "local: (shared memory)",
+        "local-sock: (Unix sockets)",
+    ]
+    .iter()
+    .map(|n| Way {
+        name: n.to_string(),
+        factors: vec![],
+        walls: vec![],
+    })
+    .collect();
     for i in 0..runs {
         let t = Instant::now();
         let f = in_process(sc.duration)?;

@@ -377,6 +377,48 @@ impl Rx {
     }
 }
 
+/// Accept every pending connection on `listener` (non-blocking, close-on-exec) and register
+/// each with `epoll`.
+pub(crate) fn accept_all(listener: &OwnedFd, epoll: &Epoll) -> io::Result<Vec<OwnedFd>> {
+    let mut out = Vec::new();
+    loop {
+        // SAFETY: accept4 on a listening socket; the fd is owned below.
+        let fd = unsafe {
+            libc::accept4(
+                listener.as_raw_fd(),
+                std::ptr::null_mut(),
+                std::ptr::null_mut(),
+                libc::SOCK_NONBLOCK | libc::SOCK_CLOEXEC,
+            )
+        };
+        if fd < 0 {
+            let e = io::Error::last_os_error();
+            if e.kind() == io::ErrorKind::WouldBlock || e.kind() == io::ErrorKind::ConnectionAborted
+            {
+                return Ok(out);
+            }
+            return Err(e);
+        }
+        // SAFETY: accept4 returned a fresh valid fd.
+        let c = unsafe { OwnedFd::from_raw_fd(fd) };
+        epoll.add(c.as_raw_fd())?;
+        out.push(c);
+    }
+}
+
+/// Wait until `epoll` has something ready. Level-triggered: the cached readiness is cleared
+/// only when epoll says nothing is ready, so no wake-up is lost.
+pub(crate) async fn wait_readable(epoll: &AsyncFd<Epoll>) -> io::Result<()> {
+    let mut guard = epoll.readable().await?;
+    let mut ev = [libc::epoll_event { events: 0, u64: 0 }; 1];
+    // SAFETY: ev is a valid buffer of one event; zero timeout.
+    let n = unsafe { libc::epoll_wait(epoll.get_ref().as_raw_fd(), ev.as_mut_ptr(), 1, 0) };
+    if n <= 0 {
+        guard.clear_ready();
+    }
+    Ok(())
+}
+
 struct Peer {
     path: PathBuf,
     conn: Option<OwnedFd>,
@@ -585,33 +627,9 @@ impl LocalBus {
             bus: format!("local-sock:{name}"),
             err,
         };
-        loop {
-            // SAFETY: accept4 on our listening socket; the fd is owned below.
-            let fd = unsafe {
-                libc::accept4(
-                    self.listener.as_raw_fd(),
-                    std::ptr::null_mut(),
-                    std::ptr::null_mut(),
-                    libc::SOCK_NONBLOCK | libc::SOCK_CLOEXEC,
-                )
-            };
-            if fd < 0 {
-                let e = io::Error::last_os_error();
-                if e.kind() == io::ErrorKind::WouldBlock
-                    || e.kind() == io::ErrorKind::ConnectionAborted
-                {
-                    break;
-                }
-                return Err(ioerr(&self.name, e));
-            }
-            // SAFETY: accept4 returned a fresh valid fd.
-            let c = unsafe { OwnedFd::from_raw_fd(fd) };
-            self.epoll
-                .get_ref()
-                .add(c.as_raw_fd())
-                .map_err(|e| ioerr(&self.name, e))?;
-            self.inbound.push(c);
-        }
+        let new =
+            accept_all(&self.listener, self.epoll.get_ref()).map_err(|e| ioerr(&self.name, e))?;
+        self.inbound.extend(new);
         let mut any = false;
         let mut idx = 0;
         while idx < self.inbound.len() {
@@ -655,20 +673,12 @@ impl LocalBus {
             if self.poll_sockets()? {
                 continue;
             }
-            let mut guard = self.epoll.readable().await.map_err(|err| BusError::Io {
-                bus: format!("local-sock:{}", self.name),
-                err,
-            })?;
-            // Level-triggered epoll: ask it whether anything is ready; clear the cached
-            // readiness only when nothing is, so no wake-up is lost.
-            let mut ev = [libc::epoll_event { events: 0, u64: 0 }; 1];
-            // SAFETY: ev is a valid buffer of one event; zero timeout.
-            let n = unsafe {
-                libc::epoll_wait(self.epoll.get_ref().as_raw_fd(), ev.as_mut_ptr(), 1, 0)
-            };
-            if n <= 0 {
-                guard.clear_ready();
-            }
+            wait_readable(&self.epoll)
+                .await
+                .map_err(|err| BusError::Io {
+                    bus: format!("local-sock:{}", self.name),
+                    err,
+                })?;
         }
     }
 

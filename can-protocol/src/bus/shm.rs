@@ -49,8 +49,8 @@ use std::time::{Duration, Instant};
 use tokio::io::unix::AsyncFd;
 
 use super::local::{
-    base_dir, connect_to, cvt, listen_at, private_dir, send_packet, Epoll, Rx, HEADER, MAGIC,
-    NODE_COUNTER, PER_POLL, RESCAN,
+    accept_all, base_dir, connect_to, cvt, listen_at, private_dir, send_packet, wait_readable,
+    Epoll, Rx, HEADER, MAGIC, NODE_COUNTER, PER_POLL, RESCAN,
 };
 use super::{now_ns, BusError, BusItem, BusOptions, BusStats};
 use crate::frame::{CanFrame, CANFD_MTU};
@@ -249,6 +249,12 @@ impl Drop for Ring {
     }
 }
 
+/// Remove a node's files: its bell and, next to it, its ring.
+fn remove_node_files(bell: &Path) {
+    let _ = std::fs::remove_file(bell);
+    let _ = std::fs::remove_file(bell.with_extension("ring"));
+}
+
 /// Hello packet: magic, then the sender's node id (its ring's fd rides along).
 const HELLO: &[u8; 4] = b"AMBH";
 
@@ -348,8 +354,8 @@ struct Conn {
 pub struct ShmBus {
     name: String,
     dir: PathBuf,
+    /// Our bell; our ring is the file next to it (`.ring`).
     bell_path: PathBuf,
-    ring_path: PathBuf,
     listener: OwnedFd,
     epoll: AsyncFd<Epoll>,
     conns: Vec<Conn>,
@@ -382,7 +388,7 @@ impl ShmBus {
         };
         let pid = std::process::id();
         let mut recreated = 0;
-        let (ring, ring_fd, ring_path, listener, bell_path, node_id) = loop {
+        let (ring, ring_fd, listener, bell_path, node_id) = loop {
             let n = NODE_COUNTER.fetch_add(1, Ordering::Relaxed);
             if n > 1_000_000 {
                 return Err(io(io::Error::from(io::ErrorKind::AddrInUse)));
@@ -396,8 +402,7 @@ impl ShmBus {
                 Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {
                     // A dead node's leftover with the same id: remove it if nobody listens.
                     if connect_to(&bell_path).is_err() {
-                        let _ = std::fs::remove_file(&bell_path);
-                        let _ = std::fs::remove_file(&ring_path);
+                        remove_node_files(&bell_path);
                     }
                     continue;
                 }
@@ -411,7 +416,7 @@ impl ShmBus {
                 Err(e) => return Err(io(e)),
             };
             match listen_at(&bell_path) {
-                Ok(l) => break (ring, ring_fd, ring_path, l, bell_path, node_id),
+                Ok(l) => break (ring, ring_fd, l, bell_path, node_id),
                 Err(e) => {
                     let _ = std::fs::remove_file(&ring_path);
                     if e.kind() != io::ErrorKind::AddrInUse {
@@ -430,7 +435,6 @@ impl ShmBus {
             name: name.to_string(),
             dir,
             bell_path,
-            ring_path,
             listener,
             epoll,
             conns: Vec::new(),
@@ -501,8 +505,7 @@ impl ShmBus {
                 }
                 Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => {
                     // Nobody listens: a dead node's leftovers.
-                    let _ = std::fs::remove_file(&path);
-                    let _ = std::fs::remove_file(&ring_path);
+                    remove_node_files(&path);
                     self.rx.stats.peers_removed += 1;
                 }
                 // A backlog still full after 20 ms (a node not keeping up) or a node leaving
@@ -594,33 +597,10 @@ impl ShmBus {
             bus: format!("local:{name}"),
             err,
         };
-        loop {
-            // SAFETY: accept4 on our listening socket; the fd is owned below.
-            let fd = unsafe {
-                libc::accept4(
-                    self.listener.as_raw_fd(),
-                    std::ptr::null_mut(),
-                    std::ptr::null_mut(),
-                    libc::SOCK_NONBLOCK | libc::SOCK_CLOEXEC,
-                )
-            };
-            if fd < 0 {
-                let e = io::Error::last_os_error();
-                if e.kind() == io::ErrorKind::WouldBlock
-                    || e.kind() == io::ErrorKind::ConnectionAborted
-                {
-                    break;
-                }
-                return Err(ioerr(&self.name, e));
-            }
-            // SAFETY: accept4 returned a fresh valid fd.
-            let c = unsafe { OwnedFd::from_raw_fd(fd) };
-            self.epoll
-                .get_ref()
-                .add(c.as_raw_fd())
-                .map_err(|e| ioerr(&self.name, e))?;
-            self.conns.push(Conn { fd: c, peer: None });
-        }
+        let new =
+            accept_all(&self.listener, self.epoll.get_ref()).map_err(|e| ioerr(&self.name, e))?;
+        self.conns
+            .extend(new.into_iter().map(|fd| Conn { fd, peer: None }));
         let mut gone = false;
         let mut idx = 0;
         while idx < self.conns.len() {
@@ -769,23 +749,13 @@ impl ShmBus {
                 self.ring.header().parked.store(0, Ordering::Relaxed);
                 continue;
             }
-            let waited = tokio::time::timeout(RESCAN, self.epoll.readable()).await;
+            let waited = tokio::time::timeout(RESCAN, wait_readable(&self.epoll)).await;
             self.ring.header().parked.store(0, Ordering::Relaxed);
-            if let Ok(guard) = waited {
-                let mut guard = guard.map_err(|err| BusError::Io {
+            if let Ok(r) = waited {
+                r.map_err(|err| BusError::Io {
                     bus: format!("local:{}", self.name),
                     err,
                 })?;
-                // Level-triggered epoll: clear the cached readiness only when nothing is
-                // ready, so no wake-up is lost.
-                let mut ev = [libc::epoll_event { events: 0, u64: 0 }; 1];
-                // SAFETY: ev is a valid buffer of one event; zero timeout.
-                let n = unsafe {
-                    libc::epoll_wait(self.epoll.get_ref().as_raw_fd(), ev.as_mut_ptr(), 1, 0)
-                };
-                if n <= 0 {
-                    guard.clear_ready();
-                }
             }
             sockets = true;
         }
@@ -803,16 +773,14 @@ impl ShmBus {
 
 impl Drop for ShmBus {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.bell_path);
-        let _ = std::fs::remove_file(&self.ring_path);
+        remove_node_files(&self.bell_path);
         // Dead nodes' leftovers (a killed process removes nothing): their bells refuse.
         if let Ok(rd) = std::fs::read_dir(&self.dir) {
             for p in rd.filter_map(|e| e.ok()).map(|e| e.path()) {
                 if p.extension().is_some_and(|x| x == "bell")
                     && connect_to(&p).is_err_and(|e| e.kind() == io::ErrorKind::ConnectionRefused)
                 {
-                    let _ = std::fs::remove_file(&p);
-                    let _ = std::fs::remove_file(p.with_extension("ring"));
+                    remove_node_files(&p);
                 }
             }
         }
