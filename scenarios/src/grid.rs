@@ -171,9 +171,95 @@ pub struct Timeline {
     pub surface: (f64, f64),
 }
 
-/// Feed for f_z = L at the point's speed, m/min.
+/// Feed for f_z = L in the cut, m/min: at the mean speed the nominal spindle's drive holds
+/// against the cutting torque ([`cut_point`]), as a machinist sets the feed per edge at the
+/// loaded spindle speed.
 pub fn feed_m_per_min(p: &Point) -> anyhow::Result<f64> {
-    Ok(p.geometry()?.flat_feed(p.omega()) * 60.0)
+    Ok(cut_point(p)?.0 * 60.0)
+}
+
+/// The feed for f_z = L in the cut, m/s, and the mean speed in the cut at that feed, rad/s.
+///
+/// At the set speed's feed the feed per edge in the cut would be L ω_set/ω_cut: 1.17 L at six
+/// edges and R 80 mm, whose drive sags to 86 rpm, and the flats no longer meet (measured
+/// 11.9 µm; 5.1 µm at this feed). Solved as the fixed point ω = ω_cut(feed(ω)); each step
+/// shrinks the error by about the sag's share of ω. Memoised: a scenario's text asks for it
+/// several times.
+pub fn cut_point(p: &Point) -> anyhow::Result<(f64, f64)> {
+    static CACHE: std::sync::Mutex<Vec<(Point, (f64, f64))>> = std::sync::Mutex::new(Vec::new());
+    if let Some(&(_, v)) = CACHE
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .iter()
+        .find(|(q, _)| q == p)
+    {
+        return Ok(v);
+    }
+    let g = p.geometry()?;
+    let mut omega = p.omega();
+    for _ in 0..8 {
+        let next = cut_speed(p, g.flat_feed(omega))?;
+        let done = (next - omega).abs() < 1e-6 * omega;
+        omega = next;
+        if done {
+            break;
+        }
+    }
+    let v = (g.flat_feed(omega), omega);
+    CACHE
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .push((*p, v));
+    Ok(v)
+}
+
+/// Mean spin speed in a steady cut of the nominal spindle with the point's tool at a constant
+/// `feed` (m/s), rad/s: the drive's speed loop (`spindle::Motor::acceleration`) against the
+/// board's braking torque (`Board::force`, the plant's cutting model), the tool centre on the
+/// ideal trajectory (eqs. 4–5 at the true angle) and the board carved as the plant carves it.
+/// The mean is taken over 1 s after 0.5 s (ten of the drive's time constants) of cutting.
+pub fn cut_speed(p: &Point, feed: f64) -> anyhow::Result<f64> {
+    use spindle::workpiece::{Board, Edges};
+    let g = p.geometry()?;
+    let mut s = spindle::Spindle::nominal();
+    s.tool.radius = g.radius;
+    s.tool.edges = p.edges;
+    s.tool.edge_offset = g.phi_l / 2.0;
+    let edges = Edges::new(&s.tool);
+    let mut board = Board::new(&s, feed, 0.0);
+    let set = p.omega();
+    let h = 25e-6;
+    let start = board.first_contact() + 0.5;
+    let end = start + 1.0;
+    let (mut t, mut phi, mut omega) = (0.0, 0.0, set);
+    let tips = |board: &Board, t: f64, phi: f64| {
+        let yc = g.shape(phi).0;
+        let r = edges.radius();
+        let mut out = [(0.0, 0.0); 16];
+        for (o, (sn, c)) in out.iter_mut().zip(edges.directions(phi)) {
+            *o = (board.u_of(r * sn, t), yc + r * c);
+        }
+        out
+    };
+    let mut before = tips(&board, t, phi);
+    let (mut sum, mut n) = (0.0, 0u64);
+    while t < end {
+        let cut = board.force(&edges, t, phi, omega, g.shape(phi).0, 0.0);
+        let accel = s.motor.acceleration(set, 0.0, omega) + cut.torque / s.rotor.spin_inertia;
+        phi += omega * h;
+        omega += accel * h;
+        t += h;
+        let now = tips(&board, t, phi);
+        for (a, b) in before.iter().zip(&now).take(edges.count()) {
+            board.carve(*a, *b);
+        }
+        before = now;
+        if t >= start {
+            sum += omega;
+            n += 1;
+        }
+    }
+    Ok(sum / n.max(1) as f64)
 }
 
 /// When the `speed` event is sent, s.
@@ -222,6 +308,9 @@ const LAG_US: f64 = 20.0;
 const OVERSHOOT_PCT: f64 = 5.0;
 const WINDOW_UM: f64 = 10.0 / 3.0;
 const SURFACE_UM: f64 = 10.0;
+/// The speed in the cut is checked within this share of [`cut_point`]'s: the feed per edge is
+/// then L to this share (the model carves with the ideal path, the plant with the true one).
+const CUT_SPEED_SHARE: f64 = 0.015;
 
 /// Where the default method does not reach a target at a point of the catalog: the measured
 /// cause, written as the report row's reason (the check is then a report row, not a failure).
@@ -259,13 +348,6 @@ const LIMITS: &[(LimitKey, &str)] = &[
         "not reached: measured 17.1 um rms; cause: the bridges saturate in 7.3 % of the duties, far \
          above the FD speed ceiling",
     ),
-    (
-        (Profile::Fd, 100, 6, 80.0, Metric::SurfacePvUm),
-        "target of issue 11, not reached: measured 11.9 um; cause: the spindle motor: the speed sags \
-         to 86 rpm in the cut (6 edges at R 80 mm brake it most), so the feed per edge is 1.17 L and \
-         the flats no longer meet (the ideal path at the sagging angle alone leaves about 7 um); \
-         not the tracking (cut window error 1.1 um rms)",
-    ),
 ];
 
 fn check(
@@ -298,7 +380,8 @@ pub fn scenario_text(
 ) -> anyhow::Result<String> {
     let g = p.geometry()?;
     let tl = timeline(p, method)?;
-    let feed = feed_m_per_min(p)?;
+    let (feed, omega_cut) = cut_point(p)?;
+    let (feed, cut_rpm) = (feed * 60.0, omega_cut * 60.0 / std::f64::consts::TAU);
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -332,13 +415,13 @@ pub fn scenario_text(
     let _ = writeln!(
         s,
         "[cut]\nstart_s = {:.4}              # the edges first touch the board at {:.4} s (1 mm of approach)\n\
-         feed_m_per_min = {:.5}       # f_z = L = {:.3} mm with {} edges at {} rpm\n",
+         feed_m_per_min = {:.5}       # f_z = L = {:.3} mm with {} edges at {:.2} rpm, the speed the drive holds in the cut\n",
         tl.cut_start,
         tl.touch,
         feed,
         g.chord() * 1e3,
         p.edges,
-        p.rpm
+        cut_rpm
     );
     let _ = writeln!(
         s,
@@ -418,9 +501,18 @@ pub fn scenario_text(
         &mut s,
         Metric::SpinSpeedRpm,
         tl.surface,
-        &format!("min = {:.1}", 0.97 * p.rpm),
-        "Report row: the speed in the cut (the spindle motor's droop; f_z grows as the speed falls).",
-        Some("evidence: the spindle motor's speed in the cut, within 3 % of the set speed"),
+        &format!(
+            "min = {:.2}\nmax = {:.2}",
+            (1.0 - CUT_SPEED_SHARE) * cut_rpm,
+            (1.0 + CUT_SPEED_SHARE) * cut_rpm
+        ),
+        &format!(
+            "The speed in the cut within {:.1} % of the {cut_rpm:.2} rpm the nominal drive holds against the \
+             cutting torque (grid::cut_speed), so the feed per edge is L to {:.1} %.",
+            CUT_SPEED_SHARE * 100.0,
+            CUT_SPEED_SHARE * 100.0
+        ),
+        row(Metric::SpinSpeedRpm),
     );
     check(
         &mut s,
@@ -720,22 +812,35 @@ mod tests {
                     "{p:?} {me:?}"
                 );
                 assert!((tl.surface.1 - sc.duration).abs() < 1e-3);
-                // 1 mm of approach at the feed for f_z = L: L = 2R sin(π/2N) per edge.
+                // 1 mm of approach at the feed for f_z = L at the speed in the cut: L =
+                // 2R sin(π/2N) per edge, the speed the drive holds against the cut at that feed
+                // (below the set speed: the drive is proportional).
                 let chord = 2.0
                     * p.radius_mm
                     * 1e-3
                     * (std::f64::consts::PI / (2.0 * f64::from(p.positions))).sin();
-                let v = chord * f64::from(p.edges) * p.rpm / 60.0;
+                let (v, _) = cut_point(p).unwrap();
+                let w = cut_speed(p, v).unwrap();
+                assert!(w < p.omega(), "{p:?}");
+                let per_edge = v * std::f64::consts::TAU / (w * f64::from(p.edges));
+                assert!(
+                    (per_edge - chord).abs() < 1e-5 * chord,
+                    "{p:?}: {per_edge} vs {chord}"
+                );
                 // (the file prints the feed to 1e-5 m/min: half of that is the rounding)
                 assert!((feed - 60.0 * v).abs() <= 0.5e-5 + 1e-12, "{p:?}: {feed}");
                 // (start_s is printed to 0.1 ms: half of that, at the feed)
                 assert!(((tl.touch - start) * v - 1e-3).abs() <= 0.5e-4 * v + 1e-9);
             }
         }
-        // The paper point's feed: f_z = L = 3.93 mm, two edges, 100 rpm → 0.785 m/min (the
-        // paper's number).
-        let f = feed_m_per_min(&Point::new(100.0, 2, 62.5, 50)).unwrap();
-        assert!((f - 0.785).abs() < 0.001, "{f}");
+        // The paper point's feed at the set speed: f_z = L = 3.93 mm, two edges, 100 rpm →
+        // 0.785 m/min (the paper's number); in the cut the drive holds about 96 rpm (the plant
+        // measured 97.2 on classic, 96.3 here), so the feed is about 4 % lower.
+        let p = Point::new(100.0, 2, 62.5, 50);
+        let g = p.geometry().unwrap();
+        assert!((g.flat_feed(p.omega()) * 60.0 - 0.785).abs() < 0.001);
+        let f = feed_m_per_min(&p).unwrap();
+        assert!(f < 0.785 && f > 0.95 * 0.785, "{f}");
     }
 
     #[test]

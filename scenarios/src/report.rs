@@ -862,8 +862,8 @@ fn markdown(
     writeln!(w, "### The operating grid (`hil grid`)\n")?;
     writeln!(
         w,
-        "Every point of issue 11's grid with every compensation method, f_z = L, the nominal \
-         spindle, no per-point tuning (`scenarios/src/grid.rs`: one timeline for every speed — \
+        "Every point of issue 11's grid with every compensation method, f_z = L at the speed \
+         the drive holds in the cut, the nominal spindle, no per-point tuning (`scenarios/src/grid.rs`: one timeline for every speed — \
          runout identified in hover, three revolutions for the prefilter, one revolution of \
          tracking only checked, then the cut). Each cell: lag of the fundamental / overshoot, % \
          of Δ / window error tracking only, µm rms / **surface p-v**, µm; ✗ marks a value outside \
@@ -886,10 +886,14 @@ fn markdown(
          is theirs (the prefilter corrects harmonics up to 1.5 kHz, only up to 400 Hz in a \
          revolution where more than 0.5 % of its own duties were at their limit: at R 30 mm, \
          which saturates 0.3 %, the wider correction took the overshoot from 7.0 to 3.2 %; at \
-         the paper point, 1.0 %, it had cost 16 µs of lag); six edges at R 80 mm \
-         sag the spindle motor to 86 rpm in the cut, so the feed per edge is 1.17 L and the flats \
-         no longer meet (the ideal path at the sagging angle alone leaves about 7 µm; the plant's \
-         motor, not the bearing control). On the classic profile the prefilter is off by \
+         the paper point, 1.0 %, it had cost 16 µs of lag). The feed of each point is set \
+         for f_z = L at the speed the spindle drive holds in the cut (`grid::cut_point`: the \
+         nominal drive against the plant's cutting model, the tool on the ideal path; each \
+         `grid_fd_*` scenario checks the measured speed within 1.5 % of it): the drive's \
+         proportional speed loop sags 1–12 % under the cutting torque, most at six edges and \
+         R 80 mm (100 → 87.9 rpm). At the set speed's feed that point cut with f_z = 1.17 L, \
+         whose flats no longer meet: 11.9 µm against 5.2 µm at the loaded speed's feed \
+         (measured with the prefilter). On the classic profile the prefilter is off by \
          default, though it does what it should there: with k1–k3 the true rotor follows the \
          fundamental with gain 0.60 (the probes measure it to 0.1 %), and the prefilter brings \
          it to 1.00; but both runs carry a constant offset of the tool (+8 µm with k1–k3, +13 µm \
