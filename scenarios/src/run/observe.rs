@@ -1,6 +1,7 @@
 //! Recording a bus the runner did not start (a real bench).
 
-use super::{feed_recording, record_row, RunEnd, RunOutcome, Traces};
+use super::capture::{feed_recording, record_row};
+use super::{RunEnd, RunOutcome, Traces};
 use crate::evaluate::RunData;
 use crate::record::{LogEvent, Recording, Table};
 use crate::scenario::Scenario;

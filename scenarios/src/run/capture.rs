@@ -1,0 +1,440 @@
+//! What the recorder makes of the bus: the candump log, the decoded tables stamped with
+//! simulated time, the Rerun time series, the round trip and the bus load (shared with
+//! `hil observe`).
+
+use super::{RunEnd, Traces};
+use crate::evaluate::{ideal_y, DUTY_MSGS, SENSOR_CURRENT_MSGS, SENSOR_POSITION_MSGS};
+use crate::metrics;
+use crate::record::{LogEvent, Recording, Table};
+use crate::scenario::Scenario;
+use anyhow::{bail, Context};
+use can_protocol::bench::decode_named;
+use can_protocol::candump::LogWriter;
+use can_protocol::values::CtlState;
+use can_protocol::{wire, Bus, BusEvent, BusItem, Catalog, MessageDef, ProfileCodec, Received};
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::Path;
+
+/// The record of one run as it comes in.
+pub(super) struct Capture {
+    /// Decoded frames per message, stamped with simulated time.
+    pub(super) tables: BTreeMap<String, Table>,
+    /// The event log.
+    pub(super) events: Vec<LogEvent>,
+    /// The plant's latest simulated time, s.
+    pub(super) sim: f64,
+    /// The plant's first telemetry is in.
+    pub(super) started: bool,
+    /// Frames recorded.
+    pub(super) frames: u64,
+    /// Frames the recorder missed.
+    pub(super) missed: u64,
+    /// Control frames (sensor and duty sets): simulated time and wire time, s.
+    pub(super) control_frames: Vec<(f64, f64)>,
+    /// The Rerun recording.
+    pub(super) rec: Recording,
+    stamps: SimStamps,
+    log: LogWriter<BufWriter<std::fs::File>>,
+    iface: String,
+    rates: can_protocol::wire::Bitrates,
+    codec: ProfileCodec,
+    /// Send time of the last sensor set not yet answered, ns.
+    last_sensor_ns: u64,
+    /// Where the bus load was last measured: control frames and simulated time.
+    load_mark: (usize, f64),
+    last_flush: f64,
+    last_state: Option<f64>,
+}
+
+impl Capture {
+    /// A capture of scenario `sc` on `iface` into `out` (`bus.log`) and `rec`.
+    pub(super) fn new(
+        sc: &Scenario,
+        iface: String,
+        out: &Path,
+        rec: Recording,
+    ) -> anyhow::Result<Capture> {
+        let log = LogWriter::new(BufWriter::new(
+            std::fs::File::create(out.join("bus.log")).context("bus.log")?,
+        ));
+        Ok(Capture {
+            tables: BTreeMap::new(),
+            events: Vec::new(),
+            sim: 0.0,
+            started: false,
+            frames: 0,
+            missed: 0,
+            control_frames: Vec::new(),
+            rec,
+            stamps: SimStamps::default(),
+            log,
+            iface,
+            rates: sc.profile.bitrates(),
+            codec: ProfileCodec::new(Catalog::amb(), sc.profile)?,
+            last_sensor_ns: 0,
+            load_mark: (0, 0.0),
+            last_flush: 0.0,
+            last_state: None,
+        })
+    }
+
+    /// An event in the log at the current simulated time.
+    pub(super) fn log_event(&mut self, text: String, level: &'static str) {
+        self.events.push(LogEvent {
+            t: self.sim,
+            text,
+            level,
+        });
+    }
+
+    /// A bus event: a gap in the record, or anything else the bus reports.
+    pub(super) fn bus_event(&mut self, e: BusEvent) {
+        match e {
+            BusEvent::Missed { frames: n, .. } => {
+                self.missed += n;
+                self.log_event(format!("recorder missed {n} frames"), "ERROR");
+            }
+            e => self.log_event(format!("bus event {e:?}"), "WARN"),
+        }
+    }
+
+    /// One received frame: into `bus.log`, decoded, stamped with the simulated time of the
+    /// latest telemetry sent before it, into its table; a control frame counts for the bus
+    /// load and the round trip. Returns the decoded message, if the catalog knows it.
+    pub(super) fn frame(
+        &mut self,
+        r: &Received,
+    ) -> anyhow::Result<Option<(&'static MessageDef, Vec<f64>)>> {
+        self.frames += 1;
+        let f = r.frame;
+        if let Err(e) = self.log.write_frame(r.timestamp_ns, &self.iface, &f) {
+            bail!("writing bus.log: {e}");
+        }
+        let decoded = decode_named(Catalog::amb(), &f);
+        if let Some(Ok((m, v))) = &decoded {
+            if m.name == "TEL_PLANT" {
+                self.started = true;
+                self.sim = v[m.signal_index("SimTime").unwrap_or(0)];
+                self.stamps.telemetry(r.timestamp_ns, self.sim);
+            }
+        }
+        let stamp = self.stamps.at(r.timestamp_ns);
+        if self.codec.message_of(&f).is_some() {
+            self.control_frames
+                .push((stamp, wire::frame_bits(&f).duration(self.rates)));
+            if self.codec.is_sensor_frame(&f) {
+                self.last_sensor_ns = r.timestamp_ns;
+            } else if self.last_sensor_ns > 0 && r.timestamp_ns >= self.last_sensor_ns {
+                self.rec.push(
+                    "timing/round_trip_us",
+                    self.sim,
+                    (r.timestamp_ns - self.last_sensor_ns) as f64 * 1e-3,
+                );
+                self.last_sensor_ns = 0;
+            }
+        }
+        let Some(Ok((m, v))) = decoded else {
+            return Ok(None);
+        };
+        record_row(&mut self.tables, m, &v, stamp);
+        Ok(Some((m, v)))
+    }
+
+    /// A controller heartbeat: a change of its state goes into the event log.
+    pub(super) fn controller_state(&mut self, m: &MessageDef, v: &[f64]) {
+        let st = v[m.signal_index("State").unwrap_or(0)];
+        let cause = v[m.signal_index("Cause").unwrap_or(0)];
+        if self.last_state == Some(st) {
+            return;
+        }
+        let label = |sig: &str, x: f64| {
+            m.signal(sig)
+                .ok()
+                .and_then(|s| s.label(x as i64))
+                .unwrap_or("?")
+                .to_string()
+        };
+        let level = if CtlState::from_value(st) == Some(CtlState::Fault) {
+            "ERROR"
+        } else {
+            "INFO"
+        };
+        let text = format!(
+            "controller → {} ({})",
+            label("State", st),
+            label("Cause", cause)
+        );
+        self.log_event(text, level);
+        self.last_state = Some(st);
+    }
+
+    /// After plant telemetry: the bus load every 50 ms and the Rerun series every 100 ms of
+    /// simulated time.
+    pub(super) fn periodic(&mut self, sc: &Scenario) -> anyhow::Result<()> {
+        let sim = self.sim;
+        if sim - self.load_mark.1 >= 0.05 {
+            let wire: f64 = self.control_frames[self.load_mark.0..]
+                .iter()
+                .map(|(_, d)| d)
+                .sum();
+            let load = wire / (sim - self.load_mark.1);
+            self.rec.push("timing/bus_load_pct", sim, load * 100.0);
+            self.load_mark = (self.control_frames.len(), sim);
+        }
+        if sim - self.last_flush >= 0.1 {
+            feed_recording(&mut self.rec, &self.tables, sc, self.last_flush, sim);
+            self.rec.flush(&self.events)?;
+            self.last_flush = sim;
+        }
+        Ok(())
+    }
+
+    /// The end of the run: what is still queued into `bus.log`, the bus's own count of missed
+    /// frames, the rest of the series, and the line that says how the run ended.
+    pub(super) fn close(
+        &mut self,
+        host: &mut Bus,
+        sc: &Scenario,
+        end: &RunEnd,
+    ) -> anyhow::Result<()> {
+        while let Ok(Some(BusItem::Frame(r))) = host.try_recv() {
+            self.frames += 1;
+            let _ = self.log.write_frame(r.timestamp_ns, &self.iface, &r.frame);
+        }
+        self.log.flush().context("bus.log")?;
+        self.missed += host.stats().rx_missed;
+        feed_recording(
+            &mut self.rec,
+            &self.tables,
+            sc,
+            self.last_flush,
+            f64::INFINITY,
+        );
+        self.log_event(format!("run ended: {end}"), "INFO");
+        Ok(())
+    }
+}
+
+/// Telemetry frames [`SimStamps`] keeps: a second of simulated time at 4 kHz, far more than a
+/// frame can be late (the recorder reads the senders one after the other, and the plant never
+/// runs more than [`PACE`] ahead of what the recorder has seen).
+const STAMP_HISTORY: usize = 4096;
+
+/// The simulated time of recorded frames: that of the latest plant telemetry *sent* before
+/// them. A frame that reaches the recorder after later telemetry frames (its sender's ring was
+/// read after the plant's) still gets its own period, so the record is repeatable.
+#[derive(Default)]
+pub(super) struct SimStamps {
+    recent: std::collections::VecDeque<(u64, f64)>,
+}
+
+impl SimStamps {
+    /// A telemetry frame sent at `ts_ns` for simulated time `sim`.
+    pub(super) fn telemetry(&mut self, ts_ns: u64, sim: f64) {
+        self.recent.push_back((ts_ns, sim));
+        if self.recent.len() > STAMP_HISTORY {
+            self.recent.pop_front();
+        }
+    }
+
+    /// Simulated time of a frame sent at `ts_ns` (the oldest kept if it predates them all).
+    pub(super) fn at(&self, ts_ns: u64) -> f64 {
+        self.recent
+            .iter()
+            .rev()
+            .find(|(t, _)| *t <= ts_ns)
+            .or(self.recent.front())
+            .map_or(0.0, |(_, s)| *s)
+    }
+}
+
+/// Append one decoded frame to its message's table at simulated time `sim`.
+pub(super) fn record_row(
+    tables: &mut BTreeMap<String, Table>,
+    m: &can_protocol::MessageDef,
+    v: &[f64],
+    sim: f64,
+) {
+    let tab = tables.entry(m.name.clone()).or_insert_with(|| Table {
+        names: m.signals.iter().map(|s| s.name.clone()).collect(),
+        cols: vec![Vec::new(); m.signals.len()],
+        ..Table::default()
+    });
+    tab.t.push(sim);
+    for (c, x) in tab.cols.iter_mut().zip(v) {
+        c.push(*x);
+    }
+}
+
+/// Time series for Rerun from the decoded tables, samples with t in [from, to).
+pub(super) fn feed_recording(
+    rec: &mut Recording,
+    tables: &BTreeMap<String, Table>,
+    sc: &Scenario,
+    from: f64,
+    to: f64,
+) {
+    let geom = sc.trajectory.geometry;
+    let tracking = |t: f64| {
+        tables
+            .get("TEL_CTL")
+            .and_then(|c| c.at("CtlState", t))
+            .is_some_and(|s| CtlState::from_value(s) == Some(CtlState::Tracking))
+    };
+    if let Some(p) = tables.get("TEL_PLANT") {
+        let col = |n: &str| p.col(n).unwrap_or(&[]);
+        let (ty, y, z, phi, w) = (
+            col("ToolY"),
+            col("TrueY"),
+            col("TrueZ"),
+            col("SpinAngle"),
+            col("SpinSpeed"),
+        );
+        for k in p.t.partition_point(|&t| t < from)..p.t.partition_point(|&t| t < to) {
+            let t = p.t[k];
+            rec.push("tracking/true", t, y[k] * 1e6);
+            rec.push("tracking/true_z", t, z[k] * 1e6);
+            if tracking(t) {
+                let ideal = ideal_y(sc, phi[k]);
+                rec.push("tracking/ideal", t, ideal * 1e6);
+                let e = (ty[k] - ideal) * 1e6;
+                rec.push("error/tool_centre", t, e);
+                if metrics::in_window(phi[k], sc.trajectory.angle_offset, geom.phi_l, geom.edges) {
+                    rec.push("error/in_window", t, e);
+                }
+            }
+            rec.push("forces/cut_y", t, col("CutForceY")[k]);
+            rec.push("forces/bearing_front_y", t, col("BearingForceYF")[k]);
+            rec.push("forces/bearing_rear_y", t, col("BearingForceYR")[k]);
+            rec.push("timing/spin_rpm", t, plant_emulator::process::to_rpm(w[k]));
+        }
+    }
+    if let Some(c) = tables.get("TEL_CTL") {
+        let col = |n: &str| c.col(n).unwrap_or(&[]);
+        for k in c.t.partition_point(|&t| t < from)..c.t.partition_point(|&t| t < to) {
+            let t = c.t[k];
+            rec.push("tracking/reference", t, col("RefY")[k] * 1e6);
+            rec.push("tracking/estimate", t, col("EstY")[k] * 1e6);
+            rec.push("timing/compute_us", t, col("ComputeTime")[k] * 1e6);
+            for j in 1..=8 {
+                let n = format!("CurRef{j}");
+                rec.push(&format!("currents/ref/coil{j}"), t, col(&n)[k]);
+            }
+        }
+    }
+    // Measured: the vertical probes as the controller receives them.
+    for msg in SENSOR_POSITION_MSGS[..2].iter().copied() {
+        if let Some(s) = tables.get(msg) {
+            for (sig, path) in [
+                ("PosFrontY", "tracking/probe_front_y"),
+                ("PosRearY", "tracking/probe_rear_y"),
+            ] {
+                if let Some(c) = s.col(sig) {
+                    let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
+                    for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
+                        rec.push(path, *t, v * 1e6);
+                    }
+                }
+            }
+        }
+    }
+    for msg in DUTY_MSGS {
+        if let Some(s) = tables.get(msg) {
+            for j in 1..=8 {
+                if let Some(c) = s.col(&format!("Duty{j}")) {
+                    let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
+                    for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
+                        rec.push(&format!("duties/coil{j}"), *t, *v);
+                    }
+                }
+            }
+        }
+    }
+    for msg in SENSOR_CURRENT_MSGS {
+        if let Some(s) = tables.get(msg) {
+            for j in 1..=8 {
+                let n = format!("CoilCur{j}");
+                if let Some(c) = s.col(&n) {
+                    let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
+                    for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
+                        rec.push(&format!("currents/measured/coil{j}"), *t, *v);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The path of the edge tips near the bottom (|β − π| ≤ φ_l) in board coordinates while the
+/// board feeds: (u in 0.1 mm, height above −R in µm), one strip per pass.
+pub(super) fn edge_path(
+    tables: &BTreeMap<String, Table>,
+    sc: &Scenario,
+    spindle: &spindle::Spindle,
+) -> Option<Vec<Vec<(f32, f32)>>> {
+    let (start, feed) = sc.cut?;
+    let p = tables.get("TEL_PLANT")?;
+    let board = plant_emulator::workpiece::Board::new(spindle, feed / 60.0, start);
+    let edges = plant_emulator::workpiece::Edges::new(&spindle.tool);
+    let geom = sc.trajectory.geometry;
+    let (ty, tz, phi) = (p.col("ToolY")?, p.col("ToolZ")?, p.col("SpinAngle")?);
+    let mut strips: Vec<Vec<(f32, f32)>> = Vec::new();
+    let mut open = false;
+    for k in 0..p.t.len() {
+        let t = p.t[k];
+        if t < start {
+            continue;
+        }
+        let mut near = false;
+        for e in 0..edges.count() {
+            let beta = edges.beta(e, phi[k]).rem_euclid(std::f64::consts::TAU);
+            if (beta - std::f64::consts::PI).abs() <= geom.phi_l {
+                let (y, z) = edges.tip(e, phi[k], ty[k], tz[k]);
+                let u = board.u_of(z, t);
+                if u >= 0.0 {
+                    if !open {
+                        strips.push(Vec::new());
+                        open = true;
+                    }
+                    if let Some(s) = strips.last_mut() {
+                        s.push(((u * 1e4) as f32, ((y + spindle.tool.radius) * 1e6) as f32));
+                    }
+                    near = true;
+                }
+            }
+        }
+        if !near {
+            open = false;
+        }
+    }
+    (!strips.is_empty()).then_some(strips)
+}
+
+/// The time series a report draws.
+pub(super) fn traces(
+    tables: &BTreeMap<String, Table>,
+    sc: &Scenario,
+    surface: Option<(Vec<f64>, Vec<f64>)>,
+    edge_path: Option<Vec<Vec<(f32, f32)>>>,
+) -> Traces {
+    let mut tr = Traces {
+        surface,
+        edge_path,
+        ..Traces::default()
+    };
+    if let Some(p) = tables.get("TEL_PLANT") {
+        let col = |n: &str| p.col(n).map(<[f64]>::to_vec).unwrap_or_default();
+        tr.t = p.t.clone();
+        tr.true_y = col("TrueY");
+        tr.tool_y = col("ToolY");
+        tr.spin_angle = col("SpinAngle");
+        tr.spin_speed = col("SpinSpeed");
+        tr.ideal_y = tr.spin_angle.iter().map(|&phi| ideal_y(sc, phi)).collect();
+    }
+    if let Some(c) = tables.get("TEL_CTL") {
+        tr.t_ctl = c.t.clone();
+        tr.ref_y = c.col("RefY").map(<[f64]>::to_vec).unwrap_or_default();
+    }
+    tr
+}

@@ -1,0 +1,304 @@
+//! The host side of a lockstep run: the timeline's commands, sent in the period they belong
+//! to, and the acknowledgements (HB_HOST.Uptime) that pace the plant.
+
+use super::children::Children;
+use crate::record::LogEvent;
+use crate::scenario::{Action, Event, Process, Scenario};
+use can_protocol::bench::encode_named;
+use can_protocol::values::{HostCommand, HostState};
+use can_protocol::{Bus, CanFrame, Catalog};
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+/// How the runner paces a lockstep plant: the host acknowledges this much simulated time
+/// ahead (HB_HOST.Uptime), but never past the hold point of the next timeline event. The
+/// recorder may lag the plant by this much: 50 ms let the paper scenario run 1.7× faster
+/// than 5 ms (9.1× against 5.4× real time, `local:`, 2 cores, before the recorder read in
+/// batches), with the same metrics.
+pub const PACE: f64 = 0.05;
+
+/// Resolution of HB_HOST.Uptime, s.
+const UPTIME_LSB: f64 = 0.001;
+
+/// Where a lockstep plant is held for a timeline event at `at`: the acknowledgement (on the
+/// Uptime grid, below the event's period start) and the start of the last period the plant
+/// runs under it. The runner sends the event's commands once that period's telemetry is in:
+/// the plant then waits for the next acknowledgement, so every command reaches the
+/// controller after that period's sensor set and before the next one — the same period in
+/// every run (at most 1 ms before the first period starting at or after `at`), which makes
+/// lockstep runs repeatable.
+pub fn hold_point(at: f64, period: f64) -> (f64, f64) {
+    let k_event = (at / period - 1e-6).ceil().max(0.0);
+    let ack = ((k_event * period - 0.5 * period) / UPTIME_LSB).floor() * UPTIME_LSB;
+    let last = (ack / period + 1e-6).floor() * period;
+    (ack, last)
+}
+
+/// The next acknowledgement: PACE beyond the last one and beyond the plant's time `sim`,
+/// never past `limit` (the next event's hold point).
+fn next_ack(ack: f64, sim: f64, limit: f64) -> f64 {
+    (ack + PACE).max(sim + PACE).min(limit)
+}
+
+/// The timeline and the pacing of one run.
+pub(super) struct Pacer {
+    timeline: Vec<Event>,
+    period: f64,
+    /// The first event not yet sent.
+    next_event: usize,
+    /// The simulated time acknowledged last, s.
+    ack: f64,
+    hb_counter: u8,
+    /// When the last heartbeat was sent.
+    idle_since: Instant,
+    /// A restarted controller is not on the bus yet: the plant is held.
+    restarting: bool,
+    /// E2E counters of the host commands.
+    counters: BTreeMap<&'static str, u8>,
+}
+
+impl Pacer {
+    /// The pacing of `sc` with the plant's spindle: the plant may run the first interval (up
+    /// to the first event's hold point).
+    pub(super) fn new(sc: &Scenario, plant: &spindle::Spindle) -> Pacer {
+        let mut p = Pacer {
+            timeline: sc.timeline(plant),
+            period: sc.profile.period(),
+            next_event: 0,
+            ack: 0.0,
+            hb_counter: 0,
+            idle_since: Instant::now(),
+            restarting: false,
+            counters: BTreeMap::new(),
+        };
+        p.ack = PACE.min(p.hold_ack(0)).max(0.0);
+        p
+    }
+
+    /// The acknowledgement that holds the plant for event `k` (∞ past the last event).
+    fn hold_ack(&self, k: usize) -> f64 {
+        self.timeline
+            .get(k)
+            .map_or(f64::INFINITY, |e| hold_point(e.at, self.period).0)
+    }
+
+    fn heartbeat(&mut self, state: HostState, uptime: f64) -> anyhow::Result<CanFrame> {
+        let f = encode_named(
+            Catalog::amb(),
+            "HB_HOST",
+            &[("State", state.value()), ("Uptime", uptime)],
+            self.hb_counter,
+        )?;
+        self.hb_counter = self.hb_counter.wrapping_add(1);
+        Ok(f)
+    }
+
+    /// Send the acknowledged time now.
+    async fn send_ack(&mut self, host: &mut Bus) -> anyhow::Result<()> {
+        let f = self.heartbeat(HostState::Running, self.ack)?;
+        host.send(&f).await?;
+        self.idle_since = Instant::now();
+        Ok(())
+    }
+
+    /// The heartbeat with the acknowledged time, when none went out for a while: every 5 ms
+    /// until the plant has `started`, then every 50 ms.
+    pub(super) async fn keep_alive(&mut self, host: &mut Bus, started: bool) -> anyhow::Result<()> {
+        let since = self.idle_since.elapsed();
+        if (!started && since > Duration::from_millis(5)) || since > Duration::from_millis(50) {
+            self.send_ack(host).await?;
+        }
+        Ok(())
+    }
+
+    /// A controller heartbeat: a restarted controller is on the bus, let the plant run on.
+    pub(super) async fn controller_heartbeat(
+        &mut self,
+        host: &mut Bus,
+        sim: f64,
+    ) -> anyhow::Result<()> {
+        let limit = self.hold_ack(self.next_event);
+        if self.restarting && limit > self.ack + 1e-9 {
+            self.ack = next_ack(self.ack, sim, limit);
+            self.send_ack(host).await?;
+        }
+        self.restarting = false;
+        Ok(())
+    }
+
+    /// Plant telemetry of simulated time `sim`: the events whose hold point it has reached,
+    /// then the next acknowledgement when the plant is within PACE of the last one.
+    pub(super) async fn telemetry(
+        &mut self,
+        host: &mut Bus,
+        kids: &mut Children,
+        events: &mut Vec<LogEvent>,
+        sim: f64,
+    ) -> anyhow::Result<()> {
+        while self.next_event < self.timeline.len()
+            && sim + 1e-7 >= hold_point(self.timeline[self.next_event].at, self.period).1
+        {
+            let e = self.timeline[self.next_event].clone();
+            self.next_event += 1;
+            if matches!(e.action, Action::Restart(Process::Controller)) {
+                // Hold the plant until the new process is on the bus (its first heartbeat),
+                // or how far it runs meanwhile depends on the machine.
+                self.restarting = true;
+            }
+            do_event(&e.action, e.at, host, kids, &mut self.counters, events).await?;
+        }
+        let limit = self.hold_ack(self.next_event);
+        if !self.restarting && sim + PACE >= self.ack - 1e-9 && limit > self.ack + 1e-9 {
+            self.ack = next_ack(self.ack, sim, limit);
+            self.send_ack(host).await?;
+        }
+        Ok(())
+    }
+
+    /// Release the plant's pacing at the end of the run (best effort: the run is over).
+    pub(super) async fn release(&mut self, host: &mut Bus) {
+        if let Ok(f) = self.heartbeat(HostState::Stopping, f64::MAX.min(4e6)) {
+            let _ = host.send(&f).await;
+        }
+    }
+}
+
+/// The host command of an action: message and signal values (none for the actions the runner
+/// carries out itself).
+fn host_command(action: &Action) -> Option<(&'static str, Vec<(&'static str, f64)>)> {
+    let mode = |c: HostCommand| Some(("HOST_MODE", vec![("Command", c.value())]));
+    match action {
+        Action::Levitate => mode(HostCommand::Levitate),
+        Action::Land => mode(HostCommand::Land),
+        Action::TrackOff => mode(HostCommand::TrackOff),
+        Action::ResetFault => mode(HostCommand::ResetFault),
+        Action::TrackOn {
+            compensate,
+            start_angle,
+            ramp_time,
+        } => Some((
+            "HOST_MODE",
+            vec![
+                ("Command", HostCommand::TrackOn.value()),
+                ("LagCompensation", f64::from(u8::from(*compensate))),
+                ("StartAngle", *start_angle),
+                ("RampTime", *ramp_time),
+            ],
+        )),
+        Action::Speed { omega, accel } => Some((
+            "HOST_SPEED",
+            vec![("SpeedSetpoint", *omega), ("AccelLimit", *accel)],
+        )),
+        Action::Compensation { k1, k2, k3 } => {
+            Some(("HOST_COMP", vec![("K1", *k1), ("K2", *k2), ("K3", *k3)]))
+        }
+        Action::Cut {
+            feed,
+            depth,
+            approach,
+        } => Some((
+            "HOST_CUT",
+            vec![
+                ("FeedRate", *feed),
+                ("DepthOfCut", *depth),
+                ("Approach", *approach),
+            ],
+        )),
+        Action::Fault(_) | Action::Kill(_) | Action::Restart(_) => None,
+    }
+}
+
+/// The event log's line for an action.
+fn describe(action: &Action) -> String {
+    match action {
+        Action::Levitate => "levitate".into(),
+        Action::Land => "land".into(),
+        Action::TrackOn { compensate, .. } => format!(
+            "tracking on (lag compensation {})",
+            if *compensate { "on" } else { "off" }
+        ),
+        Action::TrackOff => "tracking off".into(),
+        Action::ResetFault => "reset fault".into(),
+        Action::Speed { omega, .. } => {
+            format!("speed {:.0} rpm", plant_emulator::process::to_rpm(*omega))
+        }
+        Action::Compensation { k1, k2, k3 } => format!("compensation k1 {k1} k2 {k2} k3 {k3}"),
+        Action::Fault(f) => format!(
+            "fault {} target {} param {}{}",
+            f.class,
+            f.target,
+            f.param,
+            f.duration.map_or(String::new(), |d| format!(" for {d} s"))
+        ),
+        Action::Kill(p) => format!("killed {p:?}"),
+        Action::Restart(p) => format!("restarted {p:?}"),
+        Action::Cut { feed, depth, .. } => format!(
+            "cut announced: feed {:.3} m/min, depth {:.0} µm",
+            feed * 60.0,
+            depth * 1e6
+        ),
+    }
+}
+
+/// Carry out one timeline event at `at`: its host command on the bus, or the process action.
+async fn do_event(
+    action: &Action,
+    at: f64,
+    host: &mut Bus,
+    kids: &mut Children,
+    counters: &mut BTreeMap<&'static str, u8>,
+    events: &mut Vec<LogEvent>,
+) -> anyhow::Result<()> {
+    match action {
+        Action::Kill(p) => kids.kill(*p),
+        Action::Restart(p) => kids.spawn(*p)?,
+        _ => {}
+    }
+    if let Some((msg, values)) = host_command(action) {
+        let c = counters.entry(msg).or_insert(0);
+        let f = encode_named(Catalog::amb(), msg, &values, *c)?;
+        *c = c.wrapping_add(1);
+        host.send(&f).await?;
+    }
+    let level = if matches!(action, Action::Fault(_) | Action::Kill(_)) {
+        "WARN"
+    } else {
+        "INFO"
+    };
+    events.push(LogEvent {
+        t: at,
+        text: describe(action),
+        level,
+    });
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::hold_point;
+
+    #[test]
+    fn the_plant_is_held_just_before_the_events_period() {
+        for period in [250e-6, 1e-3] {
+            for at in [0.0, 0.02, 0.35, 0.1234, 1.0, 2.000_1] {
+                let (ack, last) = hold_point(at, period);
+                // On the Uptime grid (1 ms).
+                assert!((ack * 1e3 - (ack * 1e3).round()).abs() < 1e-9, "{ack}");
+                // The plant runs periods starting at or before ack; the last of them starts
+                // before the event and at most 1 ms plus a period before it.
+                assert!(last <= ack + 1e-12);
+                // Commands land at the start of period last + T: not after the event's period
+                // (the first starting at or after `at`), at most 1 ms (+ T/2) before it.
+                let event_period = (at / period - 1e-6).ceil().max(0.0) * period;
+                let lands = last + period;
+                assert!(lands <= event_period + 1e-12, "{at}: {lands}");
+                if at >= 2e-3 {
+                    assert!(
+                        event_period - lands <= 1e-3 + 0.5 * period + 1e-12,
+                        "{at}: {lands}"
+                    );
+                }
+            }
+        }
+    }
+}
