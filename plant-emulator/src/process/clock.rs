@@ -1,0 +1,250 @@
+//! The two clocks of the plant node: waiting for the start, the lockstep and the real-time
+//! period loops, and the end of the run.
+
+use super::*;
+
+impl Node {
+    /// Before the first period: heartbeats while waiting for the controller (and host).
+    pub(super) async fn wait_start(&mut self) -> anyhow::Result<()> {
+        let deadline = Instant::now() + self.cfg.wait_controller;
+        let mut host_seen = !self.cfg.wait_host;
+        let mut last_hb = Instant::now() - Duration::from_secs(1);
+        while Instant::now() < deadline && !can_protocol::shell::stop_requested() {
+            if self.expect_controller && host_seen {
+                return Ok(());
+            }
+            if last_hb.elapsed() >= Duration::from_millis(100) {
+                last_hb = Instant::now();
+                let c = self.bump(CNT_HB);
+                let f = self.enc.heartbeat.encode(
+                    &[f64::from(PlantState::WaitingForController.code()), 0.0, 0.0],
+                    c,
+                );
+                self.bus.send(&f).await?;
+            }
+            match tokio::time::timeout(Duration::from_millis(20), self.bus.recv()).await {
+                Ok(Ok(BusItem::Frame(r))) => {
+                    let name = Catalog::amb().by_id(r.frame.id()).map(|m| m.name.clone());
+                    match name.as_deref() {
+                        Some("HB_CTL") => self.expect_controller = true,
+                        Some("HB_HOST") => host_seen = true,
+                        Some("HOST_MODE") | Some("HOST_SPEED") | Some("HOST_FAULT") => {
+                            self.host_frame(&r.frame)
+                        }
+                        _ => {}
+                    }
+                }
+                Ok(Ok(_)) | Err(_) => {}
+                Ok(Err(e)) => return Err(e.into()),
+            }
+        }
+        if !self.expect_controller {
+            tracing::warn!(
+                "no controller heartbeat within {:?}: running without waiting for duty sets",
+                self.cfg.wait_controller
+            );
+        }
+        Ok(())
+    }
+
+    fn done(&self, k: u64) -> Option<&'static str> {
+        if can_protocol::shell::stop_requested() {
+            return Some("stop signal");
+        }
+        if self.shutdown {
+            return Some("host shutdown");
+        }
+        if let Some(d) = self.cfg.duration {
+            if k as f64 * self.cfg.profile.period() >= d - 1e-9 {
+                return Some("duration reached");
+            }
+        }
+        None
+    }
+
+    /// Pacing: wait until the host has acknowledged time `t`.
+    async fn wait_for_host(&mut self, t: f64) -> anyhow::Result<()> {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while self.host_ack < t - 1e-9 && !can_protocol::shell::stop_requested() {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                tracing::warn!(t, "host stopped acknowledging for 30 s: pacing off");
+                self.cfg.pace_host = false;
+                return Ok(());
+            }
+            match tokio::time::timeout(left.min(Duration::from_millis(100)), self.bus.recv()).await
+            {
+                Ok(item) => {
+                    self.handle(item?, self.cfg.compute_time);
+                }
+                Err(_) => continue,
+            }
+        }
+        Ok(())
+    }
+
+    pub(super) async fn lockstep(&mut self) -> anyhow::Result<&'static str> {
+        let period = self.cfg.profile.period();
+        let mut k: u64 = 0;
+        loop {
+            if let Some(why) = self.done(k) {
+                return Ok(why);
+            }
+            if self.cfg.pace_host {
+                self.wait_for_host(k as f64 * period).await?;
+            }
+            self.update_inputs();
+            let reply_due = self.send_period(k).await?;
+            self.raw_duty_frames = 0;
+            self.reply_spoiled = false;
+            let sets_before = self.report.duty_sets;
+            let n_duty = self.codec.duty_frames();
+            let wait = reply_due && self.expect_controller;
+            let deadline = Instant::now() + self.cfg.lockstep_timeout;
+            // Wait for the reply if one is due (until a valid set completes, or the fault
+            // layer spoiled all of it, or the timeout), then drain what is already there.
+            loop {
+                let waiting = wait
+                    && self.report.duty_sets == sets_before
+                    && !(self.reply_spoiled && self.raw_duty_frames >= n_duty);
+                let item = if waiting {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    match tokio::time::timeout(left, self.bus.recv()).await {
+                        Ok(r) => Some(r?),
+                        Err(_) => None,
+                    }
+                } else {
+                    self.bus.try_recv()?
+                };
+                let Some(item) = item else {
+                    if waiting {
+                        tracing::debug!(k, "lockstep timeout waiting for the duty set");
+                        if self.bridges_latched_off {
+                            // The watchdog already tripped and the controller is still
+                            // silent: stop waiting for it (its heartbeat brings it back).
+                            tracing::info!(k, "controller silent after the watchdog: running on");
+                            self.expect_controller = false;
+                        }
+                    }
+                    break;
+                };
+                // Arrival offset in lockstep: the modeled compute time.
+                self.handle(item, self.cfg.compute_time);
+                if can_protocol::shell::stop_requested() {
+                    break;
+                }
+            }
+            let got = self.report.duty_sets > sets_before;
+            self.watchdog(got);
+            k += 1;
+            self.integrate(k as f64 * period);
+            self.report.cycles = k;
+        }
+    }
+
+    pub(super) async fn realtime(&mut self) -> anyhow::Result<&'static str> {
+        let period = self.cfg.profile.period();
+        let period_d = Duration::from_secs_f64(period);
+        let start = Instant::now();
+        let mut jitters: Vec<f64> = Vec::new();
+        let mut k: u64 = 0;
+        loop {
+            if let Some(why) = self.done(k) {
+                let mut j = jitters;
+                j.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+                if !j.is_empty() {
+                    self.report.jitter_p99_s = j[(j.len() * 99 / 100).min(j.len() - 1)];
+                }
+                return Ok(why);
+            }
+            let ideal = start + period_d * (k as u32);
+            let now = Instant::now();
+            let jitter = now.saturating_duration_since(ideal).as_secs_f64();
+            jitters.push(jitter);
+            self.report.jitter_max_s = self.report.jitter_max_s.max(jitter);
+            self.period_wall = now;
+            self.update_inputs();
+            self.send_period(k).await?;
+            self.raw_duty_frames = 0;
+            self.reply_spoiled = false;
+            let sets_before = self.report.duty_sets;
+            let next = ideal + period_d;
+            // Spin for the duty set, sleep once it is in, spin the last 100 µs.
+            loop {
+                let now = Instant::now();
+                if now >= next {
+                    break;
+                }
+                match self.bus.try_recv()? {
+                    Some(item) => {
+                        let offset = self.period_wall.elapsed().as_secs_f64();
+                        self.handle(item, offset);
+                    }
+                    None => {
+                        let left = next - now;
+                        let settled = self.report.duty_sets > sets_before || self.reply_spoiled;
+                        if settled && left > Duration::from_micros(150) {
+                            std::thread::sleep(left - Duration::from_micros(100));
+                        } else {
+                            tokio::task::yield_now().await;
+                        }
+                    }
+                }
+            }
+            let got = self.report.duty_sets > sets_before;
+            self.watchdog(got);
+            k += 1;
+            self.integrate(k as f64 * period);
+            self.report.cycles = k;
+            if Instant::now() > next + period_d {
+                self.report.overruns += 1;
+            }
+        }
+    }
+
+    pub(super) async fn finish(
+        mut self,
+        result: anyhow::Result<&'static str>,
+    ) -> anyhow::Result<RunReport> {
+        let end = match &result {
+            Ok(why) => why.to_string(),
+            Err(e) => format!("error: {e:#}"),
+        };
+        // Tell the bus we are stopping (best effort).
+        self.shutdown = true;
+        let c = self.bump(CNT_HB);
+        let hb = self.enc.heartbeat.encode(
+            &[f64::from(PlantState::Stopping.code()), 0.0, self.plant.t],
+            c,
+        );
+        let _ = self.bus.send(&hb).await;
+        self.log_frame(self.log_time(self.plant.t), &hb);
+        if let Some(log) = &mut self.log {
+            log.flush().context("flushing the candump log")?;
+        }
+        let wall = self.wall_start.elapsed().as_secs_f64();
+        let r = &mut self.report;
+        r.sim_time_s = self.plant.t;
+        r.wall_time_s = wall;
+        r.real_time_factor = if wall > 0.0 { self.plant.t / wall } else { 0.0 };
+        r.faults = self.faults.counts;
+        r.faults.encoder_counts_missed = self.plant.encoder_counts_missed();
+        r.touchdowns = self.plant.touchdowns;
+        r.latency_mean_s = if r.duty_sets > 0 {
+            self.latency_sum / r.duty_sets as f64
+        } else {
+            0.0
+        };
+        r.bus = self.bus.stats();
+        r.end = end;
+        if let Some(p) = &self.cfg.surface_out {
+            write_surface(&self.plant, p)?;
+        }
+        if let Some(p) = &self.cfg.report {
+            std::fs::write(p, serde_json::to_string_pretty(&self.report)?)
+                .with_context(|| format!("writing {}", p.display()))?;
+        }
+        result?;
+        Ok(self.report)
+    }
+}

@@ -1,0 +1,78 @@
+//! What a plant run reports (`--report`, the exit line) and the surface it cut.
+
+use super::*;
+
+/// Frames the plant rejected, by reason.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Rejections {
+    /// Wrong length or format for a known id.
+    pub malformed: u64,
+    /// CRC mismatch.
+    pub bad_crc: u64,
+    /// Repeated E2E counter (stale or duplicated).
+    pub repeated: u64,
+    /// Duty frames lost in transit (E2E counter gaps).
+    pub lost: u64,
+    /// Host frames with unusable content (unknown command, bad fault).
+    pub bad_command: u64,
+}
+
+/// What a run did, for the exit report and `--report`.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct RunReport {
+    /// Clock.
+    pub clock: Option<Clock>,
+    /// Profile name.
+    pub profile: String,
+    /// Periods run.
+    pub cycles: u64,
+    /// Simulated time, s.
+    pub sim_time_s: f64,
+    /// Wall time, s.
+    pub wall_time_s: f64,
+    /// Simulated over wall time.
+    pub real_time_factor: f64,
+    /// Periods in which no valid duty set arrived while the controller was expected.
+    pub missed_commands: u64,
+    /// Duty sets applied.
+    pub duty_sets: u64,
+    /// Drive watchdog trips.
+    pub watchdog_trips: u64,
+    /// Rejected frames.
+    pub rejected: Rejections,
+    /// What the fault layer did.
+    pub faults: FaultCounts,
+    /// Touchdowns on the backup bearings.
+    pub touchdowns: u32,
+    /// Largest period-start jitter, s (real time).
+    pub jitter_max_s: f64,
+    /// 99th percentile of the period-start jitter, s (real time).
+    pub jitter_p99_s: f64,
+    /// Periods that overran their deadline (real time).
+    pub overruns: u64,
+    /// Mean modeled command latency (sensor frame start → duty applied), s.
+    pub latency_mean_s: f64,
+    /// Bus counters.
+    pub bus: can_protocol::bus::BusStats,
+    /// Why the run ended.
+    pub end: String,
+}
+
+/// Write the generated surface as CSV (u_m,height_m) over the board.
+pub fn write_surface(plant: &Plant, path: &Path) -> anyhow::Result<()> {
+    let Some(b) = &plant.board else {
+        bail!(
+            "no surface to write to {}: the run had no cutting",
+            path.display()
+        );
+    };
+    let mut out = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    writeln!(out, "u_m,height_m")?;
+    for (u, h) in b.profile(0.0, b.length()) {
+        writeln!(out, "{u:.7},{h:.10}")?;
+    }
+    out.flush()?;
+    Ok(())
+}
