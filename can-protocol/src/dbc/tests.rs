@@ -1,0 +1,98 @@
+use super::*;
+
+#[test]
+fn amb_catalog_compiles_with_expected_shape() {
+    let c = Catalog::amb();
+    assert_eq!(c.messages().len(), 21);
+    let s = c.message("FD_SENS").unwrap();
+    assert!(s.fd);
+    assert_eq!(s.len, 32);
+    assert!(s.e2e.is_some());
+    assert!(
+        c.messages().iter().all(|m| m.e2e.is_some()),
+        "every bench frame is protected"
+    );
+    assert_eq!(c.profile_messages("classic").count(), 6);
+    assert_eq!(c.profile_messages("fd").count(), 2);
+    // The displacement LSB the issue requires.
+    for m in c.messages() {
+        for sg in &m.signals {
+            if sg.name.starts_with("Pos") && sg.unit == "m" {
+                assert!(sg.resolution() <= 0.1e-6 + 1e-15, "{}.{}", m.name, sg.name);
+            }
+        }
+    }
+}
+
+/// Hand-worked Intel and Motorola layouts (values checked against the DBC bit numbering
+/// described in Vector's DBC specification, independent of this code).
+#[test]
+fn intel_and_motorola_hand_examples() {
+    let dbc = r#"VERSION ""
+NS_ :
+BS_:
+BU_: A
+BO_ 100 T: 8 A
+ SG_ intel12 : 4|12@1+ (1,0) [0|4095] "" A
+ SG_ moto12 : 23|12@0+ (1,0) [0|4095] "" A
+ SG_ moto_s : 39|8@0- (0.5,-1) [0|0] "" A
+"#;
+    let c = Catalog::from_dbc_str(dbc, "t.dbc").unwrap();
+    let m = c.message("T").unwrap();
+    let mut f = m.empty_frame();
+    m.signals[0]
+        .encode(f.data_mut(), f64::from(0xABC), "T")
+        .unwrap();
+    // Intel: start bit 4 → low nibble of value in the high nibble of byte 0.
+    assert_eq!(&f.data()[0..2], &[0xC0, 0xAB]);
+    m.signals[1]
+        .encode(f.data_mut(), f64::from(0x123), "T")
+        .unwrap();
+    // Motorola: MSB at bit 23 (byte 2, bit 7) → byte 2 = 0x12, high nibble of byte 3 = 0x3.
+    assert_eq!(&f.data()[2..4], &[0x12, 0x30]);
+    m.signals[2].encode(f.data_mut(), -2.0, "T").unwrap();
+    // (-2 - -1)/0.5 = -2 → 0xFE in byte 4.
+    assert_eq!(f.data()[4], 0xFE);
+    assert_eq!(m.signals[2].decode(f.data()), -2.0);
+    assert_eq!(m.signals[1].decode(f.data()), f64::from(0x123));
+    assert_eq!(m.signals[0].decode(f.data()), f64::from(0xABC));
+}
+
+#[test]
+fn out_of_range_is_a_typed_error_naming_signal() {
+    let m = Catalog::amb().message("FD_DUTY").unwrap();
+    let mut f = m.empty_frame();
+    let s = m.signal("Duty3").unwrap();
+    let e = s.encode(f.data_mut(), 1.5, &m.name).unwrap_err();
+    assert!(e.to_string().contains("FD_DUTY.Duty3"), "{e}");
+    assert!(s.encode(f.data_mut(), f64::NAN, &m.name).is_err());
+    assert!(s.encode(f.data_mut(), 1.0, &m.name).is_ok());
+}
+
+#[test]
+fn wrong_length_and_unknown_id_are_errors() {
+    let c = Catalog::amb();
+    let f = CanFrame::classic(CanId::Standard(0x100), &[0; 4]).unwrap();
+    assert!(matches!(c.decode(&f), Err(CodecError::WrongLength { .. })));
+    let g = CanFrame::classic(CanId::Standard(0x7FF), &[0; 8]).unwrap();
+    assert!(matches!(c.decode(&g), Err(CodecError::UnknownId(_))));
+    let h = CanFrame::classic(CanId::Standard(0x120), &[0; 8]).unwrap();
+    assert!(matches!(c.decode(&h), Err(CodecError::WrongFormat { .. })));
+}
+
+#[test]
+fn malformed_dbc_names_the_line() {
+    let bad = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 100 T: 8 A\n SG_ x : 0|8@1+ (1,0) [0|255] \"\" A\n SG_ y : 0|8@9+ (1,0) [0|255] \"\" A\n";
+    let e = Catalog::from_dbc_str(bad, "bad.dbc").unwrap_err();
+    assert_eq!(e.source_name, "bad.dbc");
+    assert_eq!(e.line, Some(7), "{e}");
+
+    let overlap = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 100 T: 8 A\n SG_ x : 0|8@1+ (1,0) [0|255] \"\" A\n SG_ y : 4|8@1+ (1,0) [0|255] \"\" A\n";
+    let e = Catalog::from_dbc_str(overlap, "o.dbc").unwrap_err();
+    assert_eq!(e.line, Some(7), "{e}");
+    assert!(e.message.contains("T.y"), "{e}");
+
+    let beyond = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 100 T: 2 A\n SG_ x : 8|16@1+ (1,0) [0|255] \"\" A\n";
+    let e = Catalog::from_dbc_str(beyond, "b.dbc").unwrap_err();
+    assert_eq!(e.line, Some(6), "{e}");
+}

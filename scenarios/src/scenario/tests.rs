@@ -1,0 +1,187 @@
+//! Tests of scenario files: parsing, errors with their location, cuts and speeds.
+
+mod general {
+    use super::super::*;
+
+    const OK: &str = r#"
+description = "x"
+duration_s = 1.0
+[[event]]
+at_s = 0.1
+action = "levitate"
+[[event]]
+at_s = 0.5
+action = "fault"
+class = "sensor_stuck"
+target = "front_y"
+duration_s = 0.1
+[[check]]
+metric = "touchdowns"
+equals = 0
+"#;
+
+    #[test]
+    fn parses_and_rejects_with_location() {
+        let s = Scenario::from_toml_str(OK, Path::new("dir/x.toml")).unwrap();
+        assert_eq!(s.events.len(), 2);
+        assert_eq!(s.plant_faults().len(), 1);
+        assert_eq!(s.checks[0].to, 1.0);
+        let e = Scenario::from_toml_str(
+            &OK.replace("action = \"levitate\"", "action = \"levitat\""),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("x.toml") && e.contains("event[0].action") && e.contains("levitat"),
+            "{e}"
+        );
+        let e = Scenario::from_toml_str(
+            &OK.replace("duration_s = 1.0", "duration_s = 1.0\ncolour = 3"),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("line 4") && e.contains("colour"), "{e}");
+        let e = Scenario::from_toml_str(
+            &OK.replace("metric = \"touchdowns\"", "metric = \"touchdown\""),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("check[0].metric"), "{e}");
+        // The new check keys are checked at load, each naming its key.
+        let check = "[[check]]\nmetric = \"touchdowns\"\nequals = 0";
+        for (bad, key) in [
+            ("metric = \"probe_error_mean_um\"\nmax = 1", "check[0].probe"),
+            ("metric = \"probe_error_mean_um\"\nprobe = \"rear_q\"\nmax = 1", "check[0].probe"),
+            ("metric = \"touchdowns\"\nprobe = \"rear_y\"\nmax = 1", "check[0].probe"),
+            ("metric = \"touchdowns\"\nmax = nan", "check[0].max"),
+            ("metric = \"touchdowns\"\nmax = 1\nreport_only = \" \"", "check[0].report_only"),
+            ("metric = \"touchdowns\"\nmax = 1\nreference = {}", "check[0].reference"),
+            (
+                "metric = \"touchdowns\"\nmax = 1\nreference = { compare = \"quotient\", from_s = 0.5 }",
+                "check[0].reference.compare",
+            ),
+            (
+                "metric = \"touchdowns\"\nmax = 1\nreference = { metric = \"probe_true_mean_um\" }",
+                "check[0].reference.metric",
+            ),
+        ] {
+            let text = OK.replace(check, &format!("[[check]]\n{bad}"));
+            assert_ne!(text, OK);
+            let e = Scenario::from_toml_str(&text, Path::new("x.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{bad}: {e}");
+        }
+        let e = Scenario::from_toml_str(
+            &OK.replace(
+                "[[check]]",
+                "[[event]]\nat_s = 0.5\naction = \"restart\"\nprocess = \"plant\"\n[[check]]",
+            ),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains(".process") && e.contains("cannot be restarted"),
+            "{e}"
+        );
+        let e = Scenario::from_toml_str(
+            &OK.replace("target = \"front_y\"", "target = \"coil3\""),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("event[1].target"), "{e}");
+    }
+}
+
+mod cut_tests {
+    use super::super::*;
+
+    /// A cut at f_z = L, 100 rpm, two edges (also the speed tests' scenario).
+    pub(super) const CUT: &str = r#"
+description = "x"
+duration_s = 3.0
+[cut]
+start_s = 1.0
+feed_m_per_min = 0.785
+[[event]]
+at_s = 0.1
+action = "speed"
+rpm = 100.0
+"#;
+
+    fn error(text: &str) -> String {
+        Scenario::from_toml_str(text, Path::new("c.toml"))
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn cut_and_event_values_are_checked_at_load() {
+        assert!(Scenario::from_toml_str(CUT, Path::new("c.toml")).is_ok());
+        for (from, to, key) in [
+            (
+                "feed_m_per_min = 0.785",
+                "feed_m_per_min = -5",
+                "cut.feed_m_per_min",
+            ),
+            (
+                "feed_m_per_min = 0.785",
+                "feed_m_per_min = nan",
+                "cut.feed_m_per_min",
+            ),
+            (
+                "feed_m_per_min = 0.785",
+                "feed_m_per_min = 1e308",
+                "cut.feed_m_per_min",
+            ),
+            ("start_s = 1.0", "start_s = 3.5", "cut.start_s"),
+            ("rpm = 100.0", "rpm = nan", "event[0].rpm"),
+        ] {
+            let e = error(&CUT.replace(from, to));
+            assert!(e.contains("c.toml") && e.contains(key), "{to}: {e}");
+        }
+        // f_z = L at 100 rpm with two edges is 0.785 m/min; 1 % more is beyond the chord.
+        let e = error(&CUT.replace("0.785", "0.7933"));
+        assert!(e.contains("chord"), "{e}");
+    }
+}
+
+mod speed_tests {
+    use super::super::*;
+
+    #[test]
+    fn at_speed_scales_speed_and_feed_and_keeps_the_first_contact() {
+        let sc = Scenario::from_toml_str(super::cut_tests::CUT, Path::new("x.toml")).unwrap();
+        let fast = sc.at_speed(250.0).unwrap();
+        let omega = |s: &Scenario| match s.events[0].action {
+            Action::Speed { omega, .. } => omega,
+            _ => unreachable!(),
+        };
+        assert!((omega(&fast) - 250.0 / 60.0 * std::f64::consts::TAU).abs() < 1e-12);
+        let (s0, f0) = sc.cut.unwrap();
+        let (s1, f1) = fast.cut.unwrap();
+        // Same feed per edge: feed ∝ speed.
+        assert!((f1 / f0 - 2.5).abs() < 1e-12);
+        // The board meets the tool at the same time.
+        let sp = spindle::Spindle::nominal();
+        let c0 = plant_emulator::workpiece::Board::new(&sp, f0 / 60.0, s0).first_contact();
+        let c1 = plant_emulator::workpiece::Board::new(&sp, f1 / 60.0, s1).first_contact();
+        assert!((c0 - c1).abs() < 1e-9, "{c0} vs {c1}");
+        assert!(sc.at_speed(-1.0).is_err());
+        let still = Scenario::from_toml_str(
+            "description = \"x\"\nduration_s = 1.0\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert!(still
+            .at_speed(100.0)
+            .unwrap_err()
+            .to_string()
+            .contains("no speed event"));
+    }
+}
