@@ -257,7 +257,6 @@ impl RunData<'_> {
         let plant = self.tables.get("TEL_PLANT");
         let rows =
             |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
-        let geom = self.sc.trajectory.geometry;
         let num = |k: &str| self.plant[k].as_f64().unwrap_or(nan);
         let fault = |k: &str| self.plant["faults"][k].as_f64().unwrap_or(nan);
         // What both receivers rejected: the controller's counters and the plant's.
@@ -271,249 +270,35 @@ impl RunData<'_> {
             | Metric::OvershootPct
             | Metric::WindowErrorRmsUm
             | Metric::WindowErrorMaxUm
-            | Metric::OutsideErrorRmsUm => {
-                let Some(p) = plant else { return nan };
-                let (t, y, ty, phi, w) = (
-                    &p.t,
-                    p.col("TrueY").unwrap_or(&[]),
-                    p.col("ToolY").unwrap_or(&[]),
-                    p.col("SpinAngle").unwrap_or(&[]),
-                    p.col("SpinSpeed").unwrap_or(&[]),
-                );
-                let r = rows(p);
-                if r.is_empty() {
-                    return nan;
-                }
-                let ideal: Vec<f64> = r.clone().map(|k| ideal_y(self.sc, phi[k])).collect();
-                let tt = &t[r.clone()];
-                let yy = &y[r.clone()];
-                let omega = w[r.clone()].iter().sum::<f64>() / r.len() as f64;
-                let osc = geom.n() * omega;
-                match metric {
-                    Metric::LagUs => metrics::lag(tt, &ideal, yy, osc) * 1e6,
-                    Metric::LagDeg => (metrics::lag(tt, &ideal, yy, osc) * omega).to_degrees(),
-                    Metric::OvershootPct => metrics::overshoot(&ideal, yy, geom.amplitude()),
-                    _ => {
-                        let want_in = metric != Metric::OutsideErrorRmsUm;
-                        let e: Vec<f64> = r
-                            .clone()
-                            .zip(&ideal)
-                            .filter(|(k, _)| {
-                                metrics::in_window(
-                                    phi[*k],
-                                    self.sc.trajectory.angle_offset,
-                                    geom.phi_l,
-                                    geom.edges,
-                                ) == want_in
-                            })
-                            .map(|(k, id)| ty[k] - id)
-                            .collect();
-                        1e6 * if metric == Metric::WindowErrorMaxUm {
-                            metrics::max_abs(&e)
-                        } else {
-                            metrics::rms(&e)
-                        }
-                    }
-                }
-            }
+            | Metric::OutsideErrorRmsUm => self.tracking(metric, probe, from, to),
             Metric::HoverErrorRmsUm | Metric::PeakDisplacementUm => {
-                let Some(p) = plant else { return nan };
-                let (y, z) = (p.col("TrueY").unwrap_or(&[]), p.col("TrueZ").unwrap_or(&[]));
-                let r: Vec<f64> = rows(p)
-                    .map(|k| (y[k] * y[k] + z[k] * z[k]).sqrt())
-                    .collect();
-                1e6 * if metric == Metric::PeakDisplacementUm {
-                    rows(p)
-                        .map(|k| y[k].abs().max(z[k].abs()))
-                        .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) })
-                } else {
-                    metrics::rms(&r)
-                }
+                self.hover(metric, probe, from, to)
             }
             Metric::SurfacePvUm | Metric::SurfaceWavelengthMm => {
-                let Some((u, h)) = self.surface else {
-                    return nan;
-                };
-                let Some((u0, u1)) = finished_region(self.sc, self.spindle, from, to) else {
-                    return nan;
-                };
-                let sel: Vec<usize> = (0..h.len()).filter(|&k| u[k] >= u0 && u[k] <= u1).collect();
-                let uu: Vec<f64> = sel.iter().map(|&k| u[k]).collect();
-                let hh: Vec<f64> = sel.iter().map(|&k| h[k]).collect();
-                let (pv, wl) = metrics::surface_waviness(&uu, &hh);
-                if metric == Metric::SurfacePvUm {
-                    pv * 1e6
-                } else {
-                    wl * 1e3
-                }
+                self.surface(metric, probe, from, to)
             }
-            Metric::BearingForceAcRmsN => {
-                let Some(p) = plant else { return nan };
-                let r = rows(p);
-                let cols: Vec<&[f64]> = [
-                    "BearingForceYF",
-                    "BearingForceZF",
-                    "BearingForceYR",
-                    "BearingForceZR",
-                ]
-                .iter()
-                .map(|n| p.col(n).map_or(&[][..], |c| &c[r.clone()]))
-                .collect();
-                metrics::ac_rms(&cols)
-            }
-            Metric::DutyPeakPct | Metric::DutySaturatedPct => {
-                let window = |(t, v): (&[f64], &'_ [f64])| {
-                    v[t.partition_point(|&x| x < from)..t.partition_point(|&x| x <= to)].to_vec()
-                };
-                let duties: Vec<f64> = (1..=8)
-                    .flat_map(|j| {
-                        signal(self.tables, &DUTY_MSGS, &format!("Duty{j}"))
-                            .map(window)
-                            .unwrap_or_default()
-                    })
-                    .collect();
-                if duties.is_empty() {
-                    return nan;
-                }
-                if metric == Metric::DutyPeakPct {
-                    100.0 * metrics::max_abs(&duties)
-                } else {
-                    100.0 * duties.iter().filter(|d| d.abs() >= 0.999).count() as f64
-                        / duties.len() as f64
-                }
-            }
+            Metric::BearingForceAcRmsN => self.bearing_force_ac(metric, probe, from, to),
+            Metric::DutyPeakPct | Metric::DutySaturatedPct => self.duty(metric, probe, from, to),
             Metric::CoilCurrentAcRmsA | Metric::CopperLossW | Metric::CurrentPeakA => {
-                let currents: Vec<&[f64]> =
-                    (1..=8)
-                        .map(|j| {
-                            signal(self.tables, &SENSOR_CURRENT_MSGS, &format!("CoilCur{j}"))
-                                .map_or(&[][..], |(t, v)| {
-                                    &v[t.partition_point(|&x| x < from)
-                                        ..t.partition_point(|&x| x <= to)]
-                                })
-                        })
-                        .collect();
-                if metric == Metric::CoilCurrentAcRmsA {
-                    return metrics::ac_rms(&currents[..6]);
-                }
-                if metric == Metric::CurrentPeakA {
-                    return currents
-                        .iter()
-                        .map(|i| metrics::max_abs(i))
-                        .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) });
-                }
-                currents
-                    .iter()
-                    .enumerate()
-                    .map(|(j, i)| {
-                        let r = if j < 6 {
-                            self.spindle.radial.resistance
-                        } else {
-                            self.spindle.axial.resistance
-                        };
-                        r * metrics::rms(i).powi(2)
-                    })
-                    .sum()
+                self.coil_current(metric, probe, from, to)
             }
-            Metric::RunoutIdErrorPct => {
-                let Some(terms) = self.controller["runout"].as_array() else {
-                    return nan;
-                };
-                let probe = |name: &str| spindle::file::PROBE_NAMES.iter().position(|p| *p == name);
-                let identified: Vec<(usize, u32, f64, f64)> = terms
-                    .iter()
-                    .filter_map(|t| {
-                        Some((
-                            probe(t["probe"].as_str()?)?,
-                            t["harmonic"].as_u64()? as u32,
-                            t["amplitude_um"].as_f64()? * 1e-6,
-                            t["phase_deg"].as_f64()?.to_radians(),
-                        ))
-                    })
-                    .collect();
-                if identified.is_empty() {
-                    return nan;
-                }
-                let truth: Vec<(usize, u32, f64, f64)> = self
-                    .spindle
-                    .sensors
-                    .runout
-                    .iter()
-                    .filter(|r| r.probe < 4)
-                    .map(|r| (r.probe, r.harmonic, r.amplitude, r.phase))
-                    .collect();
-                metrics::harmonic_set_error(&truth, &identified)
-            }
+            Metric::RunoutIdErrorPct => self.runout_id(metric, probe, from, to),
             Metric::LearnedRevolutions => self.controller["learned_revolutions"]
                 .as_f64()
                 .unwrap_or(nan),
             Metric::SensitivityPeak | Metric::SensitivityPeakDb | Metric::SensitivityZone => {
-                let peak = self
-                    .sensitivity
-                    .iter()
-                    .filter(|p| p.at_s >= from && p.at_s <= to)
-                    .map(|p| p.magnitude)
-                    .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) });
-                match metric {
-                    Metric::SensitivityPeak => peak,
-                    Metric::SensitivityPeakDb => 20.0 * peak.log10(),
-                    _ => metrics::iso14839_zone(peak),
-                }
+                self.sensitivity(metric, probe, from, to)
             }
-            Metric::Touchdowns => {
-                let Some(p) = plant else { return nan };
-                let a = if from <= 0.0 {
-                    0.0
-                } else {
-                    p.at("Touchdowns", from).unwrap_or(0.0)
-                };
-                p.at("Touchdowns", to).unwrap_or(nan) - a
-            }
+            Metric::Touchdowns => self.touchdown_count(metric, probe, from, to),
             Metric::WatchdogTrips => num("watchdog_trips"),
             Metric::MissedCommands => num("missed_commands"),
             Metric::DutySets => num("duty_sets"),
             Metric::LatencyMeanUs => num("latency_mean_s") * 1e6,
             Metric::MissedFrames => self.missed as f64,
             Metric::BusLoadPct | Metric::BusLoadModelErrorPct => {
-                let (n, wire) = self
-                    .control_frames
-                    .iter()
-                    .filter(|(t, _)| *t >= from && *t <= to)
-                    .fold((0usize, 0.0), |(n, w), (_, d)| (n + 1, w + d));
-                if n == 0 {
-                    return nan;
-                }
-                let measured = wire / (to - from);
-                if metric == Metric::BusLoadPct {
-                    return measured * 100.0;
-                }
-                let Ok(codec) = ProfileCodec::new(Catalog::amb(), self.sc.profile) else {
-                    return nan;
-                };
-                let model = codec
-                    .control_load(&SensorSet::hovering(), &DutySet::default())
-                    .unwrap_or(nan);
-                (measured - model) / model * 100.0
+                self.bus_load(metric, probe, from, to)
             }
-            Metric::DetectTimeMs => {
-                let Some(h) = self.tables.get("HB_CTL") else {
-                    return nan;
-                };
-                let st = h.col("State").unwrap_or(&[]);
-                // The state just before the window. The recorder stamps a frame with the
-                // last plant time it saw, and a reaction in the fault's own period can reach
-                // it before that period's telemetry: allow one millisecond of skew.
-                let skew = 1e-3;
-                let before = h.at("State", from - skew);
-                let first = h.t.partition_point(|&x| x < from - skew);
-                let last = h.t.partition_point(|&x| x <= to);
-                for (t, s) in h.t[first..last].iter().zip(&st[first..last]) {
-                    if Some(*s) != before {
-                        return ((t - from) * 1e3).max(0.0);
-                    }
-                }
-                nan
-            }
+            Metric::DetectTimeMs => self.detect_time(metric, probe, from, to),
             Metric::FinalState => self
                 .tables
                 .get("TEL_CTL")
@@ -528,23 +313,7 @@ impl RunData<'_> {
                 }
                 plant_emulator::process::to_rpm(w.iter().sum::<f64>() / w.len() as f64)
             }
-            Metric::NetBearingForce1xN => {
-                let Some(p) = plant else { return nan };
-                let r = rows(p);
-                let (Some(w), false) = (p.col("SpinSpeed"), r.is_empty()) else {
-                    return nan;
-                };
-                let omega = w[r.clone()].iter().sum::<f64>() / r.len() as f64;
-                let amplitude = |a: &str, b: &str| match (p.col(a), p.col(b)) {
-                    (Some(a), Some(b)) => {
-                        let sum: Vec<f64> = r.clone().map(|k| a[k] + b[k]).collect();
-                        metrics::fundamental(&p.t[r.clone()], &sum, omega).0
-                    }
-                    _ => nan,
-                };
-                0.5 * (amplitude("BearingForceYF", "BearingForceYR")
-                    + amplitude("BearingForceZF", "BearingForceZR"))
-            }
+            Metric::NetBearingForce1xN => self.net_bearing_force1x_n(metric, probe, from, to),
             Metric::CutForcePeakN => {
                 let Some(p) = plant else { return nan };
                 let (Some(y), Some(z)) = (p.col("CutForceY"), p.col("CutForceZ")) else {
@@ -557,22 +326,7 @@ impl RunData<'_> {
             | Metric::ProbeErrorRmsUm
             | Metric::ProbeReadingPeakUm
             | Metric::ProbeTrueMeanUm
-            | Metric::ProbeTruePeakUm => {
-                let Some(k) = probe else { return nan };
-                let Some(pairs) = self.probe_pairs(k, from, to) else {
-                    return nan;
-                };
-                let (reading, truth): (Vec<f64>, Vec<f64>) = pairs.into_iter().unzip();
-                let error: Vec<f64> = reading.iter().zip(&truth).map(|(r, t)| r - t).collect();
-                let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
-                1e6 * match metric {
-                    Metric::ProbeErrorMeanUm => mean(&error),
-                    Metric::ProbeErrorRmsUm => metrics::ac_rms(&[&error]),
-                    Metric::ProbeReadingPeakUm => metrics::max_abs(&reading),
-                    Metric::ProbeTrueMeanUm => mean(&truth),
-                    _ => metrics::max_abs(&truth),
-                }
-            }
+            | Metric::ProbeTruePeakUm => self.probe_error(metric, probe, from, to),
             Metric::FramesCorrupted => fault("corrupted"),
             Metric::FramesDropped => fault("dropped_tx") + fault("dropped_rx"),
             Metric::FramesDuplicated => fault("duplicated"),
@@ -584,6 +338,332 @@ impl RunData<'_> {
             Metric::RejectedRepeated => rejected("repeated"),
             Metric::FramesLost => rejected("lost"),
             Metric::SensorTimeouts => self.controller["sensor_timeouts"].as_f64().unwrap_or(nan),
+        }
+    }
+}
+
+impl RunData<'_> {
+    /// LagUs, LagDeg, OvershootPct, WindowErrorRmsUm, WindowErrorMaxUm, OutsideErrorRmsUm (see [`Metric`]).
+    fn tracking(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let plant = self.tables.get("TEL_PLANT");
+        let rows =
+            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let geom = self.sc.trajectory.geometry;
+        let Some(p) = plant else { return nan };
+        let (t, y, ty, phi, w) = (
+            &p.t,
+            p.col("TrueY").unwrap_or(&[]),
+            p.col("ToolY").unwrap_or(&[]),
+            p.col("SpinAngle").unwrap_or(&[]),
+            p.col("SpinSpeed").unwrap_or(&[]),
+        );
+        let r = rows(p);
+        if r.is_empty() {
+            return nan;
+        }
+        let ideal: Vec<f64> = r.clone().map(|k| ideal_y(self.sc, phi[k])).collect();
+        let tt = &t[r.clone()];
+        let yy = &y[r.clone()];
+        let omega = w[r.clone()].iter().sum::<f64>() / r.len() as f64;
+        let osc = geom.n() * omega;
+        match metric {
+            Metric::LagUs => metrics::lag(tt, &ideal, yy, osc) * 1e6,
+            Metric::LagDeg => (metrics::lag(tt, &ideal, yy, osc) * omega).to_degrees(),
+            Metric::OvershootPct => metrics::overshoot(&ideal, yy, geom.amplitude()),
+            _ => {
+                let want_in = metric != Metric::OutsideErrorRmsUm;
+                let e: Vec<f64> = r
+                    .clone()
+                    .zip(&ideal)
+                    .filter(|(k, _)| {
+                        metrics::in_window(
+                            phi[*k],
+                            self.sc.trajectory.angle_offset,
+                            geom.phi_l,
+                            geom.edges,
+                        ) == want_in
+                    })
+                    .map(|(k, id)| ty[k] - id)
+                    .collect();
+                1e6 * if metric == Metric::WindowErrorMaxUm {
+                    metrics::max_abs(&e)
+                } else {
+                    metrics::rms(&e)
+                }
+            }
+        }
+    }
+
+    /// HoverErrorRmsUm, PeakDisplacementUm (see [`Metric`]).
+    fn hover(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let plant = self.tables.get("TEL_PLANT");
+        let rows =
+            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let Some(p) = plant else { return nan };
+        let (y, z) = (p.col("TrueY").unwrap_or(&[]), p.col("TrueZ").unwrap_or(&[]));
+        let r: Vec<f64> = rows(p)
+            .map(|k| (y[k] * y[k] + z[k] * z[k]).sqrt())
+            .collect();
+        1e6 * if metric == Metric::PeakDisplacementUm {
+            rows(p)
+                .map(|k| y[k].abs().max(z[k].abs()))
+                .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) })
+        } else {
+            metrics::rms(&r)
+        }
+    }
+
+    /// SurfacePvUm, SurfaceWavelengthMm (see [`Metric`]).
+    fn surface(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let Some((u, h)) = self.surface else {
+            return nan;
+        };
+        let Some((u0, u1)) = finished_region(self.sc, self.spindle, from, to) else {
+            return nan;
+        };
+        let sel: Vec<usize> = (0..h.len()).filter(|&k| u[k] >= u0 && u[k] <= u1).collect();
+        let uu: Vec<f64> = sel.iter().map(|&k| u[k]).collect();
+        let hh: Vec<f64> = sel.iter().map(|&k| h[k]).collect();
+        let (pv, wl) = metrics::surface_waviness(&uu, &hh);
+        if metric == Metric::SurfacePvUm {
+            pv * 1e6
+        } else {
+            wl * 1e3
+        }
+    }
+
+    /// BearingForceAcRmsN (see [`Metric`]).
+    fn bearing_force_ac(&self, _metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let plant = self.tables.get("TEL_PLANT");
+        let rows =
+            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let Some(p) = plant else { return nan };
+        let r = rows(p);
+        let cols: Vec<&[f64]> = [
+            "BearingForceYF",
+            "BearingForceZF",
+            "BearingForceYR",
+            "BearingForceZR",
+        ]
+        .iter()
+        .map(|n| p.col(n).map_or(&[][..], |c| &c[r.clone()]))
+        .collect();
+        metrics::ac_rms(&cols)
+    }
+
+    /// DutyPeakPct, DutySaturatedPct (see [`Metric`]).
+    fn duty(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let window = |(t, v): (&[f64], &'_ [f64])| {
+            v[t.partition_point(|&x| x < from)..t.partition_point(|&x| x <= to)].to_vec()
+        };
+        let duties: Vec<f64> = (1..=8)
+            .flat_map(|j| {
+                signal(self.tables, &DUTY_MSGS, &format!("Duty{j}"))
+                    .map(window)
+                    .unwrap_or_default()
+            })
+            .collect();
+        if duties.is_empty() {
+            return nan;
+        }
+        if metric == Metric::DutyPeakPct {
+            100.0 * metrics::max_abs(&duties)
+        } else {
+            100.0 * duties.iter().filter(|d| d.abs() >= 0.999).count() as f64 / duties.len() as f64
+        }
+    }
+
+    /// CoilCurrentAcRmsA, CopperLossW, CurrentPeakA (see [`Metric`]).
+    fn coil_current(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let currents: Vec<&[f64]> = (1..=8)
+            .map(|j| {
+                signal(self.tables, &SENSOR_CURRENT_MSGS, &format!("CoilCur{j}"))
+                    .map_or(&[][..], |(t, v)| {
+                        &v[t.partition_point(|&x| x < from)..t.partition_point(|&x| x <= to)]
+                    })
+            })
+            .collect();
+        if metric == Metric::CoilCurrentAcRmsA {
+            return metrics::ac_rms(&currents[..6]);
+        }
+        if metric == Metric::CurrentPeakA {
+            return currents
+                .iter()
+                .map(|i| metrics::max_abs(i))
+                .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) });
+        }
+        currents
+            .iter()
+            .enumerate()
+            .map(|(j, i)| {
+                let r = if j < 6 {
+                    self.spindle.radial.resistance
+                } else {
+                    self.spindle.axial.resistance
+                };
+                r * metrics::rms(i).powi(2)
+            })
+            .sum()
+    }
+
+    /// RunoutIdErrorPct (see [`Metric`]).
+    fn runout_id(&self, _metric: Metric, _probe: Option<usize>, _from: f64, _to: f64) -> f64 {
+        let nan = f64::NAN;
+        let Some(terms) = self.controller["runout"].as_array() else {
+            return nan;
+        };
+        let probe = |name: &str| spindle::file::PROBE_NAMES.iter().position(|p| *p == name);
+        let identified: Vec<(usize, u32, f64, f64)> = terms
+            .iter()
+            .filter_map(|t| {
+                Some((
+                    probe(t["probe"].as_str()?)?,
+                    t["harmonic"].as_u64()? as u32,
+                    t["amplitude_um"].as_f64()? * 1e-6,
+                    t["phase_deg"].as_f64()?.to_radians(),
+                ))
+            })
+            .collect();
+        if identified.is_empty() {
+            return nan;
+        }
+        let truth: Vec<(usize, u32, f64, f64)> = self
+            .spindle
+            .sensors
+            .runout
+            .iter()
+            .filter(|r| r.probe < 4)
+            .map(|r| (r.probe, r.harmonic, r.amplitude, r.phase))
+            .collect();
+        metrics::harmonic_set_error(&truth, &identified)
+    }
+
+    /// SensitivityPeak, SensitivityPeakDb, SensitivityZone (see [`Metric`]).
+    fn sensitivity(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let peak = self
+            .sensitivity
+            .iter()
+            .filter(|p| p.at_s >= from && p.at_s <= to)
+            .map(|p| p.magnitude)
+            .fold(nan, |m, v| if m.is_nan() { v } else { m.max(v) });
+        match metric {
+            Metric::SensitivityPeak => peak,
+            Metric::SensitivityPeakDb => 20.0 * peak.log10(),
+            _ => metrics::iso14839_zone(peak),
+        }
+    }
+
+    /// Touchdowns (see [`Metric`]).
+    fn touchdown_count(&self, _metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let plant = self.tables.get("TEL_PLANT");
+        let Some(p) = plant else { return nan };
+        let a = if from <= 0.0 {
+            0.0
+        } else {
+            p.at("Touchdowns", from).unwrap_or(0.0)
+        };
+        p.at("Touchdowns", to).unwrap_or(nan) - a
+    }
+
+    /// BusLoadPct, BusLoadModelErrorPct (see [`Metric`]).
+    fn bus_load(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let (n, wire) = self
+            .control_frames
+            .iter()
+            .filter(|(t, _)| *t >= from && *t <= to)
+            .fold((0usize, 0.0), |(n, w), (_, d)| (n + 1, w + d));
+        if n == 0 {
+            return nan;
+        }
+        let measured = wire / (to - from);
+        if metric == Metric::BusLoadPct {
+            return measured * 100.0;
+        }
+        let Ok(codec) = ProfileCodec::new(Catalog::amb(), self.sc.profile) else {
+            return nan;
+        };
+        let model = codec
+            .control_load(&SensorSet::hovering(), &DutySet::default())
+            .unwrap_or(nan);
+        (measured - model) / model * 100.0
+    }
+
+    /// DetectTimeMs (see [`Metric`]).
+    fn detect_time(&self, _metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let Some(h) = self.tables.get("HB_CTL") else {
+            return nan;
+        };
+        let st = h.col("State").unwrap_or(&[]);
+        // The state just before the window. The recorder stamps a frame with the
+        // last plant time it saw, and a reaction in the fault's own period can reach
+        // it before that period's telemetry: allow one millisecond of skew.
+        let skew = 1e-3;
+        let before = h.at("State", from - skew);
+        let first = h.t.partition_point(|&x| x < from - skew);
+        let last = h.t.partition_point(|&x| x <= to);
+        for (t, s) in h.t[first..last].iter().zip(&st[first..last]) {
+            if Some(*s) != before {
+                return ((t - from) * 1e3).max(0.0);
+            }
+        }
+        nan
+    }
+
+    /// NetBearingForce1xN (see [`Metric`]).
+    fn net_bearing_force1x_n(
+        &self,
+        _metric: Metric,
+        _probe: Option<usize>,
+        from: f64,
+        to: f64,
+    ) -> f64 {
+        let nan = f64::NAN;
+        let plant = self.tables.get("TEL_PLANT");
+        let rows =
+            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let Some(p) = plant else { return nan };
+        let r = rows(p);
+        let (Some(w), false) = (p.col("SpinSpeed"), r.is_empty()) else {
+            return nan;
+        };
+        let omega = w[r.clone()].iter().sum::<f64>() / r.len() as f64;
+        let amplitude = |a: &str, b: &str| match (p.col(a), p.col(b)) {
+            (Some(a), Some(b)) => {
+                let sum: Vec<f64> = r.clone().map(|k| a[k] + b[k]).collect();
+                metrics::fundamental(&p.t[r.clone()], &sum, omega).0
+            }
+            _ => nan,
+        };
+        0.5 * (amplitude("BearingForceYF", "BearingForceYR")
+            + amplitude("BearingForceZF", "BearingForceZR"))
+    }
+
+    /// ProbeErrorMeanUm, ProbeErrorRmsUm, ProbeReadingPeakUm, ProbeTrueMeanUm, ProbeTruePeakUm (see [`Metric`]).
+    fn probe_error(&self, metric: Metric, probe: Option<usize>, from: f64, to: f64) -> f64 {
+        let nan = f64::NAN;
+        let Some(k) = probe else { return nan };
+        let Some(pairs) = self.probe_pairs(k, from, to) else {
+            return nan;
+        };
+        let (reading, truth): (Vec<f64>, Vec<f64>) = pairs.into_iter().unzip();
+        let error: Vec<f64> = reading.iter().zip(&truth).map(|(r, t)| r - t).collect();
+        let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+        1e6 * match metric {
+            Metric::ProbeErrorMeanUm => mean(&error),
+            Metric::ProbeErrorRmsUm => metrics::ac_rms(&[&error]),
+            Metric::ProbeReadingPeakUm => metrics::max_abs(&reading),
+            Metric::ProbeTrueMeanUm => mean(&truth),
+            _ => metrics::max_abs(&truth),
         }
     }
 }
