@@ -11,6 +11,8 @@ use std::path::{Path, PathBuf};
 /// Scenario errors (the same file errors as every amb-hil TOML file).
 pub type ScenarioError = spindle::SpindleError;
 
+mod check;
+mod event;
 mod file;
 use file::*;
 
@@ -239,332 +241,26 @@ impl Scenario {
         let trajectory =
             controller_trajectory(controller_file.as_deref(), profile, &controller_settings)
                 .map_err(|e| bad("controller_settings", e))?;
-        let sensitivity = match &f.sensitivity {
-            Some(sf) => {
-                let probes = sf
-                    .probes
-                    .iter()
-                    .map(|n| {
-                        spindle::file::PROBE_NAMES
-                            .iter()
-                            .position(|p| p == n)
-                            .ok_or_else(|| {
-                                bad(
-                                    "sensitivity.probes",
-                                    format!(
-                                        "unknown probe '{n}' (one of {})",
-                                        spindle::file::PROBE_NAMES.join(", ")
-                                    ),
-                                )
-                            })
-                    })
-                    .collect::<Result<Vec<_>, _>>()?;
-                let spec = plant_emulator::sweep::SweepSpec {
-                    probes,
-                    amplitude: sf.amplitude_um * 1e-6,
-                    f_min: sf.f_min_hz,
-                    f_max: sf.f_max_hz,
-                    points: sf.points,
-                    start: sf.start_s,
-                };
-                spec.validate(profile.period())
-                    .map_err(|e| bad("sensitivity", e))?;
-                if spec.end() > f.duration_s {
-                    return Err(bad(
-                        "sensitivity",
-                        format!(
-                            "the sweep ends at {:.2} s, after the scenario's duration_s = {}",
-                            spec.end(),
-                            f.duration_s
-                        ),
-                    ));
-                }
-                Some(spec)
-            }
-            None => None,
-        };
-        let mut events = Vec::new();
-        for (n, e) in f.event.iter().enumerate() {
-            let key = |k: &str| format!("event[{n}].{k}");
-            if !(e.at_s.is_finite() && e.at_s >= 0.0) {
-                return Err(bad(&key("at_s"), format!("must be ≥ 0, got {}", e.at_s)));
-            }
-            // A value the action needs: present and finite (NaN or ∞ would reach the bus as
-            // a value no signal can carry).
-            let need = |v: Option<f64>, k: &str| {
-                let v = v.ok_or_else(|| bad(&key(k), format!("'{}' needs {k}", e.action)))?;
-                if v.is_finite() {
-                    Ok(v)
-                } else {
-                    Err(bad(&key(k), format!("must be a finite number, got {v}")))
-                }
-            };
-            let optional = |v: Option<f64>, k: &str, default: f64| match v {
-                None => Ok(default),
-                Some(v) => need(Some(v), k),
-            };
-            let process = |e: &EventFile| -> Result<Process, ScenarioError> {
-                match e.process.as_deref() {
-                    Some("controller") => Ok(Process::Controller),
-                    Some("plant") => Ok(Process::Plant),
-                    other => Err(bad(
-                        &key("process"),
-                        format!("expected \"controller\" or \"plant\", got {other:?}"),
-                    )),
-                }
-            };
-            let action = match e.action.as_str() {
-                "levitate" => Action::Levitate,
-                "land" => Action::Land,
-                "speed" => {
-                    // The values go out in HOST_SPEED: they must fit its signals (amb.dbc).
-                    let fits = |v: f64, k: &str, signal: &str, shown: f64, unit: &str| {
-                        let range = can_protocol::Catalog::amb()
-                            .message("HOST_SPEED")
-                            .and_then(|m| m.signal(signal))
-                            .map(|g| (g.min, g.max))
-                            .map_err(|e| bad(&key(k), e.to_string()))?;
-                        if (range.0..=range.1).contains(&v) {
-                            Ok(v)
-                        } else {
-                            Err(bad(
-                                &key(k),
-                                format!(
-                                    "{shown} is outside what HOST_SPEED.{signal} carries ({:.1} to {:.1} {unit})",
-                                    range.0 * shown / v,
-                                    range.1 * shown / v
-                                ),
-                            ))
-                        }
-                    };
-                    let rpm = need(e.rpm, "rpm")?;
-                    let accel = optional(e.accel_rad_s2, "accel_rad_s2", 0.0)?;
-                    let omega = plant_emulator::process::rpm(rpm);
-                    Action::Speed {
-                        omega: fits(omega, "rpm", "SpeedSetpoint", rpm, "rpm")?,
-                        accel: if accel == 0.0 {
-                            0.0
-                        } else {
-                            fits(accel, "accel_rad_s2", "AccelLimit", accel, "rad/s²")?
-                        },
-                    }
-                }
-                "track_on" => Action::TrackOn {
-                    compensate: e.compensate.unwrap_or(false),
-                    start_angle: optional(e.start_angle_deg, "start_angle_deg", 0.0)?.to_radians(),
-                    ramp_time: optional(e.ramp_time_s, "ramp_time_s", 0.05)?,
-                },
-                "track_off" => Action::TrackOff,
-                "compensation" => Action::Compensation {
-                    k1: need(e.k1, "k1")?,
-                    k2: need(e.k2, "k2")?,
-                    k3: need(e.k3, "k3")?,
-                },
-                "reset_fault" => Action::ResetFault,
-                "fault" => {
-                    let class: FaultClass = e
-                        .class
-                        .as_deref()
-                        .ok_or_else(|| bad(&key("class"), "a fault needs a class".into()))?
-                        .parse()
-                        .map_err(|m: String| bad(&key("class"), m))?;
-                    let target = match &e.target {
-                        None => 0,
-                        Some(toml::Value::String(s)) => {
-                            parse_target(class, s).map_err(|m| bad(&key("target"), m))?
-                        }
-                        Some(toml::Value::Integer(i)) => parse_target(class, &i.to_string())
-                            .map_err(|m| bad(&key("target"), m))?,
-                        Some(v) => {
-                            return Err(bad(&key("target"), format!("a name or a number, got {v}")))
-                        }
-                    };
-                    let param = e.param.unwrap_or(0.0);
-                    class
-                        .check_param(param)
-                        .map_err(|m| bad(&key("param"), m))?;
-                    if let Some(d) = e.duration_s {
-                        if !(d.is_finite() && d > 0.0) {
-                            return Err(bad(&key("duration_s"), format!("must be > 0, got {d}")));
-                        }
-                    }
-                    Action::Fault(Fault {
-                        class,
-                        target,
-                        param,
-                        start: e.at_s,
-                        duration: e.duration_s,
-                    })
-                }
-                "kill" => Action::Kill(process(e)?),
-                "restart" => match process(e)? {
-                    // The simulation lives in the plant: a new plant would start a new one at
-                    // t = 0, so a killed plant ends the run instead.
-                    Process::Plant => {
-                        return Err(bad(
-                            &key("process"),
-                            "the plant cannot be restarted (killing it ends the run)".into(),
-                        ))
-                    }
-                    p => Action::Restart(p),
-                },
-                other => {
-                    return Err(bad(
-                        &key("action"),
-                        format!(
-                            "unknown action '{other}' (levitate, land, speed, track_on, track_off, \
-                             compensation, reset_fault, fault, kill, restart)"
-                        ),
-                    ))
-                }
-            };
-            events.push(Event { at: e.at_s, action });
-        }
+        let sensitivity = f
+            .sensitivity
+            .as_ref()
+            .map(|sf| sweep_spec(sf, profile, f.duration_s, &bad))
+            .transpose()?;
+        let mut events: Vec<Event> = f
+            .event
+            .iter()
+            .enumerate()
+            .map(|(n, e)| event::event(n, e, &bad))
+            .collect::<Result<_, _>>()?;
         events.sort_by(|a, b| a.at.partial_cmp(&b.at).unwrap_or(std::cmp::Ordering::Equal));
-        let mut checks = Vec::new();
-        for (n, c) in f.check.iter().enumerate() {
-            let key = |k: &str| format!("check[{n}].{k}");
-            let metric: Metric = c.metric.parse().map_err(|e| bad(&key("metric"), e))?;
-            let probe = match (&c.probe, metric.needs_probe()) {
-                (Some(p), true) => Some(
-                    spindle::file::PROBE_NAMES
-                        .iter()
-                        .position(|n| n == p)
-                        .ok_or_else(|| {
-                            bad(
-                                &key("probe"),
-                                format!(
-                                    "unknown probe '{p}' (one of: {})",
-                                    spindle::file::PROBE_NAMES.join(", ")
-                                ),
-                            )
-                        })?,
-                ),
-                (None, true) => {
-                    return Err(bad(&key("probe"), format!("{metric} needs a probe")));
-                }
-                (Some(_), false) => {
-                    return Err(bad(
-                        &key("probe"),
-                        format!("{metric} is not a per-probe metric"),
-                    ));
-                }
-                (None, false) => None,
-            };
-            if c.min.is_none() && c.max.is_none() && c.equals.is_none() {
-                return Err(bad(&key("max"), "a check needs min, max or equals".into()));
-            }
-            let from = c.from_s.unwrap_or(0.0);
-            let to = c.to_s.unwrap_or(f.duration_s);
-            if from >= to || from.is_nan() || to.is_nan() {
-                return Err(bad(&key("to_s"), format!("window [{from}, {to}] is empty")));
-            }
-            let reference = match &c.reference {
-                None => None,
-                Some(r) => {
-                    let rkey = |k: &str| key(&format!("reference.{k}"));
-                    let rm = match &r.metric {
-                        Some(m) => m.parse().map_err(|e| bad(&rkey("metric"), e))?,
-                        None => metric,
-                    };
-                    if rm.needs_probe() != metric.needs_probe() {
-                        return Err(bad(
-                            &rkey("metric"),
-                            "a per-probe metric is compared only with another per-probe metric \
-                             (of the same probe)"
-                                .into(),
-                        ));
-                    }
-                    let (rf, rt) = (r.from_s.unwrap_or(from), r.to_s.unwrap_or(to));
-                    if rf >= rt || rf.is_nan() || rt.is_nan() {
-                        return Err(bad(&rkey("to_s"), format!("window [{rf}, {rt}] is empty")));
-                    }
-                    let compare = match r.compare.as_deref() {
-                        None | Some("difference") => Compare::Difference,
-                        Some("ratio") => Compare::Ratio,
-                        Some(o) => {
-                            return Err(bad(
-                                &rkey("compare"),
-                                format!("unknown comparison '{o}' (difference, ratio)"),
-                            ))
-                        }
-                    };
-                    if rm == metric && (rf, rt) == (from, to) {
-                        return Err(bad(
-                            &key("reference"),
-                            "the reference is the check itself (give another metric or window)"
-                                .into(),
-                        ));
-                    }
-                    Some(Reference {
-                        metric: rm,
-                        from: rf,
-                        to: rt,
-                        compare,
-                    })
-                }
-            };
-            for (k, v) in [("min", c.min), ("max", c.max), ("equals", c.equals)] {
-                if v.is_some_and(|v| !v.is_finite()) {
-                    return Err(bad(&key(k), "bound is not a finite number".into()));
-                }
-            }
-            if c.report_only
-                .as_deref()
-                .is_some_and(|r| r.trim().is_empty())
-            {
-                return Err(bad(&key("report_only"), "give the reason".into()));
-            }
-            checks.push(Check {
-                metric,
-                probe,
-                reference,
-                report_only: c.report_only.clone(),
-                from,
-                to,
-                min: c.min,
-                max: c.max,
-                equals: c.equals,
-            });
-        }
+        let checks: Vec<Check> = f
+            .check
+            .iter()
+            .enumerate()
+            .map(|(n, c)| check::check(n, c, f.duration_s, &bad))
+            .collect::<Result<_, _>>()?;
         if let Some(c) = &f.cut {
-            if !(c.start_s.is_finite() && c.start_s >= 0.0 && c.start_s < f.duration_s) {
-                return Err(bad(
-                    "cut.start_s",
-                    format!(
-                        "must be in [0, duration_s = {}) s, got {}",
-                        f.duration_s, c.start_s
-                    ),
-                ));
-            }
-            if !(c.feed_m_per_min.is_finite() && c.feed_m_per_min > 0.0) {
-                return Err(bad(
-                    "cut.feed_m_per_min",
-                    format!("must be > 0, got {}", c.feed_m_per_min),
-                ));
-            }
-            // f_z = v_f / (edges · n) at the first speed: beyond the chord L of the trajectory's
-            // windows the edges cannot finish the surface between them.
-            let first_speed = events.iter().find_map(|e| match e.action {
-                Action::Speed { omega, .. } if omega > 0.0 => Some(omega),
-                _ => None,
-            });
-            if let Some(omega) = first_speed {
-                let g = trajectory.geometry;
-                let f_z = c.feed_m_per_min / 60.0 / (f64::from(g.edges) * omega / TAU);
-                if f_z > 1.001 * g.chord() {
-                    return Err(bad(
-                        "cut.feed_m_per_min",
-                        format!(
-                            "the feed per edge f_z = {:.3} mm at the first speed exceeds the \
-                             chord L = {:.3} mm of the windows (R, N, edges): the surface between \
-                             the windows would stay uncut",
-                            f_z * 1e3,
-                            g.chord() * 1e3
-                        ),
-                    ));
-                }
-            }
+            check_cut(c, f.duration_s, &events, &trajectory, &bad)?;
         }
         Ok(Scenario {
             name: path
@@ -695,6 +391,104 @@ impl Scenario {
             })
             .collect()
     }
+}
+
+/// The `[sensitivity]` sweep, checked against the profile's period and the scenario's
+/// `duration` s.
+fn sweep_spec(
+    sf: &SensitivityFile,
+    profile: can_protocol::Profile,
+    duration: f64,
+    bad: &event::Bad,
+) -> Result<plant_emulator::sweep::SweepSpec, ScenarioError> {
+    let probes = sf
+        .probes
+        .iter()
+        .map(|n| {
+            spindle::file::PROBE_NAMES
+                .iter()
+                .position(|p| p == n)
+                .ok_or_else(|| {
+                    bad(
+                        "sensitivity.probes",
+                        format!(
+                            "unknown probe '{n}' (one of {})",
+                            spindle::file::PROBE_NAMES.join(", ")
+                        ),
+                    )
+                })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let spec = plant_emulator::sweep::SweepSpec {
+        probes,
+        amplitude: sf.amplitude_um * 1e-6,
+        f_min: sf.f_min_hz,
+        f_max: sf.f_max_hz,
+        points: sf.points,
+        start: sf.start_s,
+    };
+    spec.validate(profile.period())
+        .map_err(|e| bad("sensitivity", e))?;
+    if spec.end() > duration {
+        return Err(bad(
+            "sensitivity",
+            format!(
+                "the sweep ends at {:.2} s, after the scenario's duration_s = {}",
+                spec.end(),
+                duration
+            ),
+        ));
+    }
+    Ok(spec)
+}
+
+/// The `[cut]` table: a start within the run, a positive feed, and a feed per edge at the
+/// first speed event no longer than the chord of the trajectory's windows.
+fn check_cut(
+    c: &CutFile,
+    duration: f64,
+    events: &[Event],
+    trajectory: &controller::trajectory::Trajectory,
+    bad: &event::Bad,
+) -> Result<(), ScenarioError> {
+    if !(c.start_s.is_finite() && c.start_s >= 0.0 && c.start_s < duration) {
+        return Err(bad(
+            "cut.start_s",
+            format!(
+                "must be in [0, duration_s = {}) s, got {}",
+                duration, c.start_s
+            ),
+        ));
+    }
+    if !(c.feed_m_per_min.is_finite() && c.feed_m_per_min > 0.0) {
+        return Err(bad(
+            "cut.feed_m_per_min",
+            format!("must be > 0, got {}", c.feed_m_per_min),
+        ));
+    }
+    // f_z = v_f / (edges · n) at the first speed: beyond the chord L of the trajectory's
+    // windows the edges cannot finish the surface between them.
+    let first_speed = events.iter().find_map(|e| match e.action {
+        Action::Speed { omega, .. } if omega > 0.0 => Some(omega),
+        _ => None,
+    });
+    if let Some(omega) = first_speed {
+        let g = trajectory.geometry;
+        let f_z = c.feed_m_per_min / 60.0 / (f64::from(g.edges) * omega / TAU);
+        if f_z > 1.001 * g.chord() {
+            return Err(bad(
+                "cut.feed_m_per_min",
+                format!(
+                    "the feed per edge f_z = {:.3} mm at the first speed exceeds the \
+                 chord L = {:.3} mm of the windows (R, N, edges): the surface between \
+                 the windows would stay uncut",
+                    f_z * 1e3,
+                    g.chord() * 1e3
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
