@@ -256,30 +256,15 @@ fn try_main() -> anyhow::Result<()> {
             keep,
             shrink_budget,
             allow_failures,
-        } => {
-            let c = scenarios::campaign::Campaign::from_file(&campaign)?;
-            let opts = scenarios::campaign::CampaignOptions {
-                out: out.clone(),
-                shard: scenarios::shard::Shard::resolve(shard).map_err(anyhow::Error::msg)?,
-                jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
-                keep,
-                shrink_budget,
-            };
-            let m = scenarios::campaign::run_campaign(&c, &opts)?;
-            print!("{}", m.summary);
-            println!(
-                "  outputs: {}/{{junit.xml, results.csv, results.arrow, summary.txt, run-*/}}",
-                out.display()
-            );
-            if can_protocol::shell::stop_requested() {
-                anyhow::bail!("interrupted: the results cover the runs that finished");
-            }
-            if m.failed() == 0 || allow_failures {
-                Ok(())
-            } else {
-                std::process::exit(1)
-            }
-        }
+        } => campaign_cmd(
+            campaign,
+            out,
+            shard,
+            jobs,
+            keep,
+            shrink_budget,
+            allow_failures,
+        ),
         Cmd::Bench {
             scenario,
             runs,
@@ -291,36 +276,8 @@ fn try_main() -> anyhow::Result<()> {
             print!("{}", scenarios::speed::table(&sc, &ways));
             Ok(())
         }
-        Cmd::Merge { dirs, out } => {
-            let m = scenarios::merge::merge(&dirs, &out)?;
-            print!("{}", m.summary);
-            println!(
-                "  outputs: {}/{{junit.xml, results.csv, results.arrow, summary.txt}}",
-                out.display()
-            );
-            if m.failed() == 0 {
-                Ok(())
-            } else {
-                std::process::exit(1)
-            }
-        }
-        Cmd::Observe { bus, out, duration } => {
-            let rt = runtime()?;
-            let o = rt.block_on(scenarios::run::observe(&bus, &out, duration))?;
-            println!(
-                "observed {}: {} frames, {:.2} s, {} missed; outputs in {}/{{run.rrd, bus.log, metrics.json}}",
-                o.bus,
-                o.frames,
-                o.wall_time_s,
-                o.metrics.get("missed_frames").copied().unwrap_or(0.0),
-                out.display()
-            );
-            if o.pass {
-                Ok(())
-            } else {
-                std::process::exit(1)
-            }
-        }
+        Cmd::Merge { dirs, out } => merge_cmd(dirs, out),
+        Cmd::Observe { bus, out, duration } => observe_cmd(bus, out, duration),
         Cmd::Tune {
             scenario,
             params,
@@ -330,31 +287,9 @@ fn try_main() -> anyhow::Result<()> {
             out,
             keep,
             settings,
-        } => {
-            let sc = Scenario::from_file(&scenario)?.with_settings(&settings)?;
-            let rt = runtime()?;
-            let opts = scenarios::study::StudyOptions {
-                out: out.clone(),
-                keep,
-            };
-            let r = scenarios::study::tune(&rt, &sc, &params, &objective, points, rounds, &opts)?;
-            let fmt = |v: Option<f64>| v.map_or("infeasible".into(), |v| format!("{v:.4}"));
-            println!(
-                "{}: {} at the scenario's settings, {} at the best of {} trials:",
-                objective.metric,
-                fmt(r.baseline),
-                fmt(r.value),
-                r.trials.len()
-            );
-            let mut toml = String::from("[controller_settings]\n");
-            for s in &r.best {
-                println!("  {s}");
-                toml.push_str(&format!("\"{}\" = {}\n", s.key, s.value));
-            }
-            std::fs::write(out.join("best.toml"), toml)?;
-            println!("  outputs: {}/{{trials.csv, best.toml}}", out.display());
-            Ok(())
-        }
+        } => tune_cmd(
+            scenario, params, objective, points, rounds, out, keep, settings,
+        ),
         Cmd::Ceiling {
             scenario,
             lo,
@@ -364,21 +299,7 @@ fn try_main() -> anyhow::Result<()> {
             out,
             keep,
             settings,
-        } => {
-            let sc = Scenario::from_file(&scenario)?.with_settings(&settings)?;
-            let rt = runtime()?;
-            let opts = scenarios::study::StudyOptions {
-                out: out.clone(),
-                keep,
-            };
-            let r = scenarios::study::ceiling(&rt, &sc, (lo, hi, step, tol), &opts)?;
-            match r.rpm {
-                Some(v) => println!("{}: speed ceiling {v:.1} rpm (±{tol} rpm)", sc.name),
-                None => println!("{}: fails already at {lo} rpm", sc.name),
-            }
-            println!("  outputs: {}/speeds.csv", out.display());
-            Ok(())
-        }
+        } => ceiling_cmd(scenario, lo, hi, step, tol, out, keep, settings),
         Cmd::Report { catalog, doc, runs } => {
             let rt = runtime()?;
             let opts = scenarios::report::ReportOptions { catalog, doc, runs };
@@ -398,34 +319,7 @@ fn try_main() -> anyhow::Result<()> {
             jobs,
             keep,
             write_catalog,
-        } => {
-            use scenarios::grid;
-            if let Some(dir) = write_catalog {
-                for p in grid::GRID {
-                    let path = dir.join(format!("{}.toml", grid::catalog_name(profile, p)));
-                    std::fs::write(&path, grid::catalog_text(profile, p)?)
-                        .with_context(|| format!("writing {}", path.display()))?;
-                    println!("{}", path.display());
-                }
-                return Ok(());
-            }
-            let opts = grid::GridOptions {
-                profile,
-                methods,
-                out,
-                jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
-                keep,
-            };
-            let cells = grid::study(&opts)?;
-            println!("\n{}", grid::markdown(&cells, &opts.methods));
-            println!(
-                "{} of {} cells meet issue 11's targets; {}/grid.md, grid.csv",
-                cells.iter().filter(|c| c.meets_targets()).count(),
-                cells.len(),
-                opts.out.display()
-            );
-            Ok(())
-        }
+        } => grid_cmd(profile, methods, out, jobs, keep, write_catalog),
         Cmd::List { catalog: dir } => {
             for p in catalog(&dir)? {
                 let s = Scenario::from_file(&p)?;
@@ -450,105 +344,297 @@ fn try_main() -> anyhow::Result<()> {
             without_faults,
             shard,
             jobs,
-        } => {
-            let files = match (scenario, all) {
-                (Some(p), false) => vec![p],
-                (None, true) => catalog(&dir)?,
-                _ => anyhow::bail!("give one SCENARIO file or --all"),
-            };
-            // Read every file first: a bad file fails before anything runs.
-            let all_scenarios = files
-                .iter()
-                .map(|p| Scenario::from_file(p))
-                .map(|s| {
-                    s.map(|s| {
-                        if without_faults {
-                            s.without_faults()
-                        } else {
-                            s
-                        }
-                    })
-                })
-                .collect::<Result<Vec<_>, _>>()?;
-            let n_all = all_scenarios.len();
-            let shard = scenarios::shard::Shard::resolve(shard).map_err(anyhow::Error::msg)?;
-            let scenarios: Vec<Scenario> = all_scenarios
-                .into_iter()
-                .filter(|s| shard.contains(&s.name))
-                .collect();
-            // One bus for every run, or one viewer: one run at a time.
-            let shared = bus.is_some() || spawn;
-            let jobs = match jobs {
-                Some(j) if j > 1 && shared => {
-                    anyhow::bail!("-j {j} with --bus or --spawn would share one bus or viewer")
-                }
-                Some(j) => j.max(1),
-                None if shared => 1,
-                None => scenarios::shard::default_jobs(),
-            };
-            let n = scenarios.len();
-            if shard != scenarios::shard::Shard::ALL {
-                println!("shard {shard}: {n} of {n_all} scenarios");
-            }
-            let stdout = std::sync::Mutex::new(());
-            let results = scenarios::shard::parallel(
-                jobs,
-                &scenarios,
-                can_protocol::shell::stop_requested,
-                |sc| -> anyhow::Result<(String, bool, f64)> {
-                    let dir_out = if n_all > 1 {
-                        out.join(&sc.name)
-                    } else {
-                        out.clone()
-                    };
-                    let opts = RunOptions {
-                        bus: bus.clone(),
-                        clock,
-                        out: dir_out.clone(),
-                        spawn,
-                        progress: jobs == 1,
-                    };
-                    let o = runtime()?
-                        .block_on(run(sc, &opts))
-                        .with_context(|| format!("scenario {}", sc.name))?;
-                    let mut text = Vec::new();
-                    summary(&o, &mut text)?;
-                    let _lock = stdout.lock();
-                    print!("{}", String::from_utf8_lossy(&text));
-                    println!(
-                        "  outputs: {}/{{run.rrd, bus.log, metrics.json, junit.xml}}",
-                        dir_out.display()
-                    );
-                    Ok((sc.name.clone(), o.pass, o.wall_time_s))
-                },
-            );
-            let mut failed = Vec::new();
-            let mut total_wall = 0.0;
-            for r in results.into_iter().flatten() {
-                let (name, pass, wall) = r?;
-                total_wall += wall;
-                if !pass {
-                    failed.push(name);
-                }
-            }
-            if n > 1 {
-                println!(
-                    "{} of {} scenarios passed in {:.1} s{}",
-                    n - failed.len(),
-                    n,
-                    total_wall,
-                    if failed.is_empty() {
-                        String::new()
-                    } else {
-                        format!("; failed: {}", failed.join(", "))
-                    }
-                );
-            }
-            if failed.is_empty() {
-                Ok(())
-            } else {
-                std::process::exit(1)
-            }
+        } => run_cmd(
+            scenario,
+            all,
+            dir,
+            bus,
+            clock,
+            out,
+            spawn,
+            without_faults,
+            shard,
+            jobs,
+        ),
+    }
+}
+
+/// `hil campaign`.
+fn campaign_cmd(
+    campaign: PathBuf,
+    out: PathBuf,
+    shard: Option<scenarios::shard::Shard>,
+    jobs: Option<usize>,
+    keep: bool,
+    shrink_budget: usize,
+    allow_failures: bool,
+) -> anyhow::Result<()> {
+    let c = scenarios::campaign::Campaign::from_file(&campaign)?;
+    let opts = scenarios::campaign::CampaignOptions {
+        out: out.clone(),
+        shard: scenarios::shard::Shard::resolve(shard).map_err(anyhow::Error::msg)?,
+        jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
+        keep,
+        shrink_budget,
+    };
+    let m = scenarios::campaign::run_campaign(&c, &opts)?;
+    print!("{}", m.summary);
+    println!(
+        "  outputs: {}/{{junit.xml, results.csv, results.arrow, summary.txt, run-*/}}",
+        out.display()
+    );
+    if can_protocol::shell::stop_requested() {
+        anyhow::bail!("interrupted: the results cover the runs that finished");
+    }
+    if m.failed() == 0 || allow_failures {
+        Ok(())
+    } else {
+        std::process::exit(1)
+    }
+}
+
+/// `hil merge`.
+fn merge_cmd(dirs: Vec<PathBuf>, out: PathBuf) -> anyhow::Result<()> {
+    let m = scenarios::merge::merge(&dirs, &out)?;
+    print!("{}", m.summary);
+    println!(
+        "  outputs: {}/{{junit.xml, results.csv, results.arrow, summary.txt}}",
+        out.display()
+    );
+    if m.failed() == 0 {
+        Ok(())
+    } else {
+        std::process::exit(1)
+    }
+}
+
+/// `hil observe`.
+fn observe_cmd(bus: BusSpec, out: PathBuf, duration: Option<f64>) -> anyhow::Result<()> {
+    let rt = runtime()?;
+    let o = rt.block_on(scenarios::run::observe(&bus, &out, duration))?;
+    println!(
+        "observed {}: {} frames, {:.2} s, {} missed; outputs in {}/{{run.rrd, bus.log, metrics.json}}",
+        o.bus,
+        o.frames,
+        o.wall_time_s,
+        o.metrics.get("missed_frames").copied().unwrap_or(0.0),
+        out.display()
+    );
+    if o.pass {
+        Ok(())
+    } else {
+        std::process::exit(1)
+    }
+}
+
+/// `hil tune`.
+fn tune_cmd(
+    scenario: PathBuf,
+    params: Vec<scenarios::study::Param>,
+    objective: scenarios::study::Objective,
+    points: usize,
+    rounds: usize,
+    out: PathBuf,
+    keep: bool,
+    settings: Vec<spindle::file::Setting>,
+) -> anyhow::Result<()> {
+    let sc = Scenario::from_file(&scenario)?.with_settings(&settings)?;
+    let rt = runtime()?;
+    let opts = scenarios::study::StudyOptions {
+        out: out.clone(),
+        keep,
+    };
+    let r = scenarios::study::tune(&rt, &sc, &params, &objective, points, rounds, &opts)?;
+    let fmt = |v: Option<f64>| v.map_or("infeasible".into(), |v| format!("{v:.4}"));
+    println!(
+        "{}: {} at the scenario's settings, {} at the best of {} trials:",
+        objective.metric,
+        fmt(r.baseline),
+        fmt(r.value),
+        r.trials.len()
+    );
+    let mut toml = String::from("[controller_settings]\n");
+    for s in &r.best {
+        println!("  {s}");
+        toml.push_str(&format!("\"{}\" = {}\n", s.key, s.value));
+    }
+    std::fs::write(out.join("best.toml"), toml)?;
+    println!("  outputs: {}/{{trials.csv, best.toml}}", out.display());
+    Ok(())
+}
+
+/// `hil ceiling`.
+fn ceiling_cmd(
+    scenario: PathBuf,
+    lo: f64,
+    hi: f64,
+    step: f64,
+    tol: f64,
+    out: PathBuf,
+    keep: bool,
+    settings: Vec<spindle::file::Setting>,
+) -> anyhow::Result<()> {
+    let sc = Scenario::from_file(&scenario)?.with_settings(&settings)?;
+    let rt = runtime()?;
+    let opts = scenarios::study::StudyOptions {
+        out: out.clone(),
+        keep,
+    };
+    let r = scenarios::study::ceiling(&rt, &sc, (lo, hi, step, tol), &opts)?;
+    match r.rpm {
+        Some(v) => println!("{}: speed ceiling {v:.1} rpm (±{tol} rpm)", sc.name),
+        None => println!("{}: fails already at {lo} rpm", sc.name),
+    }
+    println!("  outputs: {}/speeds.csv", out.display());
+    Ok(())
+}
+
+/// `hil grid`.
+fn grid_cmd(
+    profile: can_protocol::Profile,
+    methods: Vec<scenarios::grid::Method>,
+    out: PathBuf,
+    jobs: Option<usize>,
+    keep: bool,
+    write_catalog: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    use scenarios::grid;
+    if let Some(dir) = write_catalog {
+        for p in grid::GRID {
+            let path = dir.join(format!("{}.toml", grid::catalog_name(profile, p)));
+            std::fs::write(&path, grid::catalog_text(profile, p)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+            println!("{}", path.display());
         }
+        return Ok(());
+    }
+    let opts = grid::GridOptions {
+        profile,
+        methods,
+        out,
+        jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
+        keep,
+    };
+    let cells = grid::study(&opts)?;
+    println!("\n{}", grid::markdown(&cells, &opts.methods));
+    println!(
+        "{} of {} cells meet issue 11's targets; {}/grid.md, grid.csv",
+        cells.iter().filter(|c| c.meets_targets()).count(),
+        cells.len(),
+        opts.out.display()
+    );
+    Ok(())
+}
+
+/// `hil run`.
+fn run_cmd(
+    scenario: Option<PathBuf>,
+    all: bool,
+    dir: PathBuf,
+    bus: Option<BusSpec>,
+    clock: Option<Clock>,
+    out: PathBuf,
+    spawn: bool,
+    without_faults: bool,
+    shard: Option<scenarios::shard::Shard>,
+    jobs: Option<usize>,
+) -> anyhow::Result<()> {
+    let files = match (scenario, all) {
+        (Some(p), false) => vec![p],
+        (None, true) => catalog(&dir)?,
+        _ => anyhow::bail!("give one SCENARIO file or --all"),
+    };
+    // Read every file first: a bad file fails before anything runs.
+    let all_scenarios = files
+        .iter()
+        .map(|p| Scenario::from_file(p))
+        .map(|s| {
+            s.map(|s| {
+                if without_faults {
+                    s.without_faults()
+                } else {
+                    s
+                }
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let n_all = all_scenarios.len();
+    let shard = scenarios::shard::Shard::resolve(shard).map_err(anyhow::Error::msg)?;
+    let scenarios: Vec<Scenario> = all_scenarios
+        .into_iter()
+        .filter(|s| shard.contains(&s.name))
+        .collect();
+    // One bus for every run, or one viewer: one run at a time.
+    let shared = bus.is_some() || spawn;
+    let jobs = match jobs {
+        Some(j) if j > 1 && shared => {
+            anyhow::bail!("-j {j} with --bus or --spawn would share one bus or viewer")
+        }
+        Some(j) => j.max(1),
+        None if shared => 1,
+        None => scenarios::shard::default_jobs(),
+    };
+    let n = scenarios.len();
+    if shard != scenarios::shard::Shard::ALL {
+        println!("shard {shard}: {n} of {n_all} scenarios");
+    }
+    let stdout = std::sync::Mutex::new(());
+    let results = scenarios::shard::parallel(
+        jobs,
+        &scenarios,
+        can_protocol::shell::stop_requested,
+        |sc| -> anyhow::Result<(String, bool, f64)> {
+            let dir_out = if n_all > 1 {
+                out.join(&sc.name)
+            } else {
+                out.clone()
+            };
+            let opts = RunOptions {
+                bus: bus.clone(),
+                clock,
+                out: dir_out.clone(),
+                spawn,
+                progress: jobs == 1,
+            };
+            let o = runtime()?
+                .block_on(run(sc, &opts))
+                .with_context(|| format!("scenario {}", sc.name))?;
+            let mut text = Vec::new();
+            summary(&o, &mut text)?;
+            let _lock = stdout.lock();
+            print!("{}", String::from_utf8_lossy(&text));
+            println!(
+                "  outputs: {}/{{run.rrd, bus.log, metrics.json, junit.xml}}",
+                dir_out.display()
+            );
+            Ok((sc.name.clone(), o.pass, o.wall_time_s))
+        },
+    );
+    let mut failed = Vec::new();
+    let mut total_wall = 0.0;
+    for r in results.into_iter().flatten() {
+        let (name, pass, wall) = r?;
+        total_wall += wall;
+        if !pass {
+            failed.push(name);
+        }
+    }
+    if n > 1 {
+        println!(
+            "{} of {} scenarios passed in {:.1} s{}",
+            n - failed.len(),
+            n,
+            total_wall,
+            if failed.is_empty() {
+                String::new()
+            } else {
+                format!("; failed: {}", failed.join(", "))
+            }
+        );
+    }
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        std::process::exit(1)
     }
 }
