@@ -19,169 +19,24 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Cmd {
     /// Run one scenario (or the whole catalog with --all); exit non-zero on a failed check.
-    Run {
-        /// Scenario file.
-        scenario: Option<PathBuf>,
-        /// Run every scenario of the catalog directory.
-        #[arg(long)]
-        all: bool,
-        /// Catalog directory.
-        #[arg(long, default_value = "scenarios/catalog")]
-        catalog: PathBuf,
-        /// Bus (default: a fresh local: bus per run).
-        #[arg(long)]
-        bus: Option<BusSpec>,
-        /// Clock override: lockstep or realtime.
-        #[arg(long)]
-        clock: Option<Clock>,
-        /// Output directory (with --all: one subdirectory per scenario).
-        #[arg(long, default_value = "out")]
-        out: PathBuf,
-        /// Stream to a live Rerun viewer instead of writing run.rrd.
-        #[arg(long)]
-        spawn: bool,
-        /// Run without the scenarios' fault events (a mutation check: a fault scenario whose
-        /// checks still pass without its fault does not test its fault).
-        #[arg(long)]
-        without_faults: bool,
-        /// Only the scenarios of shard M/N (by the hash of the scenario's name; default: from
-        /// JOB_COMPLETION_INDEX / JOB_COMPLETIONS when set, else all).
-        #[arg(long, value_name = "M/N")]
-        shard: Option<scenarios::shard::Shard>,
-        /// Parallel runs (default: the cores; 1 with --bus or --spawn).
-        #[arg(short = 'j', long)]
-        jobs: Option<usize>,
-    },
+    Run(RunArgs),
     /// Run a campaign: randomised runs of a base scenario checked against invariants, the
     /// failing ones shrunk to a minimal scenario; the merged results in the output directory.
-    Campaign {
-        /// Campaign file.
-        campaign: PathBuf,
-        /// Output directory (run-00017/ per run; junit.xml, results.csv, results.arrow,
-        /// summary.txt).
-        #[arg(long, default_value = "out/campaign")]
-        out: PathBuf,
-        /// Only the runs of shard M/N (by the hash of the run's index; default: from
-        /// JOB_COMPLETION_INDEX / JOB_COMPLETIONS when set, else all).
-        #[arg(long, value_name = "M/N")]
-        shard: Option<scenarios::shard::Shard>,
-        /// Parallel runs (default: the cores).
-        #[arg(short = 'j', long)]
-        jobs: Option<usize>,
-        /// Keep every run's recording and bus log.
-        #[arg(long)]
-        keep: bool,
-        /// Runs that shrinking may spend on each failing run (0: do not shrink).
-        #[arg(long, default_value_t = 40)]
-        shrink_budget: usize,
-        /// Exit 0 when runs fail (only errors fail): for a shard whose failures the merge
-        /// step reports, e.g. a Kubernetes Indexed Job pod that must not be retried.
-        #[arg(long)]
-        allow_failures: bool,
-    },
+    Campaign(CampaignArgs),
     /// Merge run directories (campaign shards, `hil run --all` outputs) into one JUnit file,
     /// one results table (CSV, Arrow IPC) and one summary.
-    Merge {
-        /// Directories holding run directories (or runs).
-        #[arg(required = true)]
-        dirs: Vec<PathBuf>,
-        /// Output directory.
-        #[arg(long, default_value = "out/merged")]
-        out: PathBuf,
-    },
+    Merge(MergeArgs),
     /// The operating grid (issue 11): every grid point with each compensation method, tabled
     /// (lag, overshoot, window error, surface) into OUT/grid.md and OUT/grid.csv.
-    Grid {
-        /// Bus profile.
-        #[arg(long, default_value = "fd")]
-        profile: can_protocol::Profile,
-        /// Methods (columns), comma-separated.
-        #[arg(
-            long,
-            value_delimiter = ',',
-            default_value = "conventional,paper,model,prefilter,learning"
-        )]
-        methods: Vec<scenarios::grid::Method>,
-        /// Output directory.
-        #[arg(long, default_value = "out/grid")]
-        out: PathBuf,
-        /// Parallel runs (default: the cores).
-        #[arg(short = 'j', long)]
-        jobs: Option<usize>,
-        /// Keep each run's recording and bus log.
-        #[arg(long)]
-        keep: bool,
-        /// Instead of running: write the catalog's grid scenarios (the profile's default
-        /// method, issue 11's targets as checks) into this directory.
-        #[arg(long, value_name = "DIR")]
-        write_catalog: Option<PathBuf>,
-    },
+    Grid(GridArgs),
     /// Record a bus without starting anything (e.g. a real bench on socketcan:can0).
-    Observe {
-        /// Bus to record.
-        #[arg(long)]
-        bus: BusSpec,
-        /// Output directory.
-        #[arg(long, default_value = "out/observe")]
-        out: PathBuf,
-        /// Stop after this many seconds (default: Ctrl-C).
-        #[arg(long)]
-        duration: Option<f64>,
-    },
+    Observe(ObserveArgs),
     /// Tune controller settings for a scenario: minimise an objective metric by a coordinate
     /// grid search over scenario runs (the scenario's other checks are constraints).
-    Tune {
-        /// Scenario file.
-        scenario: PathBuf,
-        /// A parameter and its range, KEY=LO:HI (repeatable), e.g. tuning.fd.k1=0:8.
-        #[arg(long = "param", required = true)]
-        params: Vec<scenarios::study::Param>,
-        /// What to minimise, METRIC@FROM:TO, e.g. window_error_rms_um@0.6:0.9.
-        #[arg(long)]
-        objective: scenarios::study::Objective,
-        /// Grid points per parameter and round.
-        #[arg(long, default_value_t = 5)]
-        points: usize,
-        /// Rounds of refinement.
-        #[arg(long, default_value_t = 2)]
-        rounds: usize,
-        /// Output directory (trials.csv, best.toml, one directory per trial).
-        #[arg(long, default_value = "out/tune")]
-        out: PathBuf,
-        /// Keep every trial's recording and bus log.
-        #[arg(long)]
-        keep: bool,
-        /// Controller settings on top of the scenario's, KEY=VALUE (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        settings: Vec<spindle::file::Setting>,
-    },
+    Tune(TuneArgs),
     /// The speed ceiling: the highest rpm at which every check of a scenario passes (speed
     /// events and feed rescaled), by bisection.
-    Ceiling {
-        /// Scenario file.
-        scenario: PathBuf,
-        /// Lowest speed, rpm (must pass).
-        #[arg(long, default_value_t = 50.0)]
-        lo: f64,
-        /// Highest speed, rpm.
-        #[arg(long, default_value_t = 1000.0)]
-        hi: f64,
-        /// Scan step, rpm.
-        #[arg(long, default_value_t = 25.0)]
-        step: f64,
-        /// Resolution of the final bisection, rpm.
-        #[arg(long, default_value_t = 2.0)]
-        tol: f64,
-        /// Output directory (speeds.csv, one directory per speed).
-        #[arg(long, default_value = "out/ceiling")]
-        out: PathBuf,
-        /// Keep every run's recording and bus log.
-        #[arg(long)]
-        keep: bool,
-        /// Controller settings on top of the scenario's, KEY=VALUE (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        settings: Vec<spindle::file::Setting>,
-    },
+    Ceiling(CeilingArgs),
     /// Run the validation scenarios and studies, draw the figures and write the report
     /// (docs/validation.md and docs/figures/); exit non-zero if a check failed.
     Report {
@@ -217,6 +72,179 @@ enum Cmd {
     },
 }
 
+/// The arguments of `hil run`.
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// Scenario file.
+    scenario: Option<PathBuf>,
+    /// Run every scenario of the catalog directory.
+    #[arg(long)]
+    all: bool,
+    /// Catalog directory.
+    #[arg(long, default_value = "scenarios/catalog")]
+    catalog: PathBuf,
+    /// Bus (default: a fresh local: bus per run).
+    #[arg(long)]
+    bus: Option<BusSpec>,
+    /// Clock override: lockstep or realtime.
+    #[arg(long)]
+    clock: Option<Clock>,
+    /// Output directory (with --all: one subdirectory per scenario).
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+    /// Stream to a live Rerun viewer instead of writing run.rrd.
+    #[arg(long)]
+    spawn: bool,
+    /// Run without the scenarios' fault events (a mutation check: a fault scenario whose
+    /// checks still pass without its fault does not test its fault).
+    #[arg(long)]
+    without_faults: bool,
+    /// Only the scenarios of shard M/N (by the hash of the scenario's name; default: from
+    /// JOB_COMPLETION_INDEX / JOB_COMPLETIONS when set, else all).
+    #[arg(long, value_name = "M/N")]
+    shard: Option<scenarios::shard::Shard>,
+    /// Parallel runs (default: the cores; 1 with --bus or --spawn).
+    #[arg(short = 'j', long)]
+    jobs: Option<usize>,
+}
+
+/// The arguments of `hil campaign`.
+#[derive(clap::Args, Debug)]
+struct CampaignArgs {
+    /// Campaign file.
+    campaign: PathBuf,
+    /// Output directory (run-00017/ per run; junit.xml, results.csv, results.arrow,
+    /// summary.txt).
+    #[arg(long, default_value = "out/campaign")]
+    out: PathBuf,
+    /// Only the runs of shard M/N (by the hash of the run's index; default: from
+    /// JOB_COMPLETION_INDEX / JOB_COMPLETIONS when set, else all).
+    #[arg(long, value_name = "M/N")]
+    shard: Option<scenarios::shard::Shard>,
+    /// Parallel runs (default: the cores).
+    #[arg(short = 'j', long)]
+    jobs: Option<usize>,
+    /// Keep every run's recording and bus log.
+    #[arg(long)]
+    keep: bool,
+    /// Runs that shrinking may spend on each failing run (0: do not shrink).
+    #[arg(long, default_value_t = 40)]
+    shrink_budget: usize,
+    /// Exit 0 when runs fail (only errors fail): for a shard whose failures the merge
+    /// step reports, e.g. a Kubernetes Indexed Job pod that must not be retried.
+    #[arg(long)]
+    allow_failures: bool,
+}
+
+/// The arguments of `hil tune`.
+#[derive(clap::Args, Debug)]
+struct TuneArgs {
+    /// Scenario file.
+    scenario: PathBuf,
+    /// A parameter and its range, KEY=LO:HI (repeatable), e.g. tuning.fd.k1=0:8.
+    #[arg(long = "param", required = true)]
+    params: Vec<scenarios::study::Param>,
+    /// What to minimise, METRIC@FROM:TO, e.g. window_error_rms_um@0.6:0.9.
+    #[arg(long)]
+    objective: scenarios::study::Objective,
+    /// Grid points per parameter and round.
+    #[arg(long, default_value_t = 5)]
+    points: usize,
+    /// Rounds of refinement.
+    #[arg(long, default_value_t = 2)]
+    rounds: usize,
+    /// Output directory (trials.csv, best.toml, one directory per trial).
+    #[arg(long, default_value = "out/tune")]
+    out: PathBuf,
+    /// Keep every trial's recording and bus log.
+    #[arg(long)]
+    keep: bool,
+    /// Controller settings on top of the scenario's, KEY=VALUE (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    settings: Vec<spindle::file::Setting>,
+}
+
+/// The arguments of `hil grid`.
+#[derive(clap::Args, Debug)]
+struct GridArgs {
+    /// Bus profile.
+    #[arg(long, default_value = "fd")]
+    profile: can_protocol::Profile,
+    /// Methods (columns), comma-separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "conventional,paper,model,prefilter,learning"
+    )]
+    methods: Vec<scenarios::grid::Method>,
+    /// Output directory.
+    #[arg(long, default_value = "out/grid")]
+    out: PathBuf,
+    /// Parallel runs (default: the cores).
+    #[arg(short = 'j', long)]
+    jobs: Option<usize>,
+    /// Keep each run's recording and bus log.
+    #[arg(long)]
+    keep: bool,
+    /// Instead of running: write the catalog's grid scenarios (the profile's default
+    /// method, issue 11's targets as checks) into this directory.
+    #[arg(long, value_name = "DIR")]
+    write_catalog: Option<PathBuf>,
+}
+
+/// The arguments of `hil ceiling`.
+#[derive(clap::Args, Debug)]
+struct CeilingArgs {
+    /// Scenario file.
+    scenario: PathBuf,
+    /// Lowest speed, rpm (must pass).
+    #[arg(long, default_value_t = 50.0)]
+    lo: f64,
+    /// Highest speed, rpm.
+    #[arg(long, default_value_t = 1000.0)]
+    hi: f64,
+    /// Scan step, rpm.
+    #[arg(long, default_value_t = 25.0)]
+    step: f64,
+    /// Resolution of the final bisection, rpm.
+    #[arg(long, default_value_t = 2.0)]
+    tol: f64,
+    /// Output directory (speeds.csv, one directory per speed).
+    #[arg(long, default_value = "out/ceiling")]
+    out: PathBuf,
+    /// Keep every run's recording and bus log.
+    #[arg(long)]
+    keep: bool,
+    /// Controller settings on top of the scenario's, KEY=VALUE (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    settings: Vec<spindle::file::Setting>,
+}
+
+/// The arguments of `hil observe`.
+#[derive(clap::Args, Debug)]
+struct ObserveArgs {
+    /// Bus to record.
+    #[arg(long)]
+    bus: BusSpec,
+    /// Output directory.
+    #[arg(long, default_value = "out/observe")]
+    out: PathBuf,
+    /// Stop after this many seconds (default: Ctrl-C).
+    #[arg(long)]
+    duration: Option<f64>,
+}
+
+/// The arguments of `hil merge`.
+#[derive(clap::Args, Debug)]
+struct MergeArgs {
+    /// Directories holding run directories (or runs).
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+    /// Output directory.
+    #[arg(long, default_value = "out/merged")]
+    out: PathBuf,
+}
+
 /// The runner's single-threaded runtime (bus I/O and child processes).
 /// The runner's runtime: multi-threaded, because Rerun's gRPC client (a live viewer,
 /// `--spawn`) blocks on its sends, which a current-thread runtime cannot allow (it panicked);
@@ -248,23 +276,7 @@ fn try_main() -> anyhow::Result<()> {
     can_protocol::shell::install_stop_handlers();
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Campaign {
-            campaign,
-            out,
-            shard,
-            jobs,
-            keep,
-            shrink_budget,
-            allow_failures,
-        } => campaign_cmd(
-            campaign,
-            out,
-            shard,
-            jobs,
-            keep,
-            shrink_budget,
-            allow_failures,
-        ),
+        Cmd::Campaign(a) => campaign_cmd(a),
         Cmd::Bench {
             scenario,
             runs,
@@ -276,30 +288,10 @@ fn try_main() -> anyhow::Result<()> {
             print!("{}", scenarios::speed::table(&sc, &ways));
             Ok(())
         }
-        Cmd::Merge { dirs, out } => merge_cmd(dirs, out),
-        Cmd::Observe { bus, out, duration } => observe_cmd(bus, out, duration),
-        Cmd::Tune {
-            scenario,
-            params,
-            objective,
-            points,
-            rounds,
-            out,
-            keep,
-            settings,
-        } => tune_cmd(
-            scenario, params, objective, points, rounds, out, keep, settings,
-        ),
-        Cmd::Ceiling {
-            scenario,
-            lo,
-            hi,
-            step,
-            tol,
-            out,
-            keep,
-            settings,
-        } => ceiling_cmd(scenario, lo, hi, step, tol, out, keep, settings),
+        Cmd::Merge(a) => merge_cmd(a),
+        Cmd::Observe(a) => observe_cmd(a),
+        Cmd::Tune(a) => tune_cmd(a),
+        Cmd::Ceiling(a) => ceiling_cmd(a),
         Cmd::Report { catalog, doc, runs } => {
             let rt = runtime()?;
             let opts = scenarios::report::ReportOptions { catalog, doc, runs };
@@ -312,14 +304,7 @@ fn try_main() -> anyhow::Result<()> {
                 std::process::exit(1)
             }
         }
-        Cmd::Grid {
-            profile,
-            methods,
-            out,
-            jobs,
-            keep,
-            write_catalog,
-        } => grid_cmd(profile, methods, out, jobs, keep, write_catalog),
+        Cmd::Grid(a) => grid_cmd(a),
         Cmd::List { catalog: dir } => {
             for p in catalog(&dir)? {
                 let s = Scenario::from_file(&p)?;
@@ -333,42 +318,21 @@ fn try_main() -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Cmd::Run {
-            scenario,
-            all,
-            catalog: dir,
-            bus,
-            clock,
-            out,
-            spawn,
-            without_faults,
-            shard,
-            jobs,
-        } => run_cmd(
-            scenario,
-            all,
-            dir,
-            bus,
-            clock,
-            out,
-            spawn,
-            without_faults,
-            shard,
-            jobs,
-        ),
+        Cmd::Run(a) => run_cmd(a),
     }
 }
 
 /// `hil campaign`.
-fn campaign_cmd(
-    campaign: PathBuf,
-    out: PathBuf,
-    shard: Option<scenarios::shard::Shard>,
-    jobs: Option<usize>,
-    keep: bool,
-    shrink_budget: usize,
-    allow_failures: bool,
-) -> anyhow::Result<()> {
+fn campaign_cmd(args: CampaignArgs) -> anyhow::Result<()> {
+    let CampaignArgs {
+        campaign,
+        out,
+        shard,
+        jobs,
+        keep,
+        shrink_budget,
+        allow_failures,
+    } = args;
     let c = scenarios::campaign::Campaign::from_file(&campaign)?;
     let opts = scenarios::campaign::CampaignOptions {
         out: out.clone(),
@@ -394,7 +358,8 @@ fn campaign_cmd(
 }
 
 /// `hil merge`.
-fn merge_cmd(dirs: Vec<PathBuf>, out: PathBuf) -> anyhow::Result<()> {
+fn merge_cmd(args: MergeArgs) -> anyhow::Result<()> {
+    let MergeArgs { dirs, out } = args;
     let m = scenarios::merge::merge(&dirs, &out)?;
     print!("{}", m.summary);
     println!(
@@ -409,7 +374,8 @@ fn merge_cmd(dirs: Vec<PathBuf>, out: PathBuf) -> anyhow::Result<()> {
 }
 
 /// `hil observe`.
-fn observe_cmd(bus: BusSpec, out: PathBuf, duration: Option<f64>) -> anyhow::Result<()> {
+fn observe_cmd(args: ObserveArgs) -> anyhow::Result<()> {
+    let ObserveArgs { bus, out, duration } = args;
     let rt = runtime()?;
     let o = rt.block_on(scenarios::run::observe(&bus, &out, duration))?;
     println!(
@@ -428,16 +394,17 @@ fn observe_cmd(bus: BusSpec, out: PathBuf, duration: Option<f64>) -> anyhow::Res
 }
 
 /// `hil tune`.
-fn tune_cmd(
-    scenario: PathBuf,
-    params: Vec<scenarios::study::Param>,
-    objective: scenarios::study::Objective,
-    points: usize,
-    rounds: usize,
-    out: PathBuf,
-    keep: bool,
-    settings: Vec<spindle::file::Setting>,
-) -> anyhow::Result<()> {
+fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
+    let TuneArgs {
+        scenario,
+        params,
+        objective,
+        points,
+        rounds,
+        out,
+        keep,
+        settings,
+    } = args;
     let sc = Scenario::from_file(&scenario)?.with_settings(&settings)?;
     let rt = runtime()?;
     let opts = scenarios::study::StudyOptions {
@@ -464,16 +431,17 @@ fn tune_cmd(
 }
 
 /// `hil ceiling`.
-fn ceiling_cmd(
-    scenario: PathBuf,
-    lo: f64,
-    hi: f64,
-    step: f64,
-    tol: f64,
-    out: PathBuf,
-    keep: bool,
-    settings: Vec<spindle::file::Setting>,
-) -> anyhow::Result<()> {
+fn ceiling_cmd(args: CeilingArgs) -> anyhow::Result<()> {
+    let CeilingArgs {
+        scenario,
+        lo,
+        hi,
+        step,
+        tol,
+        out,
+        keep,
+        settings,
+    } = args;
     let sc = Scenario::from_file(&scenario)?.with_settings(&settings)?;
     let rt = runtime()?;
     let opts = scenarios::study::StudyOptions {
@@ -490,14 +458,15 @@ fn ceiling_cmd(
 }
 
 /// `hil grid`.
-fn grid_cmd(
-    profile: can_protocol::Profile,
-    methods: Vec<scenarios::grid::Method>,
-    out: PathBuf,
-    jobs: Option<usize>,
-    keep: bool,
-    write_catalog: Option<PathBuf>,
-) -> anyhow::Result<()> {
+fn grid_cmd(args: GridArgs) -> anyhow::Result<()> {
+    let GridArgs {
+        profile,
+        methods,
+        out,
+        jobs,
+        keep,
+        write_catalog,
+    } = args;
     use scenarios::grid;
     if let Some(dir) = write_catalog {
         for p in grid::GRID {
@@ -527,18 +496,19 @@ fn grid_cmd(
 }
 
 /// `hil run`.
-fn run_cmd(
-    scenario: Option<PathBuf>,
-    all: bool,
-    dir: PathBuf,
-    bus: Option<BusSpec>,
-    clock: Option<Clock>,
-    out: PathBuf,
-    spawn: bool,
-    without_faults: bool,
-    shard: Option<scenarios::shard::Shard>,
-    jobs: Option<usize>,
-) -> anyhow::Result<()> {
+fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
+    let RunArgs {
+        scenario,
+        all,
+        catalog: dir,
+        bus,
+        clock,
+        out,
+        spawn,
+        without_faults,
+        shard,
+        jobs,
+    } = args;
     let files = match (scenario, all) {
         (Some(p), false) => vec![p],
         (None, true) => catalog(&dir)?,
