@@ -171,20 +171,45 @@ pub struct Timeline {
     pub surface: (f64, f64),
 }
 
+/// Where a point's feed gives a feed per edge of L.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FeedAt {
+    /// At the mean speed the spindle drive holds in the checked stretch of the cut (the grid).
+    Cut,
+    /// At the set speed (the drive sags in the cut, so the feed per edge there is larger).
+    Set,
+}
+
+/// The points the catalog also runs at the set speed's feed, to show what the drive's sag
+/// does to the surface.
+pub const SET_SPEED_FEED: &[Point] = &[Point::new(100.0, 6, 80.0, 48)];
+
 /// Feed for f_z = L in the cut, m/min: at the mean speed the nominal spindle's drive holds
 /// against the cutting torque ([`cut_point`]), as a machinist sets the feed per edge at the
 /// loaded spindle speed.
 pub fn feed_m_per_min(p: &Point) -> anyhow::Result<f64> {
-    Ok(cut_point(p)?.0 * 60.0)
+    Ok(feed(p, FeedAt::Cut)?.0 * 60.0)
+}
+
+/// The feed of a point, m/s, and the mean speed the drive holds over the checked stretch of
+/// the cut at that feed, rad/s.
+pub fn feed(p: &Point, at: FeedAt) -> anyhow::Result<(f64, f64)> {
+    match at {
+        FeedAt::Cut => cut_point(p),
+        FeedAt::Set => {
+            let v = p.geometry()?.flat_feed(p.omega());
+            Ok((v, cut_speed(p, v)?))
+        }
+    }
 }
 
 /// The feed for f_z = L in the cut, m/s, and the mean speed in the cut at that feed, rad/s.
 ///
-/// At the set speed's feed the feed per edge in the cut would be L ω_set/ω_cut: 1.17 L at six
-/// edges and R 80 mm, whose drive sags to 86 rpm, and the flats no longer meet (measured
-/// 11.9 µm; 5.1 µm at this feed). Solved as the fixed point ω = ω_cut(feed(ω)); each step
-/// shrinks the error by about the sag's share of ω. Memoised: a scenario's text asks for it
-/// several times.
+/// At the set speed's feed the feed per edge in the cut is L ω_set/ω_cut: about 1.15 L at six
+/// edges and R 80 mm, whose drive sags 13 %, and the flats no longer meet (the catalog's
+/// `grid_fd_100rpm_6e_r80_n48_set_speed_feed`). Solved as the fixed point
+/// ω = ω_cut(feed(ω)); each step shrinks the error by about the sag's share of ω. Memoised: a
+/// scenario's text asks for it several times.
 pub fn cut_point(p: &Point) -> anyhow::Result<(f64, f64)> {
     static CACHE: std::sync::Mutex<Vec<(Point, (f64, f64))>> = std::sync::Mutex::new(Vec::new());
     if let Some(&(_, v)) = CACHE
@@ -196,15 +221,24 @@ pub fn cut_point(p: &Point) -> anyhow::Result<(f64, f64)> {
         return Ok(v);
     }
     let g = p.geometry()?;
-    let mut omega = p.omega();
-    for _ in 0..8 {
+    let set = p.omega();
+    let mut omega = set;
+    let mut converged = false;
+    for _ in 0..12 {
         let next = cut_speed(p, g.flat_feed(omega))?;
-        let done = (next - omega).abs() < 1e-6 * omega;
+        converged = (next - omega).abs() < 1e-6 * set;
         omega = next;
-        if done {
+        if converged {
             break;
         }
     }
+    anyhow::ensure!(
+        converged && omega >= 0.5 * set,
+        "grid point {}: no steady cutting speed (the drive holds {:.1} rpm of {} rpm)",
+        p.name(),
+        omega * 60.0 / std::f64::consts::TAU,
+        p.rpm
+    );
     let v = (g.flat_feed(omega), omega);
     CACHE
         .lock()
@@ -213,11 +247,13 @@ pub fn cut_point(p: &Point) -> anyhow::Result<(f64, f64)> {
     Ok(v)
 }
 
-/// Mean spin speed in a steady cut of the nominal spindle with the point's tool at a constant
-/// `feed` (m/s), rad/s: the drive's speed loop (`spindle::Motor::acceleration`) against the
-/// board's braking torque (`Board::force`, the plant's cutting model), the tool centre on the
-/// ideal trajectory (eqs. 4–5 at the true angle) and the board carved as the plant carves it.
-/// The mean is taken over 1 s after 0.5 s (ten of the drive's time constants) of cutting.
+/// Mean spin speed over the checked stretch of the cut (the timeline's surface window, from
+/// [`SURFACE_AFTER_TOUCH`] after the edges first touch the board) of the nominal spindle with
+/// the point's tool at a constant `feed` (m/s), rad/s: the drive's speed loop
+/// (`spindle::Motor::acceleration`) against the board's braking torque (`Board::force`, the
+/// plant's cutting model), the tool centre on the ideal trajectory (eqs. 4–5 at the true
+/// angle) and the board carved as the plant carves it (explicit Euler steps of 25 µs where the
+/// plant integrates the whole rotor).
 pub fn cut_speed(p: &Point, feed: f64) -> anyhow::Result<f64> {
     use spindle::workpiece::{Board, Edges};
     let g = p.geometry()?;
@@ -228,9 +264,14 @@ pub fn cut_speed(p: &Point, feed: f64) -> anyhow::Result<f64> {
     let edges = Edges::new(&s.tool);
     let mut board = Board::new(&s, feed, 0.0);
     let set = p.omega();
+    anyhow::ensure!(
+        set.is_finite() && set > 0.0 && feed.is_finite() && feed > 0.0,
+        "grid point {}: speed and feed must be > 0 (feed {feed} m/s)",
+        p.name()
+    );
     let h = 25e-6;
-    let start = board.first_contact() + 0.5;
-    let end = start + 1.0;
+    let start = board.first_contact() + SURFACE_AFTER_TOUCH;
+    let end = start + surface_length(p);
     let (mut t, mut phi, mut omega) = (0.0, 0.0, set);
     let tips = |board: &Board, t: f64, phi: f64| {
         let yc = g.shape(phi).0;
@@ -276,8 +317,22 @@ pub fn speed_constant(p: &Point) -> f64 {
     SPEED_AT + limited + tau * (left / (0.005 * w)).max(1.0).ln()
 }
 
-/// The timeline (see the module documentation).
+/// The surface is checked from this long after the edges first touch the board, s (without
+/// learning; with it two revolutions later).
+pub const SURFACE_AFTER_TOUCH: f64 = 0.1;
+
+/// How long the surface is checked: max(1.6 s, two revolutions).
+pub fn surface_length(p: &Point) -> f64 {
+    f64::max(1.6, 2.0 * p.revolution())
+}
+
+/// The timeline (see the module documentation) at the grid's feed.
 pub fn timeline(p: &Point, method: Method) -> anyhow::Result<Timeline> {
+    timeline_at(p, method, FeedAt::Cut)
+}
+
+/// The timeline with the feed given by `at` (the approach of 1 mm takes its time).
+pub fn timeline_at(p: &Point, method: Method, at: FeedAt) -> anyhow::Result<Timeline> {
     let t = p.revolution();
     let learning = method == Method::Learning;
     let runout_revs = f64::from(controller::learning::LearningConfig::default().runout_revolutions);
@@ -290,15 +345,14 @@ pub fn timeline(p: &Point, method: Method) -> anyhow::Result<Timeline> {
     let w0 = identified + 0.02 + if learning { 3.0 * t } else { 0.0 };
     let tracking = (w0, w0 + t);
     let touch = tracking.1 + 0.1;
-    let feed = feed_m_per_min(p)? / 60.0;
-    let cut_start = touch - 1e-3 / feed;
-    let s0 = touch + 0.1 + if learning { 2.0 * t } else { 0.0 };
+    let cut_start = touch - 1e-3 / feed(p, at)?.0;
+    let s0 = touch + SURFACE_AFTER_TOUCH + if learning { 2.0 * t } else { 0.0 };
     Ok(Timeline {
         track_on,
         tracking,
         cut_start,
         touch,
-        surface: (s0, s0 + f64::max(1.6, 2.0 * t)),
+        surface: (s0, s0 + surface_length(p)),
     })
 }
 
@@ -308,9 +362,10 @@ const LAG_US: f64 = 20.0;
 const OVERSHOOT_PCT: f64 = 5.0;
 const WINDOW_UM: f64 = 10.0 / 3.0;
 const SURFACE_UM: f64 = 10.0;
-/// The speed in the cut is checked within this share of [`cut_point`]'s: the feed per edge is
-/// then L to this share (the model carves with the ideal path, the plant with the true one).
-const CUT_SPEED_SHARE: f64 = 0.015;
+/// The speed in the cut is checked within this share of [`cut_point`]'s, so the feed per edge is
+/// L to this share (the plant, which carves with the true path and integrates the whole rotor,
+/// measured within 0.25 % of the model at every grid point when this was written).
+const CUT_SPEED_SHARE: f64 = 0.005;
 
 /// Where the default method does not reach a target at a point of the catalog: the measured
 /// cause, written as the report row's reason (the check is then a report row, not a failure).
@@ -378,15 +433,39 @@ pub fn scenario_text(
     method: Method,
     catalog: bool,
 ) -> anyhow::Result<String> {
+    scenario_text_at(profile, p, method, catalog, FeedAt::Cut)
+}
+
+/// [`scenario_text`] with the feed given by `at`.
+pub fn scenario_text_at(
+    profile: Profile,
+    p: &Point,
+    method: Method,
+    catalog: bool,
+    at: FeedAt,
+) -> anyhow::Result<String> {
     let g = p.geometry()?;
-    let tl = timeline(p, method)?;
-    let (feed, omega_cut) = cut_point(p)?;
+    let tl = timeline_at(p, method, at)?;
+    let (feed, omega_cut) = feed(p, at)?;
     let (feed, cut_rpm) = (feed * 60.0, omega_cut * 60.0 / std::f64::consts::TAU);
+    let (feed_note, where_l) = match at {
+        FeedAt::Cut => (
+            "f_z = L",
+            format!("{cut_rpm:.2} rpm, the speed the drive holds in the cut"),
+        ),
+        FeedAt::Set => (
+            "the feed for f_z = L at the set speed (the drive sags: f_z > L in the cut)",
+            format!(
+                "{} rpm, the set speed (the drive holds {cut_rpm:.2} rpm in the cut)",
+                p.rpm
+            ),
+        ),
+    };
     let mut s = String::new();
     let _ = writeln!(
         s,
         "# Generated by `hil grid` (scenarios/src/grid.rs): edit the generator, not this file.\n\
-         description = \"Operating grid (issue 11): {} rpm, {} edges, R = {} mm, N = {}, f_z = L, {} {}, no per-point tuning\"\n\
+         description = \"Operating grid (issue 11): {} rpm, {} edges, R = {} mm, N = {}, {feed_note}, {} {}, no per-point tuning\"\n\
          profile = \"{}\"\nduration_s = {:.4}\n",
         p.rpm,
         p.edges,
@@ -415,13 +494,12 @@ pub fn scenario_text(
     let _ = writeln!(
         s,
         "[cut]\nstart_s = {:.4}              # the edges first touch the board at {:.4} s (1 mm of approach)\n\
-         feed_m_per_min = {:.5}       # f_z = L = {:.3} mm with {} edges at {:.2} rpm, the speed the drive holds in the cut\n",
+         feed_m_per_min = {:.5}       # f_z = L = {:.3} mm with {} edges at {where_l}\n",
         tl.cut_start,
         tl.touch,
         feed,
         g.chord() * 1e3,
         p.edges,
-        cut_rpm
     );
     let _ = writeln!(
         s,
@@ -438,7 +516,13 @@ pub fn scenario_text(
          [[check]]\nmetric = \"touchdowns\"\nequals = 0"
     );
     let row = |m: Metric| -> Option<&'static str> {
-        if catalog {
+        if catalog && at == FeedAt::Set && m == Metric::SurfacePvUm {
+            Some(
+                "the surface at the set speed's feed, for comparison with the grid's: the drive \
+                 sags in the cut, the feed per edge grows to L ω_set/ω_cut and the flats no longer \
+                 meet",
+            )
+        } else if catalog {
             known_limit(profile, p, m)
         } else {
             Some("grid study: issue 11's target, measured")
@@ -495,8 +579,8 @@ pub fn scenario_text(
             Some("above 150 rpm issue 11 sets no surface target")
         },
     );
-    // Evidence for the causes: the spin speed and the window error in the cut, the bridges'
-    // saturation while tracking.
+    // The speed in the cut (held: it makes the feed per edge L), then evidence for the causes
+    // of a miss: the window error in the cut, the bridges' saturation while tracking.
     check(
         &mut s,
         Metric::SpinSpeedRpm,
@@ -540,11 +624,32 @@ pub fn catalog_name(profile: Profile, p: &Point) -> String {
 
 /// The catalog scenario of a point: the profile's default method with the targets as checks.
 pub fn catalog_text(profile: Profile, p: &Point) -> anyhow::Result<String> {
+    catalog_text_at(profile, p, FeedAt::Cut)
+}
+
+/// [`catalog_text`] with the feed given by `at`.
+pub fn catalog_text_at(profile: Profile, p: &Point, at: FeedAt) -> anyhow::Result<String> {
     let method = match profile {
         Profile::Fd => Method::Prefilter,
         Profile::Classic => Method::Paper,
     };
-    scenario_text(profile, p, method, true)
+    scenario_text_at(profile, p, method, true, at)
+}
+
+/// Every generated catalog scenario of a profile: (file stem, text). The grid's points, then
+/// [`SET_SPEED_FEED`] at the set speed's feed.
+pub fn catalog(profile: Profile) -> anyhow::Result<Vec<(String, String)>> {
+    let mut out = Vec::new();
+    for p in GRID {
+        out.push((catalog_name(profile, p), catalog_text(profile, p)?));
+    }
+    for p in SET_SPEED_FEED {
+        out.push((
+            format!("{}_set_speed_feed", catalog_name(profile, p)),
+            catalog_text_at(profile, p, FeedAt::Set)?,
+        ));
+    }
+    Ok(out)
 }
 
 /// One measured cell of the grid table.
@@ -572,6 +677,16 @@ const CELL_METRICS: [(Metric, bool); 7] = [
 ];
 
 impl Cell {
+    /// Surface p-v in the cut, µm.
+    pub fn surface_pv_um(&self) -> f64 {
+        self.values[3]
+    }
+
+    /// Mean spin speed in the cut, rpm.
+    pub fn cut_spin_speed_rpm(&self) -> f64 {
+        self.values[5]
+    }
+
     /// The cell of a finished run (its checks carry the values).
     pub fn of(point: Point, method: Method, o: &RunOutcome) -> anyhow::Result<Cell> {
         let tl = timeline(&point, method)?;

@@ -33,6 +33,7 @@ pub const REPORT_SCENARIOS: &[&str] = &[
     "sensitivity_classic",
     "ceiling_fd",
     "ceiling_classic",
+    "grid_fd_100rpm_6e_r80_n48_set_speed_feed",
 ];
 
 /// The paper-point scenarios' windows (`paper_compensated` and its variants), s: tracking

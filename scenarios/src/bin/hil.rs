@@ -469,10 +469,9 @@ fn grid_cmd(args: GridArgs) -> anyhow::Result<()> {
     } = args;
     use scenarios::grid;
     if let Some(dir) = write_catalog {
-        for p in grid::GRID {
-            let path = dir.join(format!("{}.toml", grid::catalog_name(profile, p)));
-            std::fs::write(&path, grid::catalog_text(profile, p)?)
-                .with_context(|| format!("writing {}", path.display()))?;
+        for (name, text) in grid::catalog(profile)? {
+            let path = dir.join(format!("{name}.toml"));
+            std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
             println!("{}", path.display());
         }
         return Ok(());

@@ -58,8 +58,8 @@ fn the_timeline_leaves_each_phase_its_revolutions() {
         }
     }
     // The paper point's feed at the set speed: f_z = L = 3.93 mm, two edges, 100 rpm →
-    // 0.785 m/min (the paper's number); in the cut the drive holds about 96 rpm (the plant
-    // measured 97.2 on classic, 96.3 here), so the feed is about 4 % lower.
+    // 0.785 m/min (the paper's number); in the cut the drive holds about 97 rpm (the plant
+    // measures 97.1 in grid_fd_100rpm_2e_r62.5_n50), so the feed is a few % lower.
     let p = Point::new(100.0, 2, 62.5, 50);
     let g = p.geometry().unwrap();
     assert!((g.flat_feed(p.omega()) * 60.0 - 0.785).abs() < 0.001);
@@ -78,7 +78,8 @@ fn every_generated_scenario_loads_and_the_catalog_holds_the_generators_output() 
                 assert_eq!(sc.profile, profile);
             }
         }
-        let name = catalog_name(Profile::Fd, p);
+    }
+    for (name, text) in catalog(Profile::Fd).unwrap() {
         let path = dir.join(format!("{name}.toml"));
         let on_disk = std::fs::read_to_string(&path).unwrap_or_else(|e| {
             panic!(
@@ -88,7 +89,7 @@ fn every_generated_scenario_loads_and_the_catalog_holds_the_generators_output() 
         });
         assert_eq!(
             on_disk,
-            catalog_text(Profile::Fd, p).unwrap(),
+            text,
             "{} differs from the generator: `hil grid --write-catalog scenarios/catalog`",
             path.display()
         );

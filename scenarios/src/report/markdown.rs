@@ -325,14 +325,12 @@ fn grid(w: &mut String, cx: &Cx) -> anyhow::Result<()> {
          is theirs (the prefilter corrects harmonics up to 1.5 kHz, only up to 400 Hz in a \
          revolution where more than 0.5 % of its own duties were at their limit: at R 30 mm, \
          which saturates 0.3 %, the wider correction took the overshoot from 7.0 to 3.2 %; at \
-         the paper point, 1.0 %, it had cost 16 µs of lag). The feed of each point is set \
-         for f_z = L at the speed the spindle drive holds in the cut (`grid::cut_point`: the \
-         nominal drive against the plant's cutting model, the tool on the ideal path; each \
-         `grid_fd_*` scenario checks the measured speed within 1.5 % of it): the drive's \
-         proportional speed loop sags 1–12 % under the cutting torque, most at six edges and \
-         R 80 mm (100 → 87.9 rpm). At the set speed's feed that point cut with f_z = 1.17 L, \
-         whose flats no longer meet: 11.9 µm against 5.2 µm at the loaded speed's feed \
-         (measured with the prefilter). On the classic profile the prefilter is off by \
+         the paper point, 1.0 %, it had cost 16 µs of lag)."
+    )?;
+    set_speed_feed(w, cx)?;
+    writeln!(
+        w,
+        "On the classic profile the prefilter is off by \
          default, though it does what it should there: with k1–k3 the true rotor follows the \
          fundamental with gain 0.60 (the probes measure it to 0.1 %), and the prefilter brings \
          it to 1.00; but both runs carry a constant offset of the tool (+8 µm with k1–k3, +13 µm \
@@ -345,6 +343,50 @@ fn grid(w: &mut String, cx: &Cx) -> anyhow::Result<()> {
          reach the 10 µm target at most points (loop delay 830 µs, sensitivity zone D).\n"
     )?;
 
+    Ok(())
+}
+
+/// The grid's feed (f_z = L at the speed the drive holds in the cut) against the set speed's.
+fn set_speed_feed(w: &mut String, cx: &Cx) -> anyhow::Result<()> {
+    use crate::grid::{timeline_at, FeedAt, Method, SET_SPEED_FEED};
+    let Cx { runs, grids, .. } = *cx;
+    let c = |n: &str, m: &str, f: f64| runs.check(n, m, f);
+    let Some(p) = SET_SPEED_FEED.first() else {
+        return Ok(());
+    };
+    let name = format!(
+        "{}_set_speed_feed",
+        crate::grid::catalog_name(can_protocol::Profile::Fd, p)
+    );
+    // As the scenario file prints it (0.1 ms).
+    let from = (timeline_at(p, Method::Prefilter, FeedAt::Set)?.surface.0 * 1e4).round() / 1e4;
+    // The FD grid's cell of the point with the prefilter: surface p-v and speed in the cut.
+    let cell = grids
+        .iter()
+        .filter(|(_, _, methods)| methods.contains(&Method::Prefilter))
+        .flat_map(|(_, cells, _)| cells)
+        .find(|cell| cell.point == *p && cell.method == Method::Prefilter);
+    let (grid_surface, grid_speed) = cell.map_or((f64::NAN, f64::NAN), |c| {
+        (c.surface_pv_um(), c.cut_spin_speed_rpm())
+    });
+    writeln!(
+        w,
+        "The feed of each point gives f_z = L at the speed the spindle drive holds in the \
+         checked stretch of the cut (`grid::cut_point`: the nominal drive law against the \
+         plant's cutting model, the tool on the ideal path; each `grid_fd_*` scenario checks the \
+         measured speed within 0.5 % of it). The drive's proportional speed loop sags under the cutting torque, most at \
+         {} edges and R {} mm: {} → {} rpm. At the set speed's feed (`{name}`) that point cuts \
+         at {} rpm with f_z = {:.2} L, whose flats no longer meet: {} µm of marks, against {} µm \
+         at the grid's feed (the *prefilter* cell above).\n",
+        p.edges,
+        p.radius_mm,
+        p.rpm,
+        fmt(grid_speed, 1),
+        fmt(c(&name, "spin_speed_rpm", from)?, 1),
+        p.rpm / c(&name, "spin_speed_rpm", from)?,
+        fmt(c(&name, "surface_pv_um", from)?, 1),
+        fmt(grid_surface, 1),
+    )?;
     Ok(())
 }
 
