@@ -8,7 +8,6 @@ use crate::estimator::{Estimate, Estimator, ObserverTuning};
 use crate::rigid::{allocate, allocate_axial, currents_for, RigidModel};
 use crate::trajectory::{smooth_step, Geometry, LagCompensation, Lead, Reference, Trajectory};
 use can_protocol::bench::SensorSet;
-use spindle::workpiece::CutForce;
 use spindle::{Pose, Spindle, COILS};
 use std::f64::consts::TAU;
 

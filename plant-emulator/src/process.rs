@@ -8,32 +8,28 @@
 //! timeout, counted as a missed command); the plant knows when its own fault injection
 //! spoiled a sensor set and then does not wait.
 
-use crate::faults::{Fault, FaultClass, FaultCounts, FaultState};
+use crate::faults::{FaultClass, FaultState};
 use crate::plant::Plant;
-use anyhow::{bail, Context};
+use anyhow::Context;
 use can_protocol::bench::{Part, Rejection, SensorSet};
 use can_protocol::candump::LogWriter;
 use can_protocol::e2e::{E2eReceiver, E2eReceivers, E2eStatus};
 use can_protocol::values::{DriveFault, FaultAction, HostCommand, HostState, PlantState};
 use can_protocol::wire;
-use can_protocol::{
-    Bus, BusEvent, BusItem, BusOptions, BusSpec, CanFrame, Catalog, DutySet, MessageEncoder,
-    Profile, ProfileCodec,
-};
-use serde::Deserialize;
-use spindle::{Spindle, COILS};
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use can_protocol::{Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, ProfileCodec};
+use spindle::COILS;
+use std::time::Instant;
 
 mod clock;
 mod config;
 mod frames;
 mod report;
 
-pub use config::*;
+pub use config::{
+    load_plant_file, rpm, to_rpm, Clock, CutFile, CutSchedule, FaultFile, PlantConfig, PlantFile,
+};
 use frames::{DutyAssembler, Encoders};
-pub use report::*;
+pub use report::{write_surface, Rejections, RunReport};
 
 /// The running plant node.
 struct Node {

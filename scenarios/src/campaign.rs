@@ -17,23 +17,19 @@
 use crate::metrics::Metric;
 use crate::run::RunOutcome;
 use crate::scenario::{Scenario, ScenarioError};
-use crate::shard::{self, Shard};
-use anyhow::Context;
-use plant_emulator::faults::{parse_target, Fault, FaultClass, ALL_CLASSES};
+use crate::shard::{self};
+use plant_emulator::faults::{Fault, FaultClass, ALL_CLASSES};
 use plant_emulator::rng::Rng;
 use serde::Deserialize;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Instant;
 
 mod execute;
 mod file;
 use file::set_dotted;
 mod shrink;
 
-pub use execute::*;
-pub use shrink::*;
+pub use execute::{failed_invariants, run_campaign, run_dir, CampaignOptions};
+pub use shrink::{shrink, ShrinkContext, Shrunk};
 
 /// The name of the invariant a run fails when it did not end as planned (a process crashed,
 /// the simulation stalled): every run must complete.

@@ -3,12 +3,11 @@
 //! is the value of a check of a catalog scenario (or of a `hil ceiling` study over one), so
 //! the catalog run in CI keeps the report's claims true.
 
-use crate::plot::{figure, Panel, Series};
 use crate::run::{run, RunOptions, RunOutcome};
 use crate::scenario::Scenario;
 use crate::study::{ceiling, CeilingResult, StudyOptions};
-use anyhow::{bail, Context};
-use controller::trajectory::{Geometry, Shape, Trajectory};
+use anyhow::Context;
+use controller::trajectory::Geometry;
 use std::collections::BTreeMap;
 use std::f64::consts::TAU;
 use std::fmt::Write as _;

@@ -3,8 +3,7 @@
 //! the file and line (syntax) or key (values).
 
 use crate::metrics::Metric;
-use plant_emulator::faults::{parse_target, Fault, FaultClass};
-use serde::Deserialize;
+use plant_emulator::faults::Fault;
 use std::f64::consts::TAU;
 use std::path::{Path, PathBuf};
 

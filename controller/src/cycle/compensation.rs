@@ -2,6 +2,11 @@
 //! identification, the learner and the cutting-force feed-forward.
 
 use super::*;
+use crate::estimator::Estimate;
+use crate::trajectory::smooth_step;
+use spindle::workpiece::CutForce;
+use spindle::COILS;
+use std::f64::consts::TAU;
 
 impl Controller {
     /// The tool-plane y the probes measure (runout-free when the runout is separated), m:

@@ -1,6 +1,11 @@
 //! The two clocks of the plant node: waiting for the start, the lockstep and the real-time
 //! period loops, and the end of the run.
 
+use anyhow::Context;
+use can_protocol::values::PlantState;
+use can_protocol::{BusItem, Catalog};
+use std::time::{Duration, Instant};
+
 use super::*;
 
 impl Node {

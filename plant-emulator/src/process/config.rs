@@ -1,7 +1,13 @@
 //! The plant process's configuration: the clock, the CLI's values, the plant file
 //! (`--config`), the cut schedule and the faults, validated before the bus is joined.
 
-use super::*;
+use crate::faults::{Fault, FaultClass};
+use anyhow::Context;
+use can_protocol::{BusSpec, Profile};
+use serde::Deserialize;
+use spindle::Spindle;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 /// The plant's clock.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]

@@ -1,7 +1,7 @@
 //! The plant's outgoing frames (positional encoders of its messages) and the assembly of the
 //! controller's duty frames into complete sets.
 
-use super::*;
+use can_protocol::{Catalog, DutySet, MessageEncoder};
 
 pub(super) struct Encoders {
     pub(super) status: MessageEncoder,

@@ -1,6 +1,12 @@
 //! What a plant run reports (`--report`, the exit line) and the surface it cut.
 
-use super::*;
+use crate::faults::FaultCounts;
+use crate::plant::Plant;
+use anyhow::{bail, Context};
+use std::io::Write;
+use std::path::Path;
+
+use super::Clock;
 
 /// Frames the plant rejected, by reason.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]

@@ -2,6 +2,12 @@
 //! shrunk, merged into one table.
 
 use super::*;
+use crate::run::RunOutcome;
+use crate::shard::{self, Shard};
+use anyhow::Context;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
 
 /// Options of a campaign.
 #[derive(Clone, Debug)]

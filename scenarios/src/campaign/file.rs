@@ -2,6 +2,10 @@
 //! the key.
 
 use super::*;
+use crate::metrics::Metric;
+use crate::scenario::{Scenario, ScenarioError};
+use plant_emulator::faults::{parse_target, FaultClass, ALL_CLASSES};
+use std::path::Path;
 
 impl Campaign {
     /// Read a campaign file: every key and distribution checked, the base scenario loaded,

@@ -1,6 +1,7 @@
 //! Shrinking a failing run to a minimal reproducer.
 
 use super::*;
+use std::collections::BTreeMap;
 
 /// What shrinking moves a run towards.
 #[derive(Clone, Debug, Default)]

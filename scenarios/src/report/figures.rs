@@ -2,6 +2,13 @@
 //! recorded traces.
 
 use super::*;
+use crate::plot::{figure, Panel, Series};
+use crate::study::CeilingResult;
+use anyhow::{bail, Context};
+use controller::trajectory::{Shape, Trajectory};
+use std::collections::BTreeMap;
+use std::f64::consts::TAU;
+use std::path::Path;
 
 /// Every figure of the report into `dir`.
 pub(super) fn draw(

@@ -1,6 +1,10 @@
 //! The report's text: one function per section, each writing its Markdown from the runs' checks.
 
 use super::*;
+use crate::study::CeilingResult;
+use controller::trajectory::Geometry;
+use std::collections::BTreeMap;
+use std::f64::consts::TAU;
 
 /// What every section reads: the runs, the studies and the paper point's geometry.
 pub(super) struct Cx<'a> {
@@ -60,7 +64,7 @@ pub(super) fn markdown(
     beyond_shapes(w, &cx)?;
     learning(w, &cx)?;
     tuning(w, &cx)?;
-    ceiling(w, &cx)?;
+    speed_ceiling(w, &cx)?;
     sensitivity(w, &cx)?;
     headline(w, &cx)?;
     every_check(w, &cx)?;
@@ -578,7 +582,7 @@ fn tuning(w: &mut String, cx: &Cx) -> anyhow::Result<()> {
 }
 
 /// The speed ceiling.
-fn ceiling(w: &mut String, cx: &Cx) -> anyhow::Result<()> {
+fn speed_ceiling(w: &mut String, cx: &Cx) -> anyhow::Result<()> {
     let Cx { ceilings, .. } = *cx;
     writeln!(w, "### Speed ceiling (`hil ceiling`)\n")?;
     writeln!(

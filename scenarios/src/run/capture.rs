@@ -1,6 +1,6 @@
 //! What the recorder makes of the bus: the candump log, the decoded tables stamped with
-//! simulated time, the Rerun time series, the round trip and the bus load (shared with
-//! `hil observe`).
+//! simulated time, the Rerun time series, the round trip and the bus load (the tables and the
+//! series are shared with `hil observe`).
 
 use super::{RunEnd, Traces};
 use crate::evaluate::{ideal_y, DUTY_MSGS, SENSOR_CURRENT_MSGS, SENSOR_POSITION_MSGS};
@@ -218,7 +218,7 @@ impl Capture {
 
 /// Telemetry frames [`SimStamps`] keeps: a second of simulated time at 4 kHz, far more than a
 /// frame can be late (the recorder reads the senders one after the other, and the plant never
-/// runs more than [`PACE`] ahead of what the recorder has seen).
+/// runs more than [`super::PACE`] ahead of what the recorder has seen).
 const STAMP_HISTORY: usize = 4096;
 
 /// The simulated time of recorded frames: that of the latest plant telemetry *sent* before

@@ -3,6 +3,7 @@
 
 use super::event::Bad;
 use super::*;
+use crate::metrics::Metric;
 
 /// `check[n]`, checked, in a scenario of `duration` s.
 pub(super) fn check(

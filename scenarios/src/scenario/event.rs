@@ -2,6 +2,7 @@
 //! it needs present, finite and within what its frame carries.
 
 use super::*;
+use plant_emulator::faults::{parse_target, Fault, FaultClass};
 
 /// The error of a key of the file being read.
 pub(super) type Bad<'a> = dyn Fn(&str, String) -> ScenarioError + 'a;

@@ -1,7 +1,8 @@
 //! The schema of a scenario file as serde reads it (checked and turned into a [`Scenario`]
 //! by `Scenario::from_toml_str`).
 
-use super::*;
+use serde::Deserialize;
+use std::path::PathBuf;
 
 #[derive(Deserialize, Debug)]
 #[serde(deny_unknown_fields)]
