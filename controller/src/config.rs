@@ -335,160 +335,22 @@ impl ControllerConfig {
             Profile::Classic => (&f.tuning.classic, "tuning.classic"),
         };
         let (t, tkey) = tf;
-        let pos = |key: &str, v: f64| -> Result<f64, ConfigError> {
-            if v.is_finite() && v > 0.0 {
-                Ok(v)
-            } else {
-                Err(bad(
-                    &format!("{tkey}.{key}"),
-                    format!("must be > 0, got {v}"),
-                ))
-            }
-        };
-        let pair = |key: &str, v: [f64; 2]| -> Result<[f64; 2], ConfigError> {
-            Ok([hz(pos(key, v[0])?), hz(pos(key, v[1])?)])
-        };
-        let period = profile.period();
-        let tuning = Tuning {
-            period,
-            poles: Poles {
-                radial: pair("radial_poles_hz", t.radial_poles_hz)?,
-                tilt: pair("tilt_poles_hz", t.tilt_poles_hz)?,
-                axial: pair("axial_poles_hz", t.axial_poles_hz)?,
-            },
-            observer: ObserverTuning {
-                position_pole: hz(pos("observer_pole_hz", t.observer_pole_hz)?),
-                angle_bandwidth: hz(pos("angle_bandwidth_hz", t.angle_bandwidth_hz)?),
-            },
-            current_bandwidth: hz(pos("current_bandwidth_hz", t.current_bandwidth_hz)?),
-            loop_delay: match t.loop_delay_us {
-                Some(d) if d.is_finite() && d >= 0.0 => d * 1e-6,
-                Some(d) => {
-                    return Err(bad(
-                        &format!("{tkey}.loop_delay_us"),
-                        format!("must be ≥ 0, got {d}"),
-                    ))
-                }
-                None => default_loop_delay(profile),
-            },
-        };
+        let tuning = tuning(t, tkey, profile, &bad)?;
+        let period = tuning.period;
         let nyquist = 0.5 / period;
-        for (k, v) in [
-            ("observer_pole_hz", t.observer_pole_hz),
-            ("current_bandwidth_hz", t.current_bandwidth_hz),
-        ] {
-            if v >= nyquist {
-                return Err(bad(
-                    &format!("{tkey}.{k}"),
-                    format!(
-                        "{v} Hz is above the Nyquist frequency of the {} profile ({nyquist} Hz)",
-                        profile.name()
-                    ),
-                ));
-            }
-        }
         let comp = LagCompensation {
             k1: t.k1,
             k2: t.k2,
             k3: t.k3,
         };
-        let tr = &f.trajectory;
-        let geometry = Geometry::from_positions(tr.tool_radius_mm * 1e-3, tr.positions, tr.edges)
-            .map_err(|e| bad("trajectory", e.to_string()))?;
-        let mut trajectory = Trajectory::new(geometry, tr.angle_offset_deg.to_radians(), period);
-        trajectory.comp = comp;
-        trajectory.ramp_time = tr.ramp_time_s.max(0.0);
-        let transition = match tr.transition_deg {
-            Some(d) if d.is_finite() && d > 0.0 => d.to_radians(),
-            Some(d) => {
-                return Err(bad(
-                    "trajectory.transition_deg",
-                    format!("must be > 0, got {d}"),
-                ))
-            }
-            None => geometry.phi_l,
-        };
-        let room = 0.5 * (TAU / f64::from(tr.edges) - geometry.phi_l);
-        if transition > room {
-            return Err(bad(
-                "trajectory.transition_deg",
-                format!(
-                    "{:.3}° leaves no room between the windows (at most {:.3}°)",
-                    transition.to_degrees(),
-                    room.to_degrees()
-                ),
-            ));
-        }
-        trajectory.shape = Shape::from_name(&tr.shape, transition)
-            .map_err(|e| bad("trajectory.shape", e.to_string()))?;
-        trajectory.lead = match t.compensation.as_str() {
-            "model" => Lead::Model {
-                delay: tuning.force_delay(),
-            },
-            "paper" => Lead::Paper,
-            other => {
-                return Err(bad(
-                    &format!("{tkey}.compensation"),
-                    format!("unknown method '{other}' (model, paper)"),
-                ))
-            }
-        };
-        let s = &f.supervisor;
-        let limits = Limits {
-            lift_time: pos("lift_time_s", s.lift_time_s)
-                .map_err(|_| bad("supervisor.lift_time_s", "must be > 0".into()))?,
-            land_time: pos("land_time_s", s.land_time_s)
-                .map_err(|_| bad("supervisor.land_time_s", "must be > 0".into()))?,
-            max_bad_sets: s.max_bad_sets,
-            error_limit: pos("error_limit_um", s.error_limit_um)
-                .map_err(|_| bad("supervisor.error_limit_um", "must be > 0".into()))?
-                * 1e-6,
-            innovation_limit: pos("innovation_limit_um", s.innovation_limit_um)
-                .map_err(|_| bad("supervisor.innovation_limit_um", "must be > 0".into()))?
-                * 1e-6,
-            current_mismatch: pos("current_mismatch_a", s.current_mismatch_a)
-                .map_err(|_| bad("supervisor.current_mismatch_a", "must be > 0".into()))?,
-            current_mismatch_periods: s.current_mismatch_periods,
-            disturbance_feedforward: s.disturbance_feedforward,
-            stuck_samples: s.stuck_samples.max(2),
-        };
+        let trajectory = trajectory(&f.trajectory, t, tkey, &tuning, comp, &bad)?;
+        let limits = limits(&f.supervisor, &bad)?;
         let lf = &f.learning;
         // The runout is identified for the learner and for the prefilter (which measures the
         // loop against the runout-free tool plane); only the learner learns.
         let runout_only = !lf.enabled && t.prefilter && lf.separate_runout;
         // Checked whether on or not: a typo must not wait until the feature is switched on.
-        {
-            if !(lf.gain > 0.0 && lf.gain < 2.0) {
-                return Err(bad(
-                    "learning.gain",
-                    format!("must be in (0, 2), got {}", lf.gain),
-                ));
-            }
-            if !(0.0..1.0).contains(&lf.leak) {
-                return Err(bad(
-                    "learning.leak",
-                    format!("must be in [0, 1), got {}", lf.leak),
-                ));
-            }
-            if !(lf.max_frequency_hz > 0.0 && lf.max_frequency_hz < nyquist) {
-                return Err(bad(
-                    "learning.max_frequency_hz",
-                    format!("must be in (0, {nyquist}) Hz, got {}", lf.max_frequency_hz),
-                ));
-            }
-            if !(lf.max_runout_um.is_finite() && lf.max_runout_um > 0.0) {
-                return Err(bad(
-                    "learning.max_runout_um",
-                    format!("must be > 0, got {}", lf.max_runout_um),
-                ));
-            }
-            if lf.runout_orders == 0 || lf.runout_orders > 32 || lf.runout_revolutions == 0 {
-                return Err(bad(
-                    "learning.runout_orders",
-                    "runout_orders must be in 1..=32 and runout_revolutions ≥ 1".into(),
-                ));
-            }
-        }
+        check_learning(lf, nyquist, &bad)?;
         let learning = (lf.enabled || runout_only).then(|| LearningConfig {
             learn: lf.enabled,
             separate_runout: lf.separate_runout,
@@ -502,55 +364,7 @@ impl ControllerConfig {
 
         let pf = &f.prefilter;
         // Checked whether on or not (the classic profile keeps it off by default).
-        {
-            if pf.revolutions == 0 || pf.revolutions > 100 {
-                return Err(bad(
-                    "prefilter.revolutions",
-                    format!("must be in 1..=100, got {}", pf.revolutions),
-                ));
-            }
-            if !(pf.max_frequency_hz.is_finite() && pf.max_frequency_hz > 0.0) {
-                return Err(bad(
-                    "prefilter.max_frequency_hz",
-                    format!("must be > 0 Hz, got {}", pf.max_frequency_hz),
-                ));
-            }
-            if !(pf.saturated_frequency_hz > 0.0
-                && pf.saturated_frequency_hz <= pf.max_frequency_hz)
-            {
-                return Err(bad(
-                    "prefilter.saturated_frequency_hz",
-                    format!(
-                        "must be in (0, max_frequency_hz = {}] Hz, got {}",
-                        pf.max_frequency_hz, pf.saturated_frequency_hz
-                    ),
-                ));
-            }
-            if !(0.0..1.0).contains(&pf.saturation_share) {
-                return Err(bad(
-                    "prefilter.saturation_share",
-                    format!("must be in [0, 1), got {}", pf.saturation_share),
-                ));
-            }
-            if !(0.0..1.0).contains(&pf.min_share) {
-                return Err(bad(
-                    "prefilter.min_share",
-                    format!("must be in [0, 1), got {}", pf.min_share),
-                ));
-            }
-            if !(pf.max_gain.is_finite() && pf.max_gain > 1.0) {
-                return Err(bad(
-                    "prefilter.max_gain",
-                    format!("must be > 1, got {}", pf.max_gain),
-                ));
-            }
-            if !(pf.max_phase_deg > 0.0 && pf.max_phase_deg < 90.0) {
-                return Err(bad(
-                    "prefilter.max_phase_deg",
-                    format!("must be in (0, 90)°, got {}", pf.max_phase_deg),
-                ));
-            }
-        }
+        check_prefilter(pf, &bad)?;
         let prefilter = t.prefilter.then(|| PrefilterConfig {
             revolutions: pf.revolutions,
             // Below the profile's Nyquist frequency, with a margin (0.8).
@@ -582,6 +396,238 @@ impl ControllerConfig {
             bus_spin: std::time::Duration::ZERO,
         })
     }
+}
+
+/// The error of a key of the file being read.
+type Bad<'a> = dyn Fn(&str, String) -> ConfigError + 'a;
+
+/// The loop tuning of the profile (`[tuning.fd]` or `[tuning.classic]`, read from `t` under
+/// `tkey`): poles, observer, current loop and loop delay, each below the profile's Nyquist
+/// frequency where it must be.
+fn tuning(t: &TuningFile, tkey: &str, profile: Profile, bad: &Bad) -> Result<Tuning, ConfigError> {
+    let pos = |key: &str, v: f64| -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(bad(
+                &format!("{tkey}.{key}"),
+                format!("must be > 0, got {v}"),
+            ))
+        }
+    };
+    let pair = |key: &str, v: [f64; 2]| -> Result<[f64; 2], ConfigError> {
+        Ok([hz(pos(key, v[0])?), hz(pos(key, v[1])?)])
+    };
+    let period = profile.period();
+    let tuning = Tuning {
+        period,
+        poles: Poles {
+            radial: pair("radial_poles_hz", t.radial_poles_hz)?,
+            tilt: pair("tilt_poles_hz", t.tilt_poles_hz)?,
+            axial: pair("axial_poles_hz", t.axial_poles_hz)?,
+        },
+        observer: ObserverTuning {
+            position_pole: hz(pos("observer_pole_hz", t.observer_pole_hz)?),
+            angle_bandwidth: hz(pos("angle_bandwidth_hz", t.angle_bandwidth_hz)?),
+        },
+        current_bandwidth: hz(pos("current_bandwidth_hz", t.current_bandwidth_hz)?),
+        loop_delay: match t.loop_delay_us {
+            Some(d) if d.is_finite() && d >= 0.0 => d * 1e-6,
+            Some(d) => {
+                return Err(bad(
+                    &format!("{tkey}.loop_delay_us"),
+                    format!("must be ≥ 0, got {d}"),
+                ))
+            }
+            None => default_loop_delay(profile),
+        },
+    };
+    let nyquist = 0.5 / period;
+    for (k, v) in [
+        ("observer_pole_hz", t.observer_pole_hz),
+        ("current_bandwidth_hz", t.current_bandwidth_hz),
+    ] {
+        if v >= nyquist {
+            return Err(bad(
+                &format!("{tkey}.{k}"),
+                format!(
+                    "{v} Hz is above the Nyquist frequency of the {} profile ({nyquist} Hz)",
+                    profile.name()
+                ),
+            ));
+        }
+    }
+    Ok(tuning)
+}
+
+/// The trajectory (`[trajectory]`) with the profile's lag compensation (`comp`, and the lead
+/// the tuning `t` names under `tkey`).
+fn trajectory(
+    tr: &TrajectoryFile,
+    t: &TuningFile,
+    tkey: &str,
+    tuning: &Tuning,
+    comp: LagCompensation,
+    bad: &Bad,
+) -> Result<Trajectory, ConfigError> {
+    let period = tuning.period;
+    let geometry = Geometry::from_positions(tr.tool_radius_mm * 1e-3, tr.positions, tr.edges)
+        .map_err(|e| bad("trajectory", e.to_string()))?;
+    let mut trajectory = Trajectory::new(geometry, tr.angle_offset_deg.to_radians(), period);
+    trajectory.comp = comp;
+    trajectory.ramp_time = tr.ramp_time_s.max(0.0);
+    let transition = match tr.transition_deg {
+        Some(d) if d.is_finite() && d > 0.0 => d.to_radians(),
+        Some(d) => {
+            return Err(bad(
+                "trajectory.transition_deg",
+                format!("must be > 0, got {d}"),
+            ))
+        }
+        None => geometry.phi_l,
+    };
+    let room = 0.5 * (TAU / f64::from(tr.edges) - geometry.phi_l);
+    if transition > room {
+        return Err(bad(
+            "trajectory.transition_deg",
+            format!(
+                "{:.3}° leaves no room between the windows (at most {:.3}°)",
+                transition.to_degrees(),
+                room.to_degrees()
+            ),
+        ));
+    }
+    trajectory.shape = Shape::from_name(&tr.shape, transition)
+        .map_err(|e| bad("trajectory.shape", e.to_string()))?;
+    trajectory.lead = match t.compensation.as_str() {
+        "model" => Lead::Model {
+            delay: tuning.force_delay(),
+        },
+        "paper" => Lead::Paper,
+        other => {
+            return Err(bad(
+                &format!("{tkey}.compensation"),
+                format!("unknown method '{other}' (model, paper)"),
+            ))
+        }
+    };
+    Ok(trajectory)
+}
+
+/// The supervisor's limits (`[supervisor]`), each > 0.
+fn limits(s: &SupervisorFile, bad: &Bad) -> Result<Limits, ConfigError> {
+    let positive = |v: f64| {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(())
+        }
+    };
+    Ok(Limits {
+        lift_time: positive(s.lift_time_s)
+            .map_err(|_| bad("supervisor.lift_time_s", "must be > 0".into()))?,
+        land_time: positive(s.land_time_s)
+            .map_err(|_| bad("supervisor.land_time_s", "must be > 0".into()))?,
+        max_bad_sets: s.max_bad_sets,
+        error_limit: positive(s.error_limit_um)
+            .map_err(|_| bad("supervisor.error_limit_um", "must be > 0".into()))?
+            * 1e-6,
+        innovation_limit: positive(s.innovation_limit_um)
+            .map_err(|_| bad("supervisor.innovation_limit_um", "must be > 0".into()))?
+            * 1e-6,
+        current_mismatch: positive(s.current_mismatch_a)
+            .map_err(|_| bad("supervisor.current_mismatch_a", "must be > 0".into()))?,
+        current_mismatch_periods: s.current_mismatch_periods,
+        disturbance_feedforward: s.disturbance_feedforward,
+        stuck_samples: s.stuck_samples.max(2),
+    })
+}
+
+/// The `[learning]` table's values, checked whether learning is on or not (a typo must not wait
+/// until the feature is switched on).
+fn check_learning(lf: &LearningFile, nyquist: f64, bad: &Bad) -> Result<(), ConfigError> {
+    if !(lf.gain > 0.0 && lf.gain < 2.0) {
+        return Err(bad(
+            "learning.gain",
+            format!("must be in (0, 2), got {}", lf.gain),
+        ));
+    }
+    if !(0.0..1.0).contains(&lf.leak) {
+        return Err(bad(
+            "learning.leak",
+            format!("must be in [0, 1), got {}", lf.leak),
+        ));
+    }
+    if !(lf.max_frequency_hz > 0.0 && lf.max_frequency_hz < nyquist) {
+        return Err(bad(
+            "learning.max_frequency_hz",
+            format!("must be in (0, {nyquist}) Hz, got {}", lf.max_frequency_hz),
+        ));
+    }
+    if !(lf.max_runout_um.is_finite() && lf.max_runout_um > 0.0) {
+        return Err(bad(
+            "learning.max_runout_um",
+            format!("must be > 0, got {}", lf.max_runout_um),
+        ));
+    }
+    if lf.runout_orders == 0 || lf.runout_orders > 32 || lf.runout_revolutions == 0 {
+        return Err(bad(
+            "learning.runout_orders",
+            "runout_orders must be in 1..=32 and runout_revolutions ≥ 1".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// The `[prefilter]` table's values, checked whether the prefilter is on or not (the classic
+/// profile keeps it off by default).
+fn check_prefilter(pf: &PrefilterFile, bad: &Bad) -> Result<(), ConfigError> {
+    if pf.revolutions == 0 || pf.revolutions > 100 {
+        return Err(bad(
+            "prefilter.revolutions",
+            format!("must be in 1..=100, got {}", pf.revolutions),
+        ));
+    }
+    if !(pf.max_frequency_hz.is_finite() && pf.max_frequency_hz > 0.0) {
+        return Err(bad(
+            "prefilter.max_frequency_hz",
+            format!("must be > 0 Hz, got {}", pf.max_frequency_hz),
+        ));
+    }
+    if !(pf.saturated_frequency_hz > 0.0 && pf.saturated_frequency_hz <= pf.max_frequency_hz) {
+        return Err(bad(
+            "prefilter.saturated_frequency_hz",
+            format!(
+                "must be in (0, max_frequency_hz = {}] Hz, got {}",
+                pf.max_frequency_hz, pf.saturated_frequency_hz
+            ),
+        ));
+    }
+    if !(0.0..1.0).contains(&pf.saturation_share) {
+        return Err(bad(
+            "prefilter.saturation_share",
+            format!("must be in [0, 1), got {}", pf.saturation_share),
+        ));
+    }
+    if !(0.0..1.0).contains(&pf.min_share) {
+        return Err(bad(
+            "prefilter.min_share",
+            format!("must be in [0, 1), got {}", pf.min_share),
+        ));
+    }
+    if !(pf.max_gain.is_finite() && pf.max_gain > 1.0) {
+        return Err(bad(
+            "prefilter.max_gain",
+            format!("must be > 1, got {}", pf.max_gain),
+        ));
+    }
+    if !(pf.max_phase_deg > 0.0 && pf.max_phase_deg < 90.0) {
+        return Err(bad(
+            "prefilter.max_phase_deg",
+            format!("must be in (0, 90)°, got {}", pf.max_phase_deg),
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
