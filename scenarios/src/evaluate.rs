@@ -255,8 +255,7 @@ impl RunData<'_> {
     pub fn value(&self, metric: Metric, probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
         let plant = self.tables.get("TEL_PLANT");
-        let rows =
-            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let rows = |t: &Table| rows_in(t, from, to);
         let num = |k: &str| self.plant[k].as_f64().unwrap_or(nan);
         let fault = |k: &str| self.plant["faults"][k].as_f64().unwrap_or(nan);
         // What both receivers rejected: the controller's counters and the plant's.
@@ -347,8 +346,7 @@ impl RunData<'_> {
     fn tracking(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
         let plant = self.tables.get("TEL_PLANT");
-        let rows =
-            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let rows = |t: &Table| rows_in(t, from, to);
         let geom = self.sc.trajectory.geometry;
         let Some(p) = plant else { return nan };
         let (t, y, ty, phi, w) = (
@@ -399,8 +397,7 @@ impl RunData<'_> {
     fn hover(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
         let plant = self.tables.get("TEL_PLANT");
-        let rows =
-            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let rows = |t: &Table| rows_in(t, from, to);
         let Some(p) = plant else { return nan };
         let (y, z) = (p.col("TrueY").unwrap_or(&[]), p.col("TrueZ").unwrap_or(&[]));
         let r: Vec<f64> = rows(p)
@@ -439,8 +436,7 @@ impl RunData<'_> {
     fn bearing_force_ac(&self, _metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
         let plant = self.tables.get("TEL_PLANT");
-        let rows =
-            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let rows = |t: &Table| rows_in(t, from, to);
         let Some(p) = plant else { return nan };
         let r = rows(p);
         let cols: Vec<&[f64]> = [
@@ -629,8 +625,7 @@ impl RunData<'_> {
     ) -> f64 {
         let nan = f64::NAN;
         let plant = self.tables.get("TEL_PLANT");
-        let rows =
-            |t: &Table| t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to);
+        let rows = |t: &Table| rows_in(t, from, to);
         let Some(p) = plant else { return nan };
         let r = rows(p);
         let (Some(w), false) = (p.col("SpinSpeed"), r.is_empty()) else {
@@ -666,6 +661,11 @@ impl RunData<'_> {
             _ => metrics::max_abs(&truth),
         }
     }
+}
+
+/// The rows of a table whose time lies in [from, to].
+fn rows_in(t: &Table, from: f64, to: f64) -> std::ops::Range<usize> {
+    t.t.partition_point(|&x| x < from)..t.t.partition_point(|&x| x <= to)
 }
 
 /// A value against a check's bounds (a non-finite value fails).

@@ -393,6 +393,25 @@ fn observe_cmd(args: ObserveArgs) -> anyhow::Result<()> {
     }
 }
 
+/// What a study starts from: the scenario with the extra settings, a runtime, the options.
+fn study_setup(
+    scenario: &Path,
+    settings: &[spindle::file::Setting],
+    out: &Path,
+    keep: bool,
+) -> anyhow::Result<(
+    Scenario,
+    tokio::runtime::Runtime,
+    scenarios::study::StudyOptions,
+)> {
+    let sc = Scenario::from_file(scenario)?.with_settings(settings)?;
+    let opts = scenarios::study::StudyOptions {
+        out: out.to_path_buf(),
+        keep,
+    };
+    Ok((sc, runtime()?, opts))
+}
+
 /// `hil tune`.
 fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
     let TuneArgs {
@@ -405,12 +424,7 @@ fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
         keep,
         settings,
     } = args;
-    let sc = Scenario::from_file(&scenario)?.with_settings(&settings)?;
-    let rt = runtime()?;
-    let opts = scenarios::study::StudyOptions {
-        out: out.clone(),
-        keep,
-    };
+    let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep)?;
     let r = scenarios::study::tune(&rt, &sc, &params, &objective, points, rounds, &opts)?;
     let fmt = |v: Option<f64>| v.map_or("infeasible".into(), |v| format!("{v:.4}"));
     println!(
@@ -442,12 +456,7 @@ fn ceiling_cmd(args: CeilingArgs) -> anyhow::Result<()> {
         keep,
         settings,
     } = args;
-    let sc = Scenario::from_file(&scenario)?.with_settings(&settings)?;
-    let rt = runtime()?;
-    let opts = scenarios::study::StudyOptions {
-        out: out.clone(),
-        keep,
-    };
+    let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep)?;
     let r = scenarios::study::ceiling(&rt, &sc, (lo, hi, step, tol), &opts)?;
     match r.rpm {
         Some(v) => println!("{}: speed ceiling {v:.1} rpm (±{tol} rpm)", sc.name),
