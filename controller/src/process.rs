@@ -122,9 +122,25 @@ pub fn runout_terms(ctl: &Controller) -> Vec<RunoutTerm> {
     out
 }
 
-struct Encoders {
+/// The controller node: its bus, codec and control law, and what it reports.
+struct Node {
+    bus: Bus,
+    codec: MappedCodec,
     tel: MessageEncoder,
     hb: MessageEncoder,
+    ctl: Controller,
+    report: ControllerReport,
+    /// E2E counters: duty sets (without a sensor counter to echo), HB_CTL, TEL_CTL.
+    counters: [u8; 3],
+    host_rx: E2eReceivers,
+    /// Compute time of each answered cycle, s.
+    compute: Vec<f64>,
+    started: Instant,
+    period: f64,
+    dc_nominal: f64,
+    sensor_timeout: std::time::Duration,
+    /// The frames besides the sensor set that the controller acts on.
+    wanted: Vec<can_protocol::CanId>,
 }
 
 /// Run the controller until a host shutdown (after landing) or a stop signal.
@@ -132,25 +148,55 @@ pub async fn run(
     cfg: ControllerConfig,
     report_path: Option<std::path::PathBuf>,
 ) -> anyhow::Result<ControllerReport> {
-    let amb = Catalog::amb();
-    let catalog = match &cfg.dbc {
-        Some(p) => Catalog::from_file(p)?,
-        None => amb.clone(),
+    let mut node = Node::new(cfg).await?;
+    let first = node.heartbeat();
+    node.bus.send(&first).await?;
+    let end: String = loop {
+        if can_protocol::shell::stop_requested() {
+            break "stop signal".into();
+        }
+        if node.ctl.finished() {
+            break "host shutdown".into();
+        }
+        let item = match tokio::time::timeout(node.sensor_timeout, node.bus.recv()).await {
+            Err(_) => {
+                node.sensor_watchdog().await?;
+                continue;
+            }
+            Ok(r) => r?,
+        };
+        match item {
+            BusItem::Frame(r) => node.frame(r.frame).await?,
+            BusItem::Event(BusEvent::Missed { sender, frames }) => {
+                tracing::warn!(sender, frames, "missed frames");
+            }
+            BusItem::Event(e) => tracing::warn!(?e, "bus event"),
+        }
     };
-    let mapping = cfg
-        .mapping
-        .clone()
-        .unwrap_or_else(|| MappedCodec::builtin(cfg.profile));
-    let mut codec = MappedCodec::new(&catalog, &mapping).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let opts = BusOptions {
-        spin: cfg.bus_spin,
-        ..BusOptions::default()
-    };
-    let mut bus = Bus::open(&cfg.bus, opts)
-        .await
-        .with_context(|| format!("joining {}", cfg.bus))?;
-    let enc = Encoders {
-        tel: MessageEncoder::new(
+    node.finish(end, report_path).await
+}
+
+impl Node {
+    /// Join the bus with the configured mapping and build the control law.
+    async fn new(cfg: ControllerConfig) -> anyhow::Result<Node> {
+        let amb = Catalog::amb();
+        let catalog = match &cfg.dbc {
+            Some(p) => Catalog::from_file(p)?,
+            None => amb.clone(),
+        };
+        let mapping = cfg
+            .mapping
+            .clone()
+            .unwrap_or_else(|| MappedCodec::builtin(cfg.profile));
+        let codec = MappedCodec::new(&catalog, &mapping).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let opts = BusOptions {
+            spin: cfg.bus_spin,
+            ..BusOptions::default()
+        };
+        let bus = Bus::open(&cfg.bus, opts)
+            .await
+            .with_context(|| format!("joining {}", cfg.bus))?;
+        let tel = MessageEncoder::new(
             amb,
             "TEL_CTL",
             &[
@@ -180,213 +226,209 @@ pub async fn run(
                 "CutForceY",
                 "CutForceZ",
             ],
-        )?,
-        hb: MessageEncoder::new(amb, "HB_CTL", &["State", "Cause", "Uptime"])?,
-    };
-    let mut ctl = Controller::new(&cfg.spindle, cfg.tuning, cfg.limits, cfg.trajectory.clone());
-    if let Some(f) = cfg.prefilter {
-        ctl.enable_prefilter(f);
+        )?;
+        let hb = MessageEncoder::new(amb, "HB_CTL", &["State", "Cause", "Uptime"])?;
+        let mut ctl = Controller::new(&cfg.spindle, cfg.tuning, cfg.limits, cfg.trajectory.clone());
+        if let Some(f) = cfg.prefilter {
+            ctl.enable_prefilter(f);
+        }
+        if let Some(l) = cfg.learning {
+            ctl.enable_learning(l);
+        }
+        ctl.cut_feedforward = cfg.cut_feedforward;
+        let wanted = [
+            "HB_PLANT",
+            "HOST_MODE",
+            "HOST_TRAJ",
+            "HOST_COMP",
+            "HOST_CUT",
+            "HOST_SPEED",
+        ]
+        .iter()
+        .map(|n| amb.message(n).map(|m| m.id))
+        .collect::<Result<_, _>>()?;
+        Ok(Node {
+            bus,
+            codec,
+            tel,
+            hb,
+            ctl,
+            report: ControllerReport::default(),
+            counters: [0; 3],
+            host_rx: E2eReceivers::default(),
+            compute: Vec::new(),
+            started: Instant::now(),
+            period: cfg.tuning.period,
+            dc_nominal: cfg.spindle.drive.dc_link,
+            sensor_timeout: cfg.sensor_timeout,
+            wanted,
+        })
     }
-    if let Some(l) = cfg.learning {
-        ctl.enable_learning(l);
-    }
-    ctl.cut_feedforward = cfg.cut_feedforward;
-    let mut report = ControllerReport::default();
-    let mut counters = [0u8; 3];
-    let mut host_rx = E2eReceivers::default();
-    let mut compute: Vec<f64> = Vec::new();
-    let started = Instant::now();
-    let period = cfg.tuning.period;
-    let dc_nominal = cfg.spindle.drive.dc_link;
 
-    let hb = |ctl: &Controller, c: &mut u8| {
-        let f = enc.hb.encode(
+    /// HB_CTL: state, cause and the controller's uptime in cycles.
+    fn heartbeat(&mut self) -> CanFrame {
+        let c = &mut self.counters[1];
+        let f = self.hb.encode(
             &[
-                f64::from(ctl.state() as u8),
-                f64::from(ctl.cause() as u8),
-                ctl.cycles as f64 * period,
+                f64::from(self.ctl.state() as u8),
+                f64::from(self.ctl.cause() as u8),
+                self.ctl.cycles as f64 * self.period,
             ],
             *c,
         );
         *c = c.wrapping_add(1);
         f
-    };
-    // The frames besides the sensor set that the controller acts on.
-    let wanted: Vec<can_protocol::CanId> = [
-        "HB_PLANT",
-        "HOST_MODE",
-        "HOST_TRAJ",
-        "HOST_COMP",
-        "HOST_CUT",
-        "HOST_SPEED",
-    ]
-    .iter()
-    .map(|n| amb.message(n).map(|m| m.id))
-    .collect::<Result<_, _>>()?;
-    let first = hb(&ctl, &mut counters[1]);
-    bus.send(&first).await?;
-    let end: String = loop {
-        if can_protocol::shell::stop_requested() {
-            break "stop signal".into();
+    }
+
+    /// Send a heartbeat if the state changed since the last one (the transitions are logged
+    /// and reported).
+    async fn announce(&mut self) -> anyhow::Result<()> {
+        if self.ctl.transitions.is_empty() {
+            return Ok(());
         }
-        if ctl.finished() {
-            break "host shutdown".into();
+        let list: Vec<_> = self.ctl.transitions.drain(..).collect();
+        for (s, c) in list {
+            tracing::info!(state = ?s, cause = ?c, "transition");
+            self.report.transitions.push((s.to_string(), c.to_string()));
         }
-        let item = match tokio::time::timeout(cfg.sensor_timeout, bus.recv()).await {
-            Err(_) => {
-                if !matches!(ctl.state(), State::Idle | State::Fault) {
-                    tracing::warn!(
-                        "no sensor set for {:?}: sensor watchdog",
-                        cfg.sensor_timeout
-                    );
-                    report.sensor_timeouts += 1;
-                }
-                ctl.sensor_timeout();
-                announce(&mut ctl, &mut bus, &hb, &mut counters[1], &mut report).await?;
-                continue;
-            }
-            Ok(r) => r?,
-        };
-        let r = match item {
-            BusItem::Frame(r) => r,
-            BusItem::Event(BusEvent::Missed { sender, frames }) => {
-                tracing::warn!(sender, frames, "missed frames");
-                continue;
-            }
-            BusItem::Event(e) => {
-                tracing::warn!(?e, "bus event");
-                continue;
-            }
-        };
+        let f = self.heartbeat();
+        self.bus.send(&f).await?;
+        Ok(())
+    }
+
+    /// No sensor set within the timeout.
+    async fn sensor_watchdog(&mut self) -> anyhow::Result<()> {
+        if !matches!(self.ctl.state(), State::Idle | State::Fault) {
+            tracing::warn!(
+                "no sensor set for {:?}: sensor watchdog",
+                self.sensor_timeout
+            );
+            self.report.sensor_timeouts += 1;
+        }
+        self.ctl.sensor_timeout();
+        self.announce().await
+    }
+
+    /// Keep the estimator running over a set that could not be used (no duties are sent: the
+    /// protocol answers only complete, valid sets).
+    fn propagate(&mut self) {
+        let _ = self.ctl.step(&Input {
+            sensors: *self.codec.sensors(),
+            fresh: false,
+            dc_link: self.codec.dc_link().unwrap_or(self.dc_nominal),
+        });
+    }
+
+    /// One received frame: a sensor frame through the codec (a complete set runs a cycle),
+    /// anything else to [`Node::other_frame`].
+    async fn frame(&mut self, frame: CanFrame) -> anyhow::Result<()> {
         let t_in = Instant::now();
-        let frame = r.frame;
-        let now = started.elapsed().as_secs_f64();
-        match codec.receive(&frame, now) {
-            Received::Ignored => {}
-            Received::Stored => continue,
-            Received::Malformed => {
-                report.malformed += 1;
-                continue;
-            }
+        let now = self.started.elapsed().as_secs_f64();
+        match self.codec.receive(&frame, now) {
+            Received::Ignored => self.other_frame(&frame, now).await?,
+            Received::Stored => {}
+            Received::Malformed => self.report.malformed += 1,
             Received::BadCrc => {
-                report.bad_crc += 1;
-                report.bad_sets += 1;
-                propagate(&mut ctl, &codec, dc_nominal);
-                continue;
+                self.report.bad_crc += 1;
+                self.report.bad_sets += 1;
+                self.propagate();
             }
             Received::Repeated => {
-                report.repeated += 1;
-                report.bad_sets += 1;
-                propagate(&mut ctl, &codec, dc_nominal);
-                continue;
+                self.report.repeated += 1;
+                self.report.bad_sets += 1;
+                self.propagate();
             }
             Received::Incomplete => {
-                report.bad_sets += 1;
-                propagate(&mut ctl, &codec, dc_nominal);
-                continue;
+                self.report.bad_sets += 1;
+                self.propagate();
             }
-            Received::Complete => {
-                let out = ctl.step(&Input {
-                    sensors: *codec.sensors(),
-                    fresh: true,
-                    dc_link: codec.dc_link().unwrap_or(dc_nominal),
-                });
-                report.cycles += 1;
-                let mut frames = Vec::with_capacity(2);
-                // The duty set echoes the sensor set's counter where it has one.
-                let counter = codec.last_counter().unwrap_or(counters[0]);
-                codec.encode_duties(&DutySet { duties: out.duties }, counter, &mut frames);
-                counters[0] = counters[0].wrapping_add(1);
-                // A state change of this cycle is announced before the duty set: the plant
-                // starts its next period on the duty set, so a heartbeat after it would race
-                // that period's telemetry, and the recorder would stamp the change one period
-                // late in some runs (fault_sensor_stuck's detection time: 9.75 or 10 ms).
-                announce(&mut ctl, &mut bus, &hb, &mut counters[1], &mut report).await?;
-                for f in &frames {
-                    bus.send(f).await?;
-                }
-                let dt = t_in.elapsed().as_secs_f64();
-                compute.push(dt);
-                let e = &out.estimate;
-                let tel = enc.tel.encode(
-                    &[
-                        e.pose.y,
-                        e.pose.z,
-                        e.pose.x,
-                        e.pose.psi,
-                        e.pose.theta,
-                        out.ref_y.y,
-                        out.ref_y.a,
-                        out.forces[0],
-                        out.forces[1],
-                        out.forces[2],
-                        out.forces[3],
-                        out.forces[4],
-                        out.current_ref[0],
-                        out.current_ref[1],
-                        out.current_ref[2],
-                        out.current_ref[3],
-                        out.current_ref[4],
-                        out.current_ref[5],
-                        out.current_ref[6],
-                        out.current_ref[7],
-                        f64::from(ctl.state() as u8),
-                        dt,
-                        out.ref_z,
-                        out.cut_force.0,
-                        out.cut_force.1,
-                    ],
-                    counters[2],
-                );
-                counters[2] = counters[2].wrapping_add(1);
-                bus.send(&tel).await?;
-                if report.cycles % ((0.1 / period).round() as u64).max(1) == 0 {
-                    let f = hb(&ctl, &mut counters[1]);
-                    bus.send(&f).await?;
-                }
-                continue;
-            }
+            Received::Complete => self.cycle(t_in).await?,
         }
-        // Not a sensor frame: heartbeats and host commands (always in amb.dbc). Anything else
-        // (the plant's telemetry, other nodes' frames) is not decoded at all.
-        if !wanted.contains(&frame.id()) {
-            continue;
+        Ok(())
+    }
+
+    /// A complete sensor set: one control cycle, its duty set, its telemetry, and every 0.1 s
+    /// a heartbeat.
+    async fn cycle(&mut self, t_in: Instant) -> anyhow::Result<()> {
+        let out = self.ctl.step(&Input {
+            sensors: *self.codec.sensors(),
+            fresh: true,
+            dc_link: self.codec.dc_link().unwrap_or(self.dc_nominal),
+        });
+        self.report.cycles += 1;
+        let mut frames = Vec::with_capacity(2);
+        // The duty set echoes the sensor set's counter where it has one.
+        let counter = self.codec.last_counter().unwrap_or(self.counters[0]);
+        self.codec
+            .encode_duties(&DutySet { duties: out.duties }, counter, &mut frames);
+        self.counters[0] = self.counters[0].wrapping_add(1);
+        // A state change of this cycle is announced before the duty set: the plant starts its
+        // next period on the duty set, so a heartbeat after it would race that period's
+        // telemetry, and the recorder would stamp the change one period late in some runs
+        // (fault_sensor_stuck's detection time: 9.75 or 10 ms).
+        self.announce().await?;
+        for f in &frames {
+            self.bus.send(f).await?;
         }
-        let Some(res) = decode_named(amb, &frame) else {
-            continue;
+        let dt = t_in.elapsed().as_secs_f64();
+        self.compute.push(dt);
+        let tel = self
+            .tel
+            .encode(&telemetry(&out, self.ctl.state(), dt), self.counters[2]);
+        self.counters[2] = self.counters[2].wrapping_add(1);
+        self.bus.send(&tel).await?;
+        if self
+            .report
+            .cycles
+            .is_multiple_of(((0.1 / self.period).round() as u64).max(1))
+        {
+            let f = self.heartbeat();
+            self.bus.send(&f).await?;
+        }
+        Ok(())
+    }
+
+    /// Not a sensor frame: heartbeats and host commands (always in amb.dbc). Anything else
+    /// (the plant's telemetry, other nodes' frames) is not decoded at all.
+    async fn other_frame(&mut self, frame: &CanFrame, now: f64) -> anyhow::Result<()> {
+        if !self.wanted.contains(&frame.id()) {
+            return Ok(());
+        }
+        let Some(res) = decode_named(Catalog::amb(), frame) else {
+            return Ok(());
         };
         let (m, v) = match res {
             Ok(x) => x,
             Err(Rejection::BadCrc) => {
-                report.bad_crc += 1;
-                continue;
+                self.report.bad_crc += 1;
+                return Ok(());
             }
             Err(_) => {
-                report.malformed += 1;
-                continue;
+                self.report.malformed += 1;
+                return Ok(());
             }
         };
         let get = |n: &str| m.signal_index(n).map(|i| v[i]).unwrap_or(0.0);
         match m.name.as_str() {
             // Answer a waiting plant so it knows the controller is here.
             "HB_PLANT" if get("State") == 1.0 => {
-                let f = hb(&ctl, &mut counters[1]);
-                bus.send(&f).await?;
+                let f = self.heartbeat();
+                self.bus.send(&f).await?;
             }
             "HOST_MODE" | "HOST_TRAJ" | "HOST_COMP" | "HOST_CUT" | "HOST_SPEED" => {
-                if host_rx.classify(m, &frame, now) == E2eStatus::Repeated {
-                    report.repeated += 1;
-                    continue;
+                if self.host_rx.classify(m, frame, now) == E2eStatus::Repeated {
+                    self.report.repeated += 1;
+                    return Ok(());
                 }
                 match host_command(&m.name, &get) {
                     Some(cmd) => {
                         tracing::info!(?cmd, "host command");
-                        ctl.command(cmd);
-                        announce(&mut ctl, &mut bus, &hb, &mut counters[1], &mut report).await?;
+                        self.ctl.command(cmd);
+                        self.announce().await?;
                     }
                     None => {
                         if !(m.name == "HOST_MODE" && get("Command") == 0.0) {
-                            report.bad_commands += 1;
+                            self.report.bad_commands += 1;
                             tracing::warn!(message = %m.name, "unusable host command");
                         }
                     }
@@ -394,8 +436,65 @@ pub async fn run(
             }
             _ => {}
         }
-    };
-    report.lost = codec.lost;
+        Ok(())
+    }
+
+    /// The end of the run: the report completed and written, a last heartbeat.
+    async fn finish(
+        mut self,
+        end: String,
+        report_path: Option<std::path::PathBuf>,
+    ) -> anyhow::Result<ControllerReport> {
+        self.report.lost = self.codec.lost;
+        fill_report(&mut self.report, &self.ctl, &mut self.compute);
+        self.report.end = end;
+        let last = self.heartbeat();
+        let _ = self.bus.send(&last).await;
+        if let Some(p) = report_path {
+            std::fs::write(&p, serde_json::to_string_pretty(&self.report)?)
+                .with_context(|| format!("writing {}", p.display()))?;
+        }
+        Ok(self.report)
+    }
+}
+
+/// TEL_CTL's values in the encoder's order: estimate, reference, forces, current references,
+/// state, compute time, z reference, predicted cutting force.
+fn telemetry(out: &crate::cycle::Output, state: State, dt: f64) -> [f64; 25] {
+    let e = &out.estimate;
+    let (f, c) = (&out.forces, &out.current_ref);
+    [
+        e.pose.y,
+        e.pose.z,
+        e.pose.x,
+        e.pose.psi,
+        e.pose.theta,
+        out.ref_y.y,
+        out.ref_y.a,
+        f[0],
+        f[1],
+        f[2],
+        f[3],
+        f[4],
+        c[0],
+        c[1],
+        c[2],
+        c[3],
+        c[4],
+        c[5],
+        c[6],
+        c[7],
+        f64::from(state as u8),
+        dt,
+        out.ref_z,
+        out.cut_force.0,
+        out.cut_force.1,
+    ]
+}
+
+/// The report's figures of the control law at the end: compute-time quantiles, state, runout,
+/// learning and the prefilter's identification.
+fn fill_report(report: &mut ControllerReport, ctl: &Controller, compute: &mut [f64]) {
     compute.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
     if !compute.is_empty() {
         let q = |p: f64| compute[((compute.len() as f64 * p) as usize).min(compute.len() - 1)];
@@ -404,7 +503,7 @@ pub async fn run(
         report.compute_max_s = *compute.last().unwrap_or(&0.0);
     }
     report.state = ctl.state().to_string();
-    report.runout = runout_terms(&ctl);
+    report.runout = runout_terms(ctl);
     report.learned_revolutions = ctl.learner.as_ref().map_or(0, |l| l.revolutions);
     report.runout_rejected_um = ctl
         .learner
@@ -427,44 +526,6 @@ pub async fn run(
             })
             .collect();
     }
-    report.end = end;
-    let last = hb(&ctl, &mut counters[1]);
-    let _ = bus.send(&last).await;
-    if let Some(p) = report_path {
-        std::fs::write(&p, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", p.display()))?;
-    }
-    Ok(report)
-}
-
-/// Keep the estimator running over a set that could not be used (no duties are sent: the
-/// protocol answers only complete, valid sets).
-fn propagate(ctl: &mut Controller, codec: &MappedCodec, dc: f64) {
-    let _ = ctl.step(&Input {
-        sensors: *codec.sensors(),
-        fresh: false,
-        dc_link: codec.dc_link().unwrap_or(dc),
-    });
-}
-
-async fn announce(
-    ctl: &mut Controller,
-    bus: &mut Bus,
-    hb: &impl Fn(&Controller, &mut u8) -> CanFrame,
-    counter: &mut u8,
-    report: &mut ControllerReport,
-) -> anyhow::Result<()> {
-    if ctl.transitions.is_empty() {
-        return Ok(());
-    }
-    let list: Vec<_> = ctl.transitions.drain(..).collect();
-    for (s, c) in list {
-        tracing::info!(state = ?s, cause = ?c, "transition");
-        report.transitions.push((s.to_string(), c.to_string()));
-    }
-    let f = hb(ctl, counter);
-    bus.send(&f).await?;
-    Ok(())
 }
 
 /// A host frame's command, if usable.
