@@ -10,7 +10,7 @@ use anyhow::Context;
 use can_protocol::bench::{decode_named, Rejection};
 use can_protocol::e2e::{E2eReceivers, E2eStatus};
 use can_protocol::mapping::{MappedCodec, Received};
-use can_protocol::values::HostCommand;
+use can_protocol::values::{HostCommand, PlantState};
 use can_protocol::{
     Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, MessageEncoder,
 };
@@ -141,6 +141,8 @@ struct Node {
     sensor_timeout: std::time::Duration,
     /// The frames besides the sensor set that the controller acts on.
     wanted: Vec<can_protocol::CanId>,
+    /// The plant announced its end (HB_PLANT Stopping): no sensor set is expected any more.
+    plant_stopped: bool,
 }
 
 /// Run the controller until a host shutdown (after landing) or a stop signal.
@@ -262,6 +264,7 @@ impl Node {
             dc_nominal: cfg.spindle.drive.dc_link,
             sensor_timeout: cfg.sensor_timeout,
             wanted,
+            plant_stopped: false,
         })
     }
 
@@ -296,8 +299,14 @@ impl Node {
         Ok(())
     }
 
-    /// No sensor set within the timeout.
+    /// No sensor set within the timeout. After the plant announced its end the silence is
+    /// expected: nothing is counted and the state stays (how long the controller then lives
+    /// until it is stopped depends on the machine, so counting it made the report of two
+    /// identical runs differ).
     async fn sensor_watchdog(&mut self) -> anyhow::Result<()> {
+        if self.plant_stopped {
+            return Ok(());
+        }
         if !matches!(self.ctl.state(), State::Idle | State::Fault) {
             tracing::warn!(
                 "no sensor set for {:?}: sensor watchdog",
@@ -410,6 +419,9 @@ impl Node {
         };
         let get = |n: &str| m.signal_index(n).map(|i| v[i]).unwrap_or(0.0);
         match m.name.as_str() {
+            "HB_PLANT" if PlantState::from_value(get("State")) == Some(PlantState::Stopping) => {
+                self.plant_stopped = true;
+            }
             // Answer a waiting plant so it knows the controller is here.
             "HB_PLANT" if get("State") == 1.0 => {
                 let f = self.heartbeat();

@@ -289,11 +289,23 @@ min = 0
             b.len()
         );
     }
-    // The metrics are not compared: they are computed from the recorder's tables, whose
-    // rows are stamped on arrival and cut where the recorder stopped, and under load (the
-    // other core busy) lag_us and hover_error_rms_um differed in 1 run of 4 while every
-    // payload above was identical. Issue 12 (a recorder in simulated time) makes them
-    // repeatable; until then the payloads are the claim.
+    // The metrics too: the recorder stamps every frame with the simulated time of the
+    // telemetry sent before it, and the controller's report counts no sensor watchdog after
+    // the plant announced its end (it used to count 0 or 1, by how fast the controller was
+    // stopped). Sums over frames may add in another order when two senders' frames arrive
+    // interleaved differently: equal to 1e-9 relative.
+    let (ma, mb) = (&runs[0]["metrics"], &runs[1]["metrics"]);
+    let keys: Vec<_> = ma.as_object().unwrap().keys().collect();
+    assert_eq!(keys, mb.as_object().unwrap().keys().collect::<Vec<_>>());
+    for k in keys {
+        let (a, b) = (ma[k].as_f64(), mb[k].as_f64());
+        let same = match (a, b) {
+            (Some(a), Some(b)) => a == b || (a - b).abs() <= 1e-9 * a.abs().max(b.abs()),
+            _ => ma[k] == mb[k],
+        };
+        assert!(same, "{k}: {} vs {}", ma[k], mb[k]);
+    }
+    assert_eq!(ma["sensor_timeouts"].as_f64(), Some(0.0));
     assert!(runs.iter().all(|m| m["metrics"]["duty_sets"].is_number()));
     let _ = std::fs::remove_dir_all(&dir);
 }
