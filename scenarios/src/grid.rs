@@ -515,6 +515,23 @@ pub fn scenario_text_at(
         "\n# No backup-bearing contact (radial clearance 0.25 mm, docs/architecture.md §9).\n\
          [[check]]\nmetric = \"touchdowns\"\nequals = 0"
     );
+    targets(&mut s, profile, p, &tl, catalog, at, cut_rpm)?;
+    Ok(s)
+}
+
+/// The checks of a grid scenario: no touchdown is checked by the caller; here issue 11's
+/// targets (lag, overshoot, window error, surface), the speed in the cut and the evidence rows.
+/// `catalog`: targets are checks except the known limits; otherwise every target is a row.
+fn targets(
+    s: &mut String,
+    profile: Profile,
+    p: &Point,
+    tl: &Timeline,
+    catalog: bool,
+    at: FeedAt,
+    cut_rpm: f64,
+) -> anyhow::Result<()> {
+    let g = p.geometry()?;
     let row = |m: Metric| -> Option<&'static str> {
         if catalog && at == FeedAt::Set && m == Metric::SurfacePvUm {
             Some(
@@ -531,7 +548,7 @@ pub fn scenario_text_at(
     // ẏ at the window edges: ω dy/dp at p = 0 (= ω R sin(φ_l/2) = ωL/2).
     let dy = p.omega() * g.arc(0.0).1;
     check(
-        &mut s,
+        s,
         Metric::LagUs,
         tl.tracking,
         &format!("min = {:.1}\nmax = {:.1}", -LAG_US, LAG_US),
@@ -543,7 +560,7 @@ pub fn scenario_text_at(
         row(Metric::LagUs),
     );
     check(
-        &mut s,
+        s,
         Metric::OvershootPct,
         tl.tracking,
         &format!("max = {OVERSHOOT_PCT:.1}"),
@@ -554,7 +571,7 @@ pub fn scenario_text_at(
         row(Metric::OvershootPct),
     );
     check(
-        &mut s,
+        s,
         Metric::WindowErrorRmsUm,
         tl.tracking,
         &format!("max = {WINDOW_UM:.2}"),
@@ -564,7 +581,7 @@ pub fn scenario_text_at(
     );
     let surface_target = p.rpm <= 150.0;
     check(
-        &mut s,
+        s,
         Metric::SurfacePvUm,
         tl.surface,
         &format!("max = {SURFACE_UM:.1}"),
@@ -582,7 +599,7 @@ pub fn scenario_text_at(
     // The speed in the cut (held: it makes the feed per edge L), then evidence for the causes
     // of a miss: the window error in the cut, the bridges' saturation while tracking.
     check(
-        &mut s,
+        s,
         Metric::SpinSpeedRpm,
         tl.surface,
         &format!(
@@ -599,7 +616,7 @@ pub fn scenario_text_at(
         row(Metric::SpinSpeedRpm),
     );
     check(
-        &mut s,
+        s,
         Metric::WindowErrorRmsUm,
         tl.surface,
         &format!("max = {WINDOW_UM:.2}"),
@@ -607,14 +624,14 @@ pub fn scenario_text_at(
         Some("evidence: the window error in the cut"),
     );
     check(
-        &mut s,
+        s,
         Metric::DutySaturatedPct,
         tl.tracking,
         "max = 1.0",
         "Report row: duties at the bridges' limit while tracking (above about 1 % the overshoot is the bridges').",
         Some("evidence: the bridges' saturation while tracking"),
     );
-    Ok(s)
+    Ok(())
 }
 
 /// The catalog file name of a point's default-method scenario.
