@@ -164,57 +164,7 @@ async fn run(cli: Cli) -> Result<()> {
             count,
             idle_timeout,
             ready_file,
-        } => {
-            let mut b = Bus::open(&bus, BusOptions::default()).await?;
-            touch(&ready_file)?;
-            let iface = bus.iface_name().to_string();
-            let stdout = std::io::stdout();
-            let mut out = stdout.lock();
-            let mut n = 0u64;
-            let mut missed = 0u64;
-            while count.is_none_or(|c| n < c) {
-                let item = match idle_timeout {
-                    Some(t) => {
-                        match tokio::time::timeout(Duration::from_secs_f64(t), b.recv()).await {
-                            Ok(r) => r?,
-                            Err(_) => break,
-                        }
-                    }
-                    None => b.recv().await?,
-                };
-                let (ts, frame) = match item {
-                    BusItem::Frame(r) => (r.timestamp_ns, KernelFrame::Data(r.frame)),
-                    BusItem::Event(can_protocol::BusEvent::ErrorFrame {
-                        class,
-                        data,
-                        timestamp_ns,
-                    }) => (timestamp_ns, KernelFrame::Error { class, data }),
-                    BusItem::Event(can_protocol::BusEvent::Missed { sender, frames }) => {
-                        eprintln!("amb-can dump: missed {frames} frames from node {sender}");
-                        missed += frames;
-                        continue;
-                    }
-                    BusItem::Event(e) => {
-                        eprintln!("amb-can dump: {e:?}");
-                        continue;
-                    }
-                };
-                writeln!(
-                    out,
-                    "{}",
-                    format_record(&LogRecord {
-                        timestamp_us: ts / 1000,
-                        iface: iface.clone(),
-                        frame
-                    })
-                )?;
-                out.flush()?;
-                n += 1;
-            }
-            if missed > 0 {
-                bail!("missed {missed} frames: the record has holes");
-            }
-        }
+        } => dump(bus, count, idle_timeout, ready_file).await?,
         Cmd::Send { bus, frames } => {
             let frames = frames
                 .iter()
@@ -232,102 +182,9 @@ async fn run(cli: Cli) -> Result<()> {
             values,
             counter,
             dbc,
-        } => {
-            let cat = match &dbc {
-                Some(p) => Catalog::from_file(p)?,
-                None => Catalog::amb().clone(),
-            };
-            let mut pairs = Vec::new();
-            for v in &values {
-                let (name, value) = v
-                    .split_once('=')
-                    .with_context(|| format!("'{v}': expected SIGNAL=VALUE"))?;
-                let value: f64 = value
-                    .parse()
-                    .with_context(|| format!("'{v}': '{value}' is not a number"))?;
-                pairs.push((name, value));
-            }
-            let f = can_protocol::bench::encode_named(&cat, &message, &pairs, counter)?;
-            let mut b = Bus::open(&bus, BusOptions::default()).await?;
-            b.send(&f).await?;
-            println!("{}", can_protocol::candump::format_frame(&f));
-        }
-        Cmd::Play { bus, log, fast } => {
-            let file =
-                std::fs::File::open(&log).with_context(|| format!("opening {}", log.display()))?;
-            // Streamed: a log of any length plays in constant memory; a bad line stops the
-            // replay there, named.
-            let recs = LogReader::new(BufReader::new(file), &log.display().to_string());
-            let mut b = Bus::open(&bus, BusOptions::default()).await?;
-            let start = tokio::time::Instant::now();
-            let mut t0 = None;
-            let mut sent = 0usize;
-            for r in recs {
-                let r = r?;
-                let t0 = *t0.get_or_insert(r.timestamp_us);
-                if let KernelFrame::Data(f) = r.frame {
-                    sent += 1;
-                    if !fast {
-                        tokio::time::sleep_until(
-                            start + Duration::from_micros(r.timestamp_us.saturating_sub(t0)),
-                        )
-                        .await;
-                    }
-                    b.send(&f).await?;
-                }
-            }
-            delivered(&b, sent)?;
-        }
-        Cmd::Decode { log, dbc } => {
-            let owned;
-            let cat = match dbc {
-                Some(p) => {
-                    owned = Catalog::from_file(&p)?;
-                    &owned
-                }
-                None => Catalog::amb(),
-            };
-            let file =
-                std::fs::File::open(&log).with_context(|| format!("opening {}", log.display()))?;
-            for r in LogReader::new(BufReader::new(file), &log.display().to_string()) {
-                let r = r?;
-                let KernelFrame::Data(f) = r.frame else {
-                    continue;
-                };
-                let ts = format!(
-                    "({}.{:06})",
-                    r.timestamp_us / 1_000_000,
-                    r.timestamp_us % 1_000_000
-                );
-                match cat.decode(&f) {
-                    Ok((m, vals)) => {
-                        let body: Vec<String> = m
-                            .signals
-                            .iter()
-                            .zip(&vals)
-                            .map(|(s, v)| {
-                                format!(
-                                    "{}={}{}",
-                                    s.name,
-                                    v,
-                                    if s.unit.is_empty() {
-                                        String::new()
-                                    } else {
-                                        format!(" {}", s.unit)
-                                    }
-                                )
-                            })
-                            .collect();
-                        println!("{ts} {} {}: {}", r.iface, m.name, body.join(", "));
-                    }
-                    Err(e) => println!(
-                        "{ts} {} {}: {e}",
-                        r.iface,
-                        can_protocol::candump::format_frame(&f)
-                    ),
-                }
-            }
-        }
+        } => signal(bus, message, values, counter, dbc).await?,
+        Cmd::Play { bus, log, fast } => play(bus, log, fast).await?,
+        Cmd::Decode { log, dbc } => decode(log, dbc)?,
         Cmd::Echo {
             bus,
             count,
@@ -365,6 +222,172 @@ async fn run(cli: Cli) -> Result<()> {
                 b.data,
                 t * 1e6
             );
+        }
+    }
+    Ok(())
+}
+
+/// `amb-can dump`.
+async fn dump(
+    bus: BusSpec,
+    count: Option<u64>,
+    idle_timeout: Option<f64>,
+    ready_file: Option<PathBuf>,
+) -> Result<()> {
+    let mut b = Bus::open(&bus, BusOptions::default()).await?;
+    touch(&ready_file)?;
+    let iface = bus.iface_name().to_string();
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    let mut n = 0u64;
+    let mut missed = 0u64;
+    while count.is_none_or(|c| n < c) {
+        let item = match idle_timeout {
+            Some(t) => match tokio::time::timeout(Duration::from_secs_f64(t), b.recv()).await {
+                Ok(r) => r?,
+                Err(_) => break,
+            },
+            None => b.recv().await?,
+        };
+        let (ts, frame) = match item {
+            BusItem::Frame(r) => (r.timestamp_ns, KernelFrame::Data(r.frame)),
+            BusItem::Event(can_protocol::BusEvent::ErrorFrame {
+                class,
+                data,
+                timestamp_ns,
+            }) => (timestamp_ns, KernelFrame::Error { class, data }),
+            BusItem::Event(can_protocol::BusEvent::Missed { sender, frames }) => {
+                eprintln!("amb-can dump: missed {frames} frames from node {sender}");
+                missed += frames;
+                continue;
+            }
+            BusItem::Event(e) => {
+                eprintln!("amb-can dump: {e:?}");
+                continue;
+            }
+        };
+        writeln!(
+            out,
+            "{}",
+            format_record(&LogRecord {
+                timestamp_us: ts / 1000,
+                iface: iface.clone(),
+                frame
+            })
+        )?;
+        out.flush()?;
+        n += 1;
+    }
+    if missed > 0 {
+        bail!("missed {missed} frames: the record has holes");
+    }
+    Ok(())
+}
+
+/// `amb-can signal`.
+async fn signal(
+    bus: BusSpec,
+    message: String,
+    values: Vec<String>,
+    counter: u8,
+    dbc: Option<PathBuf>,
+) -> Result<()> {
+    let cat = match &dbc {
+        Some(p) => Catalog::from_file(p)?,
+        None => Catalog::amb().clone(),
+    };
+    let mut pairs = Vec::new();
+    for v in &values {
+        let (name, value) = v
+            .split_once('=')
+            .with_context(|| format!("'{v}': expected SIGNAL=VALUE"))?;
+        let value: f64 = value
+            .parse()
+            .with_context(|| format!("'{v}': '{value}' is not a number"))?;
+        pairs.push((name, value));
+    }
+    let f = can_protocol::bench::encode_named(&cat, &message, &pairs, counter)?;
+    let mut b = Bus::open(&bus, BusOptions::default()).await?;
+    b.send(&f).await?;
+    println!("{}", can_protocol::candump::format_frame(&f));
+    Ok(())
+}
+
+/// `amb-can play`.
+async fn play(bus: BusSpec, log: PathBuf, fast: bool) -> Result<()> {
+    let file = std::fs::File::open(&log).with_context(|| format!("opening {}", log.display()))?;
+    // Streamed: a log of any length plays in constant memory; a bad line stops the
+    // replay there, named.
+    let recs = LogReader::new(BufReader::new(file), &log.display().to_string());
+    let mut b = Bus::open(&bus, BusOptions::default()).await?;
+    let start = tokio::time::Instant::now();
+    let mut t0 = None;
+    let mut sent = 0usize;
+    for r in recs {
+        let r = r?;
+        let t0 = *t0.get_or_insert(r.timestamp_us);
+        if let KernelFrame::Data(f) = r.frame {
+            sent += 1;
+            if !fast {
+                tokio::time::sleep_until(
+                    start + Duration::from_micros(r.timestamp_us.saturating_sub(t0)),
+                )
+                .await;
+            }
+            b.send(&f).await?;
+        }
+    }
+    delivered(&b, sent)?;
+    Ok(())
+}
+
+/// `amb-can decode`.
+fn decode(log: PathBuf, dbc: Option<PathBuf>) -> Result<()> {
+    let owned;
+    let cat = match dbc {
+        Some(p) => {
+            owned = Catalog::from_file(&p)?;
+            &owned
+        }
+        None => Catalog::amb(),
+    };
+    let file = std::fs::File::open(&log).with_context(|| format!("opening {}", log.display()))?;
+    for r in LogReader::new(BufReader::new(file), &log.display().to_string()) {
+        let r = r?;
+        let KernelFrame::Data(f) = r.frame else {
+            continue;
+        };
+        let ts = format!(
+            "({}.{:06})",
+            r.timestamp_us / 1_000_000,
+            r.timestamp_us % 1_000_000
+        );
+        match cat.decode(&f) {
+            Ok((m, vals)) => {
+                let body: Vec<String> = m
+                    .signals
+                    .iter()
+                    .zip(&vals)
+                    .map(|(s, v)| {
+                        format!(
+                            "{}={}{}",
+                            s.name,
+                            v,
+                            if s.unit.is_empty() {
+                                String::new()
+                            } else {
+                                format!(" {}", s.unit)
+                            }
+                        )
+                    })
+                    .collect();
+                println!("{ts} {} {}: {}", r.iface, m.name, body.join(", "));
+            }
+            Err(e) => println!(
+                "{ts} {} {}: {e}",
+                r.iface,
+                can_protocol::candump::format_frame(&f)
+            ),
         }
     }
     Ok(())
