@@ -402,6 +402,197 @@ fn magnet(c: &Check, table: &str, m: &MagnetFile) -> Result<MagnetSpec, SpindleE
     })
 }
 
+/// The axial positions (`[layout]`): each on its side of the centre of mass and on the rotor,
+/// the probe planes apart.
+fn layout(c: &Check, l: &LayoutFile, rotor: &Rotor) -> Result<Layout, SpindleError> {
+    let half = rotor.length / 2.0;
+    let on_rotor = |key: &str, v: f64, sign: f64| -> Result<f64, SpindleError> {
+        let v = c.finite(key, v)?;
+        if v * sign <= 0.0 {
+            return Err(c.err(
+                key,
+                format!(
+                    "must be {} of the centre of mass, got {v} m",
+                    if sign > 0.0 {
+                        "in front (> 0)"
+                    } else {
+                        "behind (< 0)"
+                    }
+                ),
+            ));
+        }
+        if v.abs() > half + 1e-12 {
+            return Err(c.err(
+                key,
+                format!("{v} m is beyond the rotor end (length {} m)", rotor.length),
+            ));
+        }
+        Ok(v)
+    };
+    let layout = Layout {
+        front_bearing: on_rotor("layout.front_bearing_x_m", l.front_bearing_x_m, 1.0)?,
+        rear_bearing: on_rotor("layout.rear_bearing_x_m", l.rear_bearing_x_m, -1.0)?,
+        front_sensor: on_rotor("layout.front_sensor_x_m", l.front_sensor_x_m, 1.0)?,
+        rear_sensor: on_rotor("layout.rear_sensor_x_m", l.rear_sensor_x_m, -1.0)?,
+        tool: on_rotor("layout.tool_x_m", l.tool_x_m, 1.0)?,
+        front_backup: on_rotor("layout.front_backup_x_m", l.front_backup_x_m, 1.0)?,
+        rear_backup: on_rotor("layout.rear_backup_x_m", l.rear_backup_x_m, -1.0)?,
+    };
+    if (layout.front_sensor - layout.rear_sensor).abs() < 1e-3 {
+        return Err(c.err(
+            "layout.front_sensor_x_m",
+            "the two probe planes must be apart to measure tilt",
+        ));
+    }
+    Ok(layout)
+}
+
+/// The probes and the encoder (`[sensors]`): bias, runout terms, noise, bandwidth, a range
+/// that covers the backup bearing's `radial_clearance`.
+fn sensors(c: &Check, s: &SensorsFile, radial_clearance: f64) -> Result<Sensors, SpindleError> {
+    let mut bias = [0.0; 5];
+    for (k, v) in s.bias_um.iter().enumerate() {
+        bias[k] = c.finite("sensors.bias_um", *v)? * 1e-6;
+    }
+    let mut runout = Vec::new();
+    for (n, r) in s.runout.iter().enumerate() {
+        let key = |f: &str| format!("sensors.runout[{n}].{f}");
+        let probe = PROBE_NAMES
+            .iter()
+            .position(|p| *p == r.probe)
+            .ok_or_else(|| {
+                c.err(
+                    &key("probe"),
+                    format!(
+                        "unknown probe '{}' (expected one of {})",
+                        r.probe,
+                        PROBE_NAMES.join(", ")
+                    ),
+                )
+            })?;
+        if r.harmonic == 0 {
+            return Err(c.err(&key("harmonic"), "harmonic must be 1 or more"));
+        }
+        runout.push(Runout {
+            probe,
+            harmonic: r.harmonic,
+            amplitude: c.non_negative(&key("amplitude_um"), r.amplitude_um)? * 1e-6,
+            phase: c.finite(&key("phase_deg"), r.phase_deg)?.to_radians(),
+        });
+    }
+    if s.encoder_counts < 4 {
+        return Err(c.err(
+            "sensors.encoder_counts",
+            "need at least 4 counts per revolution",
+        ));
+    }
+    let sensors = Sensors {
+        resolution: c.positive("sensors.resolution_um", s.resolution_um)? * 1e-6,
+        noise_rms: c.non_negative("sensors.noise_rms_um", s.noise_rms_um)? * 1e-6,
+        bandwidth: c.positive("sensors.bandwidth_khz", s.bandwidth_khz)? * 1e3,
+        range: c.positive("sensors.range_mm", s.range_mm)? * 1e-3,
+        bias,
+        runout,
+        current_noise_rms: c.non_negative("sensors.current_noise_ma", s.current_noise_ma)? * 1e-3,
+        encoder_counts: s.encoder_counts,
+    };
+    if sensors.range <= radial_clearance {
+        return Err(c.err(
+            "sensors.range_mm",
+            "the probe range must cover the backup clearance",
+        ));
+    }
+    Ok(sensors)
+}
+
+/// The backup bearings (`[backup_bearing]`): clearances that catch the rotor before it
+/// touches a magnet of the `radial` or `axial` bearing.
+fn backup(
+    c: &Check,
+    b: &BackupFile,
+    radial: &MagnetSpec,
+    axial: &MagnetSpec,
+) -> Result<Backup, SpindleError> {
+    let backup = Backup {
+        radial_clearance: c
+            .positive("backup_bearing.radial_clearance_mm", b.radial_clearance_mm)?
+            * 1e-3,
+        axial_clearance: c.positive("backup_bearing.axial_clearance_mm", b.axial_clearance_mm)?
+            * 1e-3,
+        stiffness: c.positive(
+            "backup_bearing.contact_stiffness_n_per_m",
+            b.contact_stiffness_n_per_m,
+        )?,
+        damping: c.non_negative(
+            "backup_bearing.contact_damping_n_s_per_m",
+            b.contact_damping_n_s_per_m,
+        )?,
+        friction: c.non_negative(
+            "backup_bearing.friction_coefficient",
+            b.friction_coefficient,
+        )?,
+    };
+    // The backup bearing must catch the rotor before it touches a magnet: moving towards
+    // a magnet by the full clearance closes that gap by the clearance.
+    if backup.radial_clearance >= radial.air_gap {
+        return Err(c.err(
+            "backup_bearing.radial_clearance_mm",
+            format!(
+                "the backup clearance ({} mm) must be smaller than the radial air gap \
+                 ({} mm), or the rotor lands on a magnet",
+                backup.radial_clearance * 1e3,
+                radial.air_gap * 1e3
+            ),
+        ));
+    }
+    if backup.axial_clearance >= axial.air_gap {
+        return Err(c.err(
+            "backup_bearing.axial_clearance_mm",
+            format!(
+                "the axial backup clearance ({} mm) must be smaller than the axial air gap \
+                 ({} mm)",
+                backup.axial_clearance * 1e3,
+                axial.air_gap * 1e3
+            ),
+        ));
+    }
+    Ok(backup)
+}
+
+/// The radial bearing's magnet angles, rad: three, magnet 1 on top; the axial bearing has none.
+fn magnet_angles(
+    c: &Check,
+    radial: &MagnetFile,
+    axial: &MagnetFile,
+) -> Result<[f64; 3], SpindleError> {
+    let angles_deg = radial.magnet_angles_deg.ok_or_else(|| {
+        c.err(
+            "radial_bearing.magnet_angles_deg",
+            "missing: three angles in degrees",
+        )
+    })?;
+    if axial.magnet_angles_deg.is_some() {
+        return Err(c.err(
+            "axial_bearing.magnet_angles_deg",
+            "the axial bearing has two opposing magnets on the axis: no angles",
+        ));
+    }
+    let mut magnet_angles = [0.0; 3];
+    for (k, a) in angles_deg.iter().enumerate() {
+        magnet_angles[k] = c
+            .finite("radial_bearing.magnet_angles_deg", *a)?
+            .to_radians();
+    }
+    if angles_deg[0].abs() > 1e-9 {
+        return Err(c.err(
+            "radial_bearing.magnet_angles_deg",
+            "magnet 1 must be on top (0°): it carries the weight and the allocation of \
+             §3.7 assumes it",
+        ));
+    }
+    Ok(magnet_angles)
+}
+
 impl SpindleFile {
     pub(crate) fn into_spindle(self, file: &str) -> Result<Spindle, SpindleError> {
         let c = Check { file };
@@ -414,71 +605,8 @@ impl SpindleFile {
             transverse_inertia: c
                 .positive("rotor.transverse_inertia_kg_m2", r.transverse_inertia_kg_m2)?,
         };
-        let l = &self.layout;
-        let half = rotor.length / 2.0;
-        let on_rotor = |key: &str, v: f64, sign: f64| -> Result<f64, SpindleError> {
-            let v = c.finite(key, v)?;
-            if v * sign <= 0.0 {
-                return Err(c.err(
-                    key,
-                    format!(
-                        "must be {} of the centre of mass, got {v} m",
-                        if sign > 0.0 {
-                            "in front (> 0)"
-                        } else {
-                            "behind (< 0)"
-                        }
-                    ),
-                ));
-            }
-            if v.abs() > half + 1e-12 {
-                return Err(c.err(
-                    key,
-                    format!("{v} m is beyond the rotor end (length {} m)", rotor.length),
-                ));
-            }
-            Ok(v)
-        };
-        let layout = Layout {
-            front_bearing: on_rotor("layout.front_bearing_x_m", l.front_bearing_x_m, 1.0)?,
-            rear_bearing: on_rotor("layout.rear_bearing_x_m", l.rear_bearing_x_m, -1.0)?,
-            front_sensor: on_rotor("layout.front_sensor_x_m", l.front_sensor_x_m, 1.0)?,
-            rear_sensor: on_rotor("layout.rear_sensor_x_m", l.rear_sensor_x_m, -1.0)?,
-            tool: on_rotor("layout.tool_x_m", l.tool_x_m, 1.0)?,
-            front_backup: on_rotor("layout.front_backup_x_m", l.front_backup_x_m, 1.0)?,
-            rear_backup: on_rotor("layout.rear_backup_x_m", l.rear_backup_x_m, -1.0)?,
-        };
-        if (layout.front_sensor - layout.rear_sensor).abs() < 1e-3 {
-            return Err(c.err(
-                "layout.front_sensor_x_m",
-                "the two probe planes must be apart to measure tilt",
-            ));
-        }
-        let angles_deg = self.radial_bearing.magnet_angles_deg.ok_or_else(|| {
-            c.err(
-                "radial_bearing.magnet_angles_deg",
-                "missing: three angles in degrees",
-            )
-        })?;
-        if self.axial_bearing.magnet_angles_deg.is_some() {
-            return Err(c.err(
-                "axial_bearing.magnet_angles_deg",
-                "the axial bearing has two opposing magnets on the axis: no angles",
-            ));
-        }
-        let mut magnet_angles = [0.0; 3];
-        for (k, a) in angles_deg.iter().enumerate() {
-            magnet_angles[k] = c
-                .finite("radial_bearing.magnet_angles_deg", *a)?
-                .to_radians();
-        }
-        if angles_deg[0].abs() > 1e-9 {
-            return Err(c.err(
-                "radial_bearing.magnet_angles_deg",
-                "magnet 1 must be on top (0°): it carries the weight and the allocation of \
-                 §3.7 assumes it",
-            ));
-        }
+        let layout = layout(&c, &self.layout, &rotor)?;
+        let magnet_angles = magnet_angles(&c, &self.radial_bearing, &self.axial_bearing)?;
         let radial = magnet(&c, "radial_bearing", &self.radial_bearing)?;
         let axial = magnet(&c, "axial_bearing", &self.axial_bearing)?;
         let d = &self.drive;
@@ -495,105 +623,8 @@ impl SpindleFile {
                 "dead time must be well below half a PWM period",
             ));
         }
-        let b = &self.backup_bearing;
-        let backup = Backup {
-            radial_clearance: c
-                .positive("backup_bearing.radial_clearance_mm", b.radial_clearance_mm)?
-                * 1e-3,
-            axial_clearance: c
-                .positive("backup_bearing.axial_clearance_mm", b.axial_clearance_mm)?
-                * 1e-3,
-            stiffness: c.positive(
-                "backup_bearing.contact_stiffness_n_per_m",
-                b.contact_stiffness_n_per_m,
-            )?,
-            damping: c.non_negative(
-                "backup_bearing.contact_damping_n_s_per_m",
-                b.contact_damping_n_s_per_m,
-            )?,
-            friction: c.non_negative(
-                "backup_bearing.friction_coefficient",
-                b.friction_coefficient,
-            )?,
-        };
-        // The backup bearing must catch the rotor before it touches a magnet: moving towards
-        // a magnet by the full clearance closes that gap by the clearance.
-        if backup.radial_clearance >= radial.air_gap {
-            return Err(c.err(
-                "backup_bearing.radial_clearance_mm",
-                format!(
-                    "the backup clearance ({} mm) must be smaller than the radial air gap \
-                     ({} mm), or the rotor lands on a magnet",
-                    backup.radial_clearance * 1e3,
-                    radial.air_gap * 1e3
-                ),
-            ));
-        }
-        if backup.axial_clearance >= axial.air_gap {
-            return Err(c.err(
-                "backup_bearing.axial_clearance_mm",
-                format!(
-                    "the axial backup clearance ({} mm) must be smaller than the axial air gap \
-                     ({} mm)",
-                    backup.axial_clearance * 1e3,
-                    axial.air_gap * 1e3
-                ),
-            ));
-        }
-        let s = &self.sensors;
-        let mut bias = [0.0; 5];
-        for (k, v) in s.bias_um.iter().enumerate() {
-            bias[k] = c.finite("sensors.bias_um", *v)? * 1e-6;
-        }
-        let mut runout = Vec::new();
-        for (n, r) in s.runout.iter().enumerate() {
-            let key = |f: &str| format!("sensors.runout[{n}].{f}");
-            let probe = PROBE_NAMES
-                .iter()
-                .position(|p| *p == r.probe)
-                .ok_or_else(|| {
-                    c.err(
-                        &key("probe"),
-                        format!(
-                            "unknown probe '{}' (expected one of {})",
-                            r.probe,
-                            PROBE_NAMES.join(", ")
-                        ),
-                    )
-                })?;
-            if r.harmonic == 0 {
-                return Err(c.err(&key("harmonic"), "harmonic must be 1 or more"));
-            }
-            runout.push(Runout {
-                probe,
-                harmonic: r.harmonic,
-                amplitude: c.non_negative(&key("amplitude_um"), r.amplitude_um)? * 1e-6,
-                phase: c.finite(&key("phase_deg"), r.phase_deg)?.to_radians(),
-            });
-        }
-        if s.encoder_counts < 4 {
-            return Err(c.err(
-                "sensors.encoder_counts",
-                "need at least 4 counts per revolution",
-            ));
-        }
-        let sensors = Sensors {
-            resolution: c.positive("sensors.resolution_um", s.resolution_um)? * 1e-6,
-            noise_rms: c.non_negative("sensors.noise_rms_um", s.noise_rms_um)? * 1e-6,
-            bandwidth: c.positive("sensors.bandwidth_khz", s.bandwidth_khz)? * 1e3,
-            range: c.positive("sensors.range_mm", s.range_mm)? * 1e-3,
-            bias,
-            runout,
-            current_noise_rms: c.non_negative("sensors.current_noise_ma", s.current_noise_ma)?
-                * 1e-3,
-            encoder_counts: s.encoder_counts,
-        };
-        if sensors.range <= backup.radial_clearance {
-            return Err(c.err(
-                "sensors.range_mm",
-                "the probe range must cover the backup clearance",
-            ));
-        }
+        let backup = backup(&c, &self.backup_bearing, &radial, &axial)?;
+        let sensors = sensors(&c, &self.sensors, backup.radial_clearance)?;
         let m = &self.motor;
         let motor = Motor {
             max_acceleration: c
@@ -666,112 +697,4 @@ impl SpindleFile {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn with(replace: &str, by: &str) -> Result<Spindle, SpindleError> {
-        assert!(NOMINAL_TOML.contains(replace), "{replace}");
-        Spindle::from_toml_str(&NOMINAL_TOML.replacen(replace, by, 1), "test.toml")
-    }
-
-    #[test]
-    fn settings_replace_add_and_name_bad_keys() {
-        #[derive(serde::Deserialize, Debug)]
-        #[serde(deny_unknown_fields)]
-        struct T {
-            a: f64,
-            b: B,
-        }
-        #[derive(serde::Deserialize, Debug)]
-        #[serde(deny_unknown_fields)]
-        struct B {
-            shape: String,
-            n: Option<u32>,
-        }
-        let text = "a = 1.0\n[b]\nshape = \"paper\"\n";
-        let set: Vec<Setting> = ["b.shape=windowed", "b.n = 3", "a=2.5"]
-            .iter()
-            .map(|s| s.parse().unwrap())
-            .collect();
-        let t: T = parse_toml_with(text, "t.toml", &set).unwrap();
-        assert_eq!((t.a, t.b.shape.as_str(), t.b.n), (2.5, "windowed", Some(3)));
-        assert_eq!(set[0].to_string(), "b.shape=\"windowed\"");
-        let e = parse_toml_with::<T>(text, "t.toml", &["b.colour=1".parse().unwrap()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("t.toml") && e.contains("colour"), "{e}");
-        let e = parse_toml_with::<T>(text, "t.toml", &["a.x=1".parse().unwrap()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("`a.x`") && e.contains("not a table"), "{e}");
-        assert!("noequals".parse::<Setting>().is_err());
-        assert!("a..b=1".parse::<Setting>().is_err());
-        let table: toml::Table = toml::from_str("[x.y]\nz = 1\n[w]\nv = \"s\"").unwrap();
-        let flat: Vec<String> = flatten_settings(&table)
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        assert_eq!(flat, ["w.v=\"s\"", "x.y.z=1"]);
-    }
-
-    #[test]
-    fn negative_mass_names_file_and_key() {
-        let e = with("mass_kg = 10.0", "mass_kg = -1.0")
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("test.toml") && e.contains("rotor.mass_kg"),
-            "{e}"
-        );
-    }
-
-    #[test]
-    fn gap_not_larger_than_backup_clearance_is_rejected() {
-        let e = with("radial_clearance_mm = 0.25", "radial_clearance_mm = 0.5")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("backup_bearing.radial_clearance_mm"), "{e}");
-    }
-
-    #[test]
-    fn unknown_key_and_wrong_type_give_line() {
-        let e = with("mass_kg = 10.0", "mass_kg = 10.0\nmas_kg = 3")
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("test.toml") && e.contains("line 10") && e.contains("mas_kg"),
-            "{e}"
-        );
-        let e = with("edges = 2", "edges = \"two\"")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("line") && e.contains("test.toml"), "{e}");
-    }
-
-    #[test]
-    fn unknown_probe_and_bad_layout() {
-        let e = with("probe = \"rear_z\"", "probe = \"rear_q\"")
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("sensors.runout[5].probe") && e.contains("rear_q"),
-            "{e}"
-        );
-        let e = with("tool_x_m = 0.30", "tool_x_m = 0.40")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("layout.tool_x_m") && e.contains("beyond"), "{e}");
-        let e = with("front_sensor_x_m = 0.22", "front_sensor_x_m = -0.22")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("layout.front_sensor_x_m"), "{e}");
-    }
-
-    #[test]
-    fn missing_file_is_an_error_naming_it() {
-        let e = Spindle::from_file(Path::new("/nonexistent/spindle.toml"))
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("/nonexistent/spindle.toml"), "{e}");
-    }
-}
+mod tests;
