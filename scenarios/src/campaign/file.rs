@@ -45,26 +45,7 @@ impl Campaign {
                 format!("must be in 1..=10000000, got {}", f.runs),
             ));
         }
-        let profiles = match &f.profile {
-            None => Vec::new(),
-            Some(toml::Value::String(s)) => vec![s.clone()],
-            Some(toml::Value::Array(a)) => a
-                .iter()
-                .map(|v| v.as_str().map(str::to_string))
-                .collect::<Option<Vec<_>>>()
-                .filter(|v| !v.is_empty())
-                .ok_or_else(|| bad("profile", "expected a list of profile names".into()))?,
-            Some(v) => {
-                return Err(bad(
-                    "profile",
-                    format!("expected a name or a list, got {v}"),
-                ))
-            }
-        };
-        for p in &profiles {
-            p.parse::<can_protocol::Profile>()
-                .map_err(|e: String| bad("profile", e))?;
-        }
+        let profiles = profiles(&f.profile, &bad)?;
         let speed = match &f.speed_rpm {
             None => None,
             Some(v) => {
@@ -81,45 +62,7 @@ impl Campaign {
             None => None,
             Some(ff) => Some(fault_spec(ff, base.duration, &|k, m| bad(k, m))?),
         };
-        // Spindle tolerances: leaves are distributions, nominal values from the base's file
-        // with the base's own settings.
-        let nominal_text = match &base.spindle {
-            Some(p) => std::fs::read_to_string(p)
-                .map_err(|e| bad("spindle_settings", format!("{}: {e}", p.display())))?,
-            None => spindle::NOMINAL_TOML.to_string(),
-        };
-        let mut nominal_table: toml::Table =
-            spindle::file::parse_toml(&nominal_text, "the base's spindle file")?;
-        for s in &base.spindle_settings {
-            set_dotted(&mut nominal_table, &s.key, s.value.clone());
-        }
-        let mut spindle = Vec::new();
-        for (key, v) in dist_leaves(&f.spindle_settings) {
-            let k = format!("spindle_settings.{key}");
-            let nominal_value = get_dotted(&nominal_table, &key)
-                .ok_or_else(|| bad(&k, "no such number in the base's spindle file".into()))?;
-            let integer = matches!(nominal_value, toml::Value::Integer(_));
-            let nominal = toml_num(nominal_value).ok_or_else(|| {
-                bad(
-                    &k,
-                    format!("the spindle file's value {nominal_value} is not a number"),
-                )
-            })?;
-            let dist = Dist::parse(&v, Some(nominal)).map_err(|e| bad(&k, e))?;
-            let (lo, hi) = dist.range();
-            for x in [lo, hi] {
-                let mut settings = base.spindle_settings.clone();
-                settings.push(spindle_setting(&key, x, integer));
-                spindle::Spindle::load(base.spindle.as_deref(), &settings)
-                    .map_err(|e| bad(&k, format!("at {x}: {e}")))?;
-            }
-            spindle.push(SpindleDist {
-                key,
-                dist,
-                nominal,
-                integer,
-            });
-        }
+        let spindle = spindle_dists(&f.spindle_settings, &base, &bad)?;
         let mut invariants = Vec::new();
         for (n, t) in f.invariant.iter().enumerate() {
             invariants.push(invariant(t, n, &base_table, &base_path, &|k, m| bad(k, m))?);
@@ -166,6 +109,80 @@ impl Campaign {
             record,
         })
     }
+}
+
+/// The campaign's `profile`: a name or a list of names, each a bus profile.
+fn profiles(profile: &Option<toml::Value>, bad: &Bad) -> Result<Vec<String>, ScenarioError> {
+    let profiles = match profile {
+        None => Vec::new(),
+        Some(toml::Value::String(s)) => vec![s.clone()],
+        Some(toml::Value::Array(a)) => a
+            .iter()
+            .map(|v| v.as_str().map(str::to_string))
+            .collect::<Option<Vec<_>>>()
+            .filter(|v| !v.is_empty())
+            .ok_or_else(|| bad("profile", "expected a list of profile names".into()))?,
+        Some(v) => {
+            return Err(bad(
+                "profile",
+                format!("expected a name or a list, got {v}"),
+            ))
+        }
+    };
+    for p in &profiles {
+        p.parse::<can_protocol::Profile>()
+            .map_err(|e: String| bad("profile", e))?;
+    }
+    Ok(profiles)
+}
+
+/// The spindle tolerances (`[spindle_settings]`): each leaf a distribution around the base's
+/// nominal value, checked at both ends of its range.
+fn spindle_dists(
+    settings: &toml::Table,
+    base: &Scenario,
+    bad: &Bad,
+) -> Result<Vec<SpindleDist>, ScenarioError> {
+    // Spindle tolerances: leaves are distributions, nominal values from the base's file
+    // with the base's own settings.
+    let nominal_text = match &base.spindle {
+        Some(p) => std::fs::read_to_string(p)
+            .map_err(|e| bad("spindle_settings", format!("{}: {e}", p.display())))?,
+        None => spindle::NOMINAL_TOML.to_string(),
+    };
+    let mut nominal_table: toml::Table =
+        spindle::file::parse_toml(&nominal_text, "the base's spindle file")?;
+    for s in &base.spindle_settings {
+        set_dotted(&mut nominal_table, &s.key, s.value.clone());
+    }
+    let mut spindle = Vec::new();
+    for (key, v) in dist_leaves(settings) {
+        let k = format!("spindle_settings.{key}");
+        let nominal_value = get_dotted(&nominal_table, &key)
+            .ok_or_else(|| bad(&k, "no such number in the base's spindle file".into()))?;
+        let integer = matches!(nominal_value, toml::Value::Integer(_));
+        let nominal = toml_num(nominal_value).ok_or_else(|| {
+            bad(
+                &k,
+                format!("the spindle file's value {nominal_value} is not a number"),
+            )
+        })?;
+        let dist = Dist::parse(&v, Some(nominal)).map_err(|e| bad(&k, e))?;
+        let (lo, hi) = dist.range();
+        for x in [lo, hi] {
+            let mut settings = base.spindle_settings.clone();
+            settings.push(spindle_setting(&key, x, integer));
+            spindle::Spindle::load(base.spindle.as_deref(), &settings)
+                .map_err(|e| bad(&k, format!("at {x}: {e}")))?;
+        }
+        spindle.push(SpindleDist {
+            key,
+            dist,
+            nominal,
+            integer,
+        });
+    }
+    Ok(spindle)
 }
 
 /// The distribution leaves of a nested settings table: (dotted key, value).
