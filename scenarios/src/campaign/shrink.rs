@@ -61,34 +61,6 @@ pub fn shrink(
             }
         }
     };
-    // Bisect a number from `value` (fails) towards `target` (assumed not to): `steps`
-    // halvings, each kept when it still fails.
-    // halvings, each kept when it still fails; candidates are rounded by `round` (short
-    // numbers in the reproducer, and a search that stops once rounding repeats a value).
-    fn bisect(
-        steps: usize,
-        (target, value): (f64, f64),
-        round: fn(f64) -> f64,
-        set: &dyn Fn(&mut RunSpec, f64),
-        cur: &mut RunSpec,
-        attempt: &mut dyn FnMut(RunSpec, &mut RunSpec) -> anyhow::Result<bool>,
-    ) -> anyhow::Result<()> {
-        let (mut lo, mut hi) = (target, value);
-        for _ in 0..steps {
-            let mid = round(0.5 * (lo + hi));
-            if mid == hi || mid == lo {
-                break;
-            }
-            let mut cand = cur.clone();
-            set(&mut cand, mid);
-            if attempt(cand, cur)? {
-                hi = mid;
-            } else {
-                lo = mid;
-            }
-        }
-        Ok(())
-    }
     loop {
         let before = cur.clone();
         for k in (0..cur.faults.len()).rev() {
@@ -116,27 +88,7 @@ pub fn shrink(
                 &mut attempt,
             )?;
         }
-        for k in 0..cur.faults.len() {
-            if let Some(d) = cur.faults[k].duration {
-                let p = ctx.period.max(1e-6);
-                if d > p {
-                    let set = move |s: &mut RunSpec, v: f64| s.faults[k].duration = Some(v);
-                    bisect(3, (p, d), sig2, &set, &mut cur, &mut attempt)?;
-                }
-            }
-            let f = cur.faults[k];
-            if default_param(f.class).is_some() && f.param != benign_param(f.class) {
-                let set = move |s: &mut RunSpec, v: f64| s.faults[k].param = v;
-                bisect(
-                    3,
-                    (benign_param(f.class), f.param),
-                    sig2,
-                    &set,
-                    &mut cur,
-                    &mut attempt,
-                )?;
-            }
-        }
+        shrink_faults(&mut cur, ctx, &mut attempt)?;
         if let Some(rpm) = cur.rpm {
             let mut cand = cur.clone();
             cand.rpm = None;
@@ -158,25 +110,7 @@ pub fn shrink(
             cand.profile = None;
             attempt(cand, &mut cur)?;
         }
-        for key in cur
-            .spindle
-            .iter()
-            .map(|(k, _)| k.clone())
-            .collect::<Vec<_>>()
-        {
-            let Some(k) = cur.spindle.iter().position(|(n, _)| *n == key) else {
-                continue;
-            };
-            let mut cand = cur.clone();
-            cand.spindle.remove(k);
-            if !attempt(cand, &mut cur)? {
-                if let Some(&nominal) = ctx.nominal.get(&key) {
-                    let v = cur.spindle[k].1;
-                    let set = move |s: &mut RunSpec, x: f64| s.spindle[k].1 = x;
-                    bisect(2, (nominal, v), sig3, &set, &mut cur, &mut attempt)?;
-                }
-            }
-        }
+        shrink_spindle(&mut cur, ctx, &mut attempt)?;
         if cur == before || tried.get() >= budget {
             break;
         }
@@ -186,4 +120,90 @@ pub fn shrink(
         tried: tried.get(),
         accepted: accepted.get(),
     })
+}
+
+/// Bisect a number from `value` (fails) towards `target` (assumed not to): `steps`
+/// halvings, each kept when it still fails; candidates are rounded by `round` (short
+/// numbers in the reproducer, and a search that stops once rounding repeats a value).
+fn bisect(
+    steps: usize,
+    (target, value): (f64, f64),
+    round: fn(f64) -> f64,
+    set: &dyn Fn(&mut RunSpec, f64),
+    cur: &mut RunSpec,
+    attempt: &mut dyn FnMut(RunSpec, &mut RunSpec) -> anyhow::Result<bool>,
+) -> anyhow::Result<()> {
+    let (mut lo, mut hi) = (target, value);
+    for _ in 0..steps {
+        let mid = round(0.5 * (lo + hi));
+        if mid == hi || mid == lo {
+            break;
+        }
+        let mut cand = cur.clone();
+        set(&mut cand, mid);
+        if attempt(cand, cur)? {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Ok(())
+}
+
+/// Each fault's duration down towards one period and its parameter towards the benign value.
+fn shrink_faults(
+    cur: &mut RunSpec,
+    ctx: &ShrinkContext,
+    attempt: &mut dyn FnMut(RunSpec, &mut RunSpec) -> anyhow::Result<bool>,
+) -> anyhow::Result<()> {
+    for k in 0..cur.faults.len() {
+        if let Some(d) = cur.faults[k].duration {
+            let p = ctx.period.max(1e-6);
+            if d > p {
+                let set = move |s: &mut RunSpec, v: f64| s.faults[k].duration = Some(v);
+                bisect(3, (p, d), sig2, &set, cur, attempt)?;
+            }
+        }
+        let f = cur.faults[k];
+        if default_param(f.class).is_some() && f.param != benign_param(f.class) {
+            let set = move |s: &mut RunSpec, v: f64| s.faults[k].param = v;
+            bisect(
+                3,
+                (benign_param(f.class), f.param),
+                sig2,
+                &set,
+                cur,
+                attempt,
+            )?;
+        }
+    }
+    Ok(())
+}
+
+/// Each spindle setting dropped, or else moved towards its nominal value.
+fn shrink_spindle(
+    cur: &mut RunSpec,
+    ctx: &ShrinkContext,
+    attempt: &mut dyn FnMut(RunSpec, &mut RunSpec) -> anyhow::Result<bool>,
+) -> anyhow::Result<()> {
+    for key in cur
+        .spindle
+        .iter()
+        .map(|(k, _)| k.clone())
+        .collect::<Vec<_>>()
+    {
+        let Some(k) = cur.spindle.iter().position(|(n, _)| *n == key) else {
+            continue;
+        };
+        let mut cand = cur.clone();
+        cand.spindle.remove(k);
+        if !attempt(cand, cur)? {
+            if let Some(&nominal) = ctx.nominal.get(&key) {
+                let v = cur.spindle[k].1;
+                let set = move |s: &mut RunSpec, x: f64| s.spindle[k].1 = x;
+                bisect(2, (nominal, v), sig3, &set, cur, attempt)?;
+            }
+        }
+    }
+    Ok(())
 }
