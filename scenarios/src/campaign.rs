@@ -447,6 +447,36 @@ impl Campaign {
             }
             t.insert("spindle_settings".into(), toml::Value::Table(ss));
         }
+        let names = self.render_checks(spec, &mut t);
+        let body = toml::to_string(&t).map_err(|e| ScenarioError::Invalid {
+            file: self.path.display().to_string(),
+            key: format!("run[{}]", spec.index),
+            message: e.to_string(),
+        })?;
+        let text = format!(
+            "# Run {} of campaign {} (seed {}, run seed {:#018x}), expanded by `hil campaign`.\n\
+             # `hil run` this file to reproduce the run.\n{body}",
+            spec.index,
+            self.path.display(),
+            self.seed,
+            run_seed(self.seed, spec.index)
+        );
+        let scenario =
+            Scenario::from_toml_str(&text, path).map_err(|e| ScenarioError::Invalid {
+                file: self.path.display().to_string(),
+                key: format!("run[{}]", spec.index),
+                message: e.to_string(),
+            })?;
+        Ok(Rendered {
+            text,
+            scenario,
+            names,
+        })
+    }
+
+    /// The run's checks into `t`: the base's (if kept) and the invariants that apply to its
+    /// faults, over their windows; returns the checks' names in order.
+    fn render_checks(&self, spec: &RunSpec, t: &mut toml::Table) -> Vec<String> {
         let mut names: Vec<String> = match t.get("check") {
             Some(toml::Value::Array(a)) => a
                 .iter()
@@ -482,30 +512,7 @@ impl Campaign {
         if !checks.is_empty() {
             t.insert("check".into(), toml::Value::Array(checks));
         }
-        let body = toml::to_string(&t).map_err(|e| ScenarioError::Invalid {
-            file: self.path.display().to_string(),
-            key: format!("run[{}]", spec.index),
-            message: e.to_string(),
-        })?;
-        let text = format!(
-            "# Run {} of campaign {} (seed {}, run seed {:#018x}), expanded by `hil campaign`.\n\
-             # `hil run` this file to reproduce the run.\n{body}",
-            spec.index,
-            self.path.display(),
-            self.seed,
-            run_seed(self.seed, spec.index)
-        );
-        let scenario =
-            Scenario::from_toml_str(&text, path).map_err(|e| ScenarioError::Invalid {
-                file: self.path.display().to_string(),
-                key: format!("run[{}]", spec.index),
-                message: e.to_string(),
-            })?;
-        Ok(Rendered {
-            text,
-            scenario,
-            names,
-        })
+        names
     }
 
     /// The shortest duration shrinking may try for a run failing `invariant`: after the
