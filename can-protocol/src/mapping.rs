@@ -145,34 +145,68 @@ pub struct MappedCodec {
     pub lost: u64,
 }
 
+/// A mapped signal bound to the DBC: its message's index and the signal with its scale and
+/// offset; `what` names the mapping key in errors.
+fn bind(cat: &Catalog, r: &SignalRef, what: &str) -> Result<(usize, Bound), MappingError> {
+    let mi = cat.message_index(&r.message).map_err(|_| {
+        MappingError::Invalid(format!("{what}: no message '{}' in the DBC", r.message))
+    })?;
+    let msg = cat.message_at(mi);
+    let si = msg.signal_index(&r.signal).map_err(|_| {
+        MappingError::Invalid(format!(
+            "{what}: message '{}' has no signal '{}'",
+            r.message, r.signal
+        ))
+    })?;
+    if !(r.scale.is_finite() && r.scale != 0.0 && r.offset.is_finite()) {
+        return Err(MappingError::Invalid(format!(
+            "{what}: scale must be non-zero and finite"
+        )));
+    }
+    Ok((
+        mi,
+        Bound {
+            signal: si,
+            scale: r.scale,
+            offset: r.offset,
+        },
+    ))
+}
+
+/// The duty messages of the mapping: each of duty1..duty8 mapped once, grouped by message.
+fn bind_duties(
+    cat: &Catalog,
+    map: &std::collections::BTreeMap<String, SignalRef>,
+) -> Result<Vec<DutyMsg>, MappingError> {
+    let mut duties: Vec<DutyMsg> = Vec::new();
+    for (name, r) in map {
+        let k: usize = name
+            .strip_prefix("duty")
+            .and_then(|n| n.parse().ok())
+            .filter(|k| (1..=COILS).contains(k))
+            .ok_or_else(|| {
+                MappingError::Invalid(format!("unknown duty quantity '{name}' (duty1..duty8)"))
+            })?;
+        let (mi, b) = bind(cat, r, &format!("duties.{name}"))?;
+        match duties.iter_mut().find(|d| d.msg == mi) {
+            Some(d) => d.fields.push((k - 1, b)),
+            None => duties.push(DutyMsg {
+                msg: mi,
+                fields: vec![(k - 1, b)],
+            }),
+        }
+    }
+    if duties.iter().map(|d| d.fields.len()).sum::<usize>() != COILS {
+        return Err(MappingError::Invalid(
+            "duties: all of duty1..duty8 must be mapped once".into(),
+        ));
+    }
+    Ok(duties)
+}
+
 impl MappedCodec {
     /// Compile a mapping against a catalog; every name must exist.
     pub fn new(cat: &Catalog, m: &MappingFile) -> Result<MappedCodec, MappingError> {
-        let bind = |r: &SignalRef, what: &str| -> Result<(usize, Bound), MappingError> {
-            let mi = cat.message_index(&r.message).map_err(|_| {
-                MappingError::Invalid(format!("{what}: no message '{}' in the DBC", r.message))
-            })?;
-            let msg = cat.message_at(mi);
-            let si = msg.signal_index(&r.signal).map_err(|_| {
-                MappingError::Invalid(format!(
-                    "{what}: message '{}' has no signal '{}'",
-                    r.message, r.signal
-                ))
-            })?;
-            if !(r.scale.is_finite() && r.scale != 0.0 && r.offset.is_finite()) {
-                return Err(MappingError::Invalid(format!(
-                    "{what}: scale must be non-zero and finite"
-                )));
-            }
-            Ok((
-                mi,
-                Bound {
-                    signal: si,
-                    scale: r.scale,
-                    offset: r.offset,
-                },
-            ))
-        };
         let mut sensors: Vec<SensorMsg> = Vec::new();
         let mut seen = Vec::new();
         for (name, r) in &m.sensors {
@@ -183,7 +217,7 @@ impl MappedCodec {
                      drive_fault, dc_link)"
                 ))
             })?;
-            let (mi, b) = bind(r, &format!("sensors.{name}"))?;
+            let (mi, b) = bind(cat, r, &format!("sensors.{name}"))?;
             let in_set = !matches!(q, Quantity::Bridge | Quantity::Fault | Quantity::DcLink);
             match sensors.iter_mut().find(|s| s.msg == mi) {
                 Some(s) => {
@@ -235,29 +269,7 @@ impl MappedCodec {
                 .rposition(|s| s.in_set)
                 .ok_or_else(|| MappingError::Invalid("no sensor message".into()))?,
         };
-        let mut duties: Vec<DutyMsg> = Vec::new();
-        for (name, r) in &m.duties {
-            let k: usize = name
-                .strip_prefix("duty")
-                .and_then(|n| n.parse().ok())
-                .filter(|k| (1..=COILS).contains(k))
-                .ok_or_else(|| {
-                    MappingError::Invalid(format!("unknown duty quantity '{name}' (duty1..duty8)"))
-                })?;
-            let (mi, b) = bind(r, &format!("duties.{name}"))?;
-            match duties.iter_mut().find(|d| d.msg == mi) {
-                Some(d) => d.fields.push((k - 1, b)),
-                None => duties.push(DutyMsg {
-                    msg: mi,
-                    fields: vec![(k - 1, b)],
-                }),
-            }
-        }
-        if duties.iter().map(|d| d.fields.len()).sum::<usize>() != COILS {
-            return Err(MappingError::Invalid(
-                "duties: all of duty1..duty8 must be mapped once".into(),
-            ));
-        }
+        let mut duties = bind_duties(cat, &m.duties)?;
         duties.sort_by_key(|d| d.msg);
         let n = sensors.len();
         Ok(MappedCodec {
