@@ -70,6 +70,18 @@ impl Inputs {
     }
 }
 
+/// Generalised forces on the rotor (F_x, F_y, F_z, T_ψ, T_θ) and the torque on the spin,
+/// summed over one evaluation.
+#[derive(Clone, Copy, Debug, Default)]
+struct Wrench {
+    x: f64,
+    y: f64,
+    z: f64,
+    psi: f64,
+    theta: f64,
+    spin: f64,
+}
+
 /// Forces of the last derivative evaluation (for telemetry and tests).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Forces {
@@ -199,8 +211,7 @@ impl Model {
 
         let gaps = self.magnets.gaps(&p);
         // Generalised forces on the rotor: F_x, F_y, F_z, T_ψ, T_θ.
-        let (mut fx, mut fy, mut fz, mut tpsi, mut ttheta) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        let mut t_spin = 0.0;
+        let mut w = Wrench::default();
 
         // Radial magnets and their coils.
         for (j, &a) in self.magnets.planes.iter().enumerate() {
@@ -220,10 +231,10 @@ impl Model {
             }
             f.bearing[2 * j] = byj;
             f.bearing[2 * j + 1] = bzj;
-            fy += byj;
-            fz += bzj;
-            tpsi -= r * bzj;
-            ttheta += r * byj;
+            w.y += byj;
+            w.z += bzj;
+            w.psi -= r * bzj;
+            w.theta += r * byj;
         }
         // Axial magnets: 7 pulls towards +x (gap s − x), 8 towards −x (gap s + x).
         let mut bx = 0.0;
@@ -236,44 +247,10 @@ impl Model {
             dx[I0 + c] = self.coil_rate(c, Kind::Axial, i, g, -sign * v.x, inp);
         }
         f.bearing[4] = bx;
-        fx += bx;
+        w.x += bx;
 
-        // Backup bearings (radial, at two planes).
-        let b = &s.backup;
-        for (j, &a) in self.backup_planes.iter().enumerate() {
-            let (yj, zj) = p.at(a);
-            let rr = (yj * yj + zj * zj).sqrt();
-            let pen = rr - b.radial_clearance;
-            f.contact[j] = pen > 0.0;
-            f.contact_force[j] = 0.0;
-            if pen > 0.0 {
-                let (ny, nz) = (yj / rr, zj / rr);
-                let (vyj, vzj) = Self::plane_velocity(&p, &v, a);
-                let vn = vyj * ny + vzj * nz;
-                let normal = (b.stiffness * pen + b.damping * vn).max(0.0);
-                f.contact_force[j] = normal;
-                // Tangent t = (−n_z, n_y): slip of the rotor surface along it.
-                let vt = -vyj * nz + vzj * ny;
-                let slip = vt + omega * s.rotor.radius;
-                let ft = -b.friction * normal * (slip / FRICTION_SLIP).tanh();
-                let cy = -normal * ny - ft * nz;
-                let cz = -normal * nz + ft * ny;
-                let r = a - p.x;
-                fy += cy;
-                fz += cz;
-                tpsi -= r * cz;
-                ttheta += r * cy;
-                t_spin += ft * s.rotor.radius;
-            }
-        }
-        let pen_x = p.x.abs() - b.axial_clearance;
-        f.contact[2] = pen_x > 0.0;
-        f.contact_force[2] = 0.0;
-        if pen_x > 0.0 {
-            let normal = (b.stiffness * pen_x + b.damping * v.x * p.x.signum()).max(0.0);
-            f.contact_force[2] = normal;
-            fx -= p.x.signum() * normal;
-        }
+        // Backup bearings (radial, at two planes, and axial).
+        self.backup_contacts(&p, &v, omega, f, &mut w);
 
         // Cutting force at the tool plane.
         let at = s.layout.tool;
@@ -281,11 +258,11 @@ impl Model {
         f.cut = inp.cut;
         let (ey, ez) = inp.extra_force;
         let (cfy, cfz) = (f.cut.fy + ey, f.cut.fz + ez);
-        fy += cfy;
-        fz += cfz;
-        tpsi -= rt * cfz;
-        ttheta += rt * cfy;
-        t_spin += f.cut.torque;
+        w.y += cfy;
+        w.z += cfz;
+        w.psi -= rt * cfz;
+        w.theta += rt * cfy;
+        w.spin += f.cut.torque;
 
         // Unbalance: centrifugal force m e ω² along the unbalance's direction (cos β, sin β).
         let u = &s.unbalance;
@@ -297,10 +274,10 @@ impl Model {
                 let (sb, cb) = (phi + ph).sin_cos();
                 let fc = me * omega * omega;
                 let r = ax - p.x;
-                fy += fc * cb;
-                fz += fc * sb;
-                tpsi -= r * fc * sb;
-                ttheta += r * fc * cb;
+                w.y += fc * cb;
+                w.z += fc * sb;
+                w.psi -= r * fc * sb;
+                w.theta += r * fc * cb;
             }
         }
 
@@ -309,18 +286,60 @@ impl Model {
             .motor
             .acceleration(inp.speed_setpoint, inp.accel_limit, omega);
 
-        dx[5] = fx / self.m;
-        dx[6] = fy / self.m - G;
-        dx[7] = fz / self.m;
+        dx[5] = w.x / self.m;
+        dx[6] = w.y / self.m - G;
+        dx[7] = w.z / self.m;
         let (gpsi, gtheta) = if s.model.gyroscopic {
             (-self.j1 * omega * v.theta, self.j1 * omega * v.psi)
         } else {
             (0.0, 0.0)
         };
-        dx[8] = (tpsi + gpsi) / self.j2;
-        dx[9] = (ttheta + gtheta) / self.j2;
-        dx[11] = motor + t_spin / self.j1;
+        dx[8] = (w.psi + gpsi) / self.j2;
+        dx[9] = (w.theta + gtheta) / self.j2;
+        dx[11] = motor + w.spin / self.j1;
         dx
+    }
+
+    /// The backup bearings' contact forces (radial at two planes, axial) into `f` and `w`:
+    /// penalty normal force with damping, friction against the spinning surface.
+    #[inline]
+    fn backup_contacts(&self, p: &Pose, v: &Pose, omega: f64, f: &mut Forces, w: &mut Wrench) {
+        let s = &self.spindle;
+        let b = &s.backup;
+        for (j, &a) in self.backup_planes.iter().enumerate() {
+            let (yj, zj) = p.at(a);
+            let rr = (yj * yj + zj * zj).sqrt();
+            let pen = rr - b.radial_clearance;
+            f.contact[j] = pen > 0.0;
+            f.contact_force[j] = 0.0;
+            if pen > 0.0 {
+                let (ny, nz) = (yj / rr, zj / rr);
+                let (vyj, vzj) = Self::plane_velocity(p, v, a);
+                let vn = vyj * ny + vzj * nz;
+                let normal = (b.stiffness * pen + b.damping * vn).max(0.0);
+                f.contact_force[j] = normal;
+                // Tangent t = (−n_z, n_y): slip of the rotor surface along it.
+                let vt = -vyj * nz + vzj * ny;
+                let slip = vt + omega * s.rotor.radius;
+                let ft = -b.friction * normal * (slip / FRICTION_SLIP).tanh();
+                let cy = -normal * ny - ft * nz;
+                let cz = -normal * nz + ft * ny;
+                let r = a - p.x;
+                w.y += cy;
+                w.z += cz;
+                w.psi -= r * cz;
+                w.theta += r * cy;
+                w.spin += ft * s.rotor.radius;
+            }
+        }
+        let pen_x = p.x.abs() - b.axial_clearance;
+        f.contact[2] = pen_x > 0.0;
+        f.contact_force[2] = 0.0;
+        if pen_x > 0.0 {
+            let normal = (b.stiffness * pen_x + b.damping * v.x * p.x.signum()).max(0.0);
+            f.contact_force[2] = normal;
+            w.x -= p.x.signum() * normal;
+        }
     }
 
     #[inline]
