@@ -376,8 +376,13 @@ impl ControllerConfig {
             max_phase: pf.max_phase_deg.to_radians(),
         });
 
-        if !(f.bus.sensor_timeout_ms.is_finite() && f.bus.sensor_timeout_ms > 0.0) {
-            return Err(bad("bus.sensor_timeout_ms", "must be > 0".into()));
+        // A watchdog of more than a minute watches nothing (and 1e308 ms is no Duration:
+        // found by the loaders' fuzzing, it panicked).
+        if !(f.bus.sensor_timeout_ms > 0.0 && f.bus.sensor_timeout_ms <= 60_000.0) {
+            return Err(bad(
+                "bus.sensor_timeout_ms",
+                format!("must be in (0, 60000] ms, got {}", f.bus.sensor_timeout_ms),
+            ));
         }
         Ok(ControllerConfig {
             spindle,
@@ -633,6 +638,28 @@ fn check_prefilter(pf: &PrefilterFile, bad: &Bad) -> Result<(), ConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_sensor_timeout_no_duration_can_hold_is_an_error_not_a_panic() {
+        // Found by scenarios/tests/loader_props.rs: 1e308 ms passed `> 0` and panicked in
+        // Duration::from_secs_f64.
+        for v in ["1e308", "nan", "-1.0", "0.0", "60001.0"] {
+            let text = DEFAULT_TOML.replace(
+                "sensor_timeout_ms = 200.0",
+                &format!("sensor_timeout_ms = {v}"),
+            );
+            assert_ne!(text, DEFAULT_TOML);
+            let e = ControllerConfig::parse(&text, "c.toml", Path::new("."), None, &[])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("c.toml") && e.contains("bus.sensor_timeout_ms"),
+                "{v}: {e}"
+            );
+        }
+        let ok = DEFAULT_TOML.replace("sensor_timeout_ms = 200.0", "sensor_timeout_ms = 60000.0");
+        assert!(ControllerConfig::parse(&ok, "c.toml", Path::new("."), None, &[]).is_ok());
+    }
 
     #[test]
     fn default_is_valid() {

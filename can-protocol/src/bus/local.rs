@@ -705,3 +705,42 @@ impl Drop for LocalBus {
         let _ = std::fs::remove_dir(&self.dir);
     }
 }
+
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Cases per property: `PROPTEST_CASES` (the README's fuzzing command sets 10⁶), else 10⁴.
+    fn cases() -> u32 {
+        std::env::var("PROPTEST_CASES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(10_000)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: cases(), ..ProptestConfig::default() })]
+
+        /// Any datagram a peer could send, with or without the magic and a plausible header,
+        /// is taken as a frame, an event or a counted malformed packet: never a panic, and a
+        /// packet shorter than the header or without the magic is always counted malformed.
+        #[test]
+        fn arbitrary_packets_never_panic(
+            magic in any::<bool>(),
+            header in proptest::collection::vec(any::<u8>(), 0..HEADER + 80),
+        ) {
+            let mut d = header;
+            if magic && d.len() >= 4 {
+                d[..4].copy_from_slice(MAGIC);
+            }
+            let mut rx = Rx::new(BusOptions::default());
+            let before = rx.stats.rx_malformed;
+            rx.take(&d);
+            if d.len() < HEADER || &d[0..4] != MAGIC {
+                prop_assert_eq!(rx.stats.rx_malformed, before + 1);
+                prop_assert!(rx.batch.is_empty());
+            }
+        }
+    }
+}
