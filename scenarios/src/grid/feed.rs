@@ -24,34 +24,38 @@ pub fn feed_m_per_min(p: &Point) -> anyhow::Result<f64> {
 }
 
 /// The feed of a point, m/s, and the mean speed the drive holds over the checked stretch of
-/// the cut at that feed, rad/s.
+/// the cut at that feed, rad/s. Memoised per point and `at`: a scenario's text asks for it
+/// several times, and each answer is one or more spin simulations.
 pub fn feed(p: &Point, at: FeedAt) -> anyhow::Result<(f64, f64)> {
-    match at {
-        FeedAt::Cut => cut_point(p),
+    type Memo = Vec<((Point, FeedAt), (f64, f64))>;
+    static CACHE: std::sync::Mutex<Memo> = std::sync::Mutex::new(Vec::new());
+    let key = (*p, at);
+    let cached = |c: &Memo| c.iter().find(|(k, _)| *k == key).map(|&(_, v)| v);
+    if let Some(v) = cached(&CACHE.lock().unwrap_or_else(|e| e.into_inner())) {
+        return Ok(v);
+    }
+    let v = match at {
+        FeedAt::Cut => cut_point(p)?,
         FeedAt::Set => {
             let v = p.geometry()?.flat_feed(p.omega());
-            Ok((v, cut_speed(p, v)?))
+            (v, cut_speed(p, v)?)
         }
-    }
+    };
+    CACHE
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .push((key, v));
+    Ok(v)
 }
 
-/// The feed for f_z = L in the cut, m/s, and the mean speed in the cut at that feed, rad/s.
+/// The feed for f_z = L in the cut, m/s, and the mean speed in the cut at that feed, rad/s
+/// (uncached: [`feed`] keeps the answers).
 ///
 /// At the set speed's feed the feed per edge in the cut is L ω_set/ω_cut: about 1.15 L at six
 /// edges and R 80 mm, whose drive sags 13 %, and the flats no longer meet (the catalog's
 /// `grid_fd_100rpm_6e_r80_n48_set_speed_feed`). Solved as the fixed point
-/// ω = ω_cut(feed(ω)); each step shrinks the error by about the sag's share of ω. Memoised: a
-/// scenario's text asks for it several times.
+/// ω = ω_cut(feed(ω)); each step shrinks the error by about the sag's share of ω.
 pub fn cut_point(p: &Point) -> anyhow::Result<(f64, f64)> {
-    static CACHE: std::sync::Mutex<Vec<(Point, (f64, f64))>> = std::sync::Mutex::new(Vec::new());
-    if let Some(&(_, v)) = CACHE
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .iter()
-        .find(|(q, _)| q == p)
-    {
-        return Ok(v);
-    }
     let g = p.geometry()?;
     let set = p.omega();
     let mut omega = set;
@@ -71,12 +75,7 @@ pub fn cut_point(p: &Point) -> anyhow::Result<(f64, f64)> {
         omega * 60.0 / std::f64::consts::TAU,
         p.rpm
     );
-    let v = (g.flat_feed(omega), omega);
-    CACHE
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .push((*p, v));
-    Ok(v)
+    Ok((g.flat_feed(omega), omega))
 }
 
 /// Mean spin speed over the checked stretch of the cut (the timeline's surface window, from
