@@ -43,7 +43,7 @@ fn the_timeline_leaves_each_phase_its_revolutions() {
                 * p.radius_mm
                 * 1e-3
                 * (std::f64::consts::PI / (2.0 * f64::from(p.positions))).sin();
-            let (v, _) = cut_point(p).unwrap();
+            let (v, _) = super::feed(p, FeedAt::Cut).unwrap();
             let w = cut_speed(p, v).unwrap();
             assert!(w < p.omega(), "{p:?}");
             let per_edge = v * std::f64::consts::TAU / (w * f64::from(p.edges));
