@@ -77,6 +77,14 @@ pub fn max_name_len(base: &Path) -> usize {
         .min(super::MAX_NAME_LEN)
 }
 
+/// The directory of bus `name` under `base`, both private (see [`private_dir`]).
+pub(crate) fn bus_dir(base: &Path, name: &str) -> Result<PathBuf, BusError> {
+    private_dir(base)?;
+    let dir = base.join(name);
+    private_dir(&dir)?;
+    Ok(dir)
+}
+
 /// Create (or check) a private directory: a real directory, owned by us, mode 0700.
 pub(crate) fn private_dir(path: &Path) -> Result<(), BusError> {
     let derr = |why: String| BusError::Directory {
@@ -450,9 +458,7 @@ impl LocalBus {
 
     /// Join a local bus under an explicit base directory (tests).
     pub fn open_in(base: &Path, name: &str, opts: BusOptions) -> Result<LocalBus, BusError> {
-        private_dir(base)?;
-        let dir = base.join(name);
-        private_dir(&dir)?;
+        let dir = bus_dir(base, name)?;
         let io = |err: io::Error| BusError::Io {
             bus: format!("local-sock:{name}"),
             err,

@@ -49,8 +49,8 @@ use std::time::{Duration, Instant};
 use tokio::io::unix::AsyncFd;
 
 use super::local::{
-    accept_all, base_dir, connect_to, cvt, listen_at, private_dir, send_packet, wait_readable,
-    Epoll, Rx, HEADER, MAGIC, NODE_COUNTER, PER_POLL, RESCAN,
+    accept_all, base_dir, bus_dir, connect_to, cvt, listen_at, private_dir, send_packet,
+    wait_readable, Epoll, Rx, HEADER, MAGIC, NODE_COUNTER, PER_POLL, RESCAN,
 };
 use super::{now_ns, BusError, BusItem, BusOptions, BusStats};
 use crate::frame::{CanFrame, CANFD_MTU};
@@ -379,9 +379,7 @@ impl ShmBus {
 
     /// Join a local bus under an explicit base directory (tests).
     pub fn open_in(base: &Path, name: &str, opts: BusOptions) -> Result<ShmBus, BusError> {
-        private_dir(base)?;
-        let dir = base.join(name);
-        private_dir(&dir)?;
+        let dir = bus_dir(base, name)?;
         let io = |err: io::Error| BusError::Io {
             bus: format!("local:{name}"),
             err,
