@@ -307,33 +307,26 @@ fn wait_for(p: &Path) {
     panic!("{} never appeared", p.display());
 }
 
-#[test]
-fn sock_frames_cross_processes_in_order_and_dead_nodes_are_dropped() {
-    let xdg = tmp_base("proc-sock");
+/// A temporary runtime directory `tag` with an `amb-can dump` of `n` frames on `bus`, and a
+/// second dump on it killed (it leaves its files behind): (runtime dir, bus base dir, the
+/// live dump).
+fn dump_and_dead_node(tag: &str, bus: &str, n: usize) -> (PathBuf, PathBuf, std::process::Child) {
+    let xdg = tmp_base(tag);
     std::fs::create_dir_all(&xdg).unwrap();
     let base = xdg.join("amb-hil");
     let ready = xdg.join("ready");
-    let n = 200;
-    let child = spawn_dump(&xdg, "local-sock:p", n, &ready);
+    let child = spawn_dump(&xdg, bus, n, &ready);
     wait_for(&ready);
-    // A second process that dies without cleaning up.
     let ready2 = xdg.join("ready2");
-    let mut doomed = spawn_dump(&xdg, "local-sock:p", 1_000_000, &ready2);
+    let mut doomed = spawn_dump(&xdg, bus, 1_000_000, &ready2);
     wait_for(&ready2);
     doomed.kill().unwrap();
     doomed.wait().unwrap();
-    rt().block_on(async {
-        let mut tx = LocalBus::open_in(&base, "p", BusOptions::default()).unwrap();
-        assert_eq!(tx.peer_count(), 2, "live dump + dead node's socket file");
-        // All frames but the last: the dump exits (removing its socket file) only once it
-        // has the n-th, so here it is still on the bus and the count below sees it.
-        for i in 0..n as u32 - 1 {
-            tx.send(&frame(i)).unwrap();
-        }
-        assert_eq!(tx.stats().peers_removed, 1, "the dead node is dropped");
-        assert_eq!(tx.peer_count(), 1, "and its socket file removed");
-        tx.send(&frame(n as u32 - 1)).unwrap();
-    });
+    (xdg, base, child)
+}
+
+/// The dump exits with frames 0..n, in order, each as the candump line of `frame(i)`.
+fn assert_dump_got(child: std::process::Child, n: usize) {
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
@@ -346,6 +339,26 @@ fn sock_frames_cross_processes_in_order_and_dead_nodes_are_dropped() {
             "line {i}: {l} (want {want})"
         );
     }
+}
+
+#[test]
+fn sock_frames_cross_processes_in_order_and_dead_nodes_are_dropped() {
+    let n = 200;
+    // A dump of n frames, and a second process that dies without cleaning up.
+    let (xdg, base, child) = dump_and_dead_node("proc-sock", "local-sock:p", n);
+    rt().block_on(async {
+        let mut tx = LocalBus::open_in(&base, "p", BusOptions::default()).unwrap();
+        assert_eq!(tx.peer_count(), 2, "live dump + dead node's socket file");
+        // All frames but the last: the dump exits (removing its socket file) only once it
+        // has the n-th, so here it is still on the bus and the count below sees it.
+        for i in 0..n as u32 - 1 {
+            tx.send(&frame(i)).unwrap();
+        }
+        assert_eq!(tx.stats().peers_removed, 1, "the dead node is dropped");
+        assert_eq!(tx.peer_count(), 1, "and its socket file removed");
+        tx.send(&frame(n as u32 - 1)).unwrap();
+    });
+    assert_dump_got(child, n);
     let _ = std::fs::remove_dir_all(&xdg);
 }
 
@@ -430,19 +443,10 @@ fn shm_a_node_that_joins_sends_and_leaves_at_once_is_read_to_the_end() {
 
 #[test]
 fn shm_frames_cross_processes_in_order_and_dead_nodes_are_removed() {
-    let xdg = tmp_base("proc-shm");
-    std::fs::create_dir_all(&xdg).unwrap();
-    let base = xdg.join("amb-hil");
-    let ready = xdg.join("ready");
     let n = 200;
-    let child = spawn_dump(&xdg, "local:p", n, &ready);
-    wait_for(&ready);
-    // A second process that dies without cleaning up: its bell stays behind.
-    let ready2 = xdg.join("ready2");
-    let mut doomed = spawn_dump(&xdg, "local:p", 1_000_000, &ready2);
-    wait_for(&ready2);
-    doomed.kill().unwrap();
-    doomed.wait().unwrap();
+    // A dump of n frames, and a second process that dies without cleaning up: its bell stays
+    // behind.
+    let (xdg, base, child) = dump_and_dead_node("proc-shm", "local:p", n);
     let bells = |dir: &Path| {
         std::fs::read_dir(dir)
             .unwrap()
@@ -475,17 +479,6 @@ fn shm_frames_cross_processes_in_order_and_dead_nodes_are_removed() {
             }
         }
     });
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success());
-    let text = String::from_utf8(out.stdout).unwrap();
-    let lines: Vec<&str> = text.lines().collect();
-    assert_eq!(lines.len(), n);
-    for (i, l) in lines.iter().enumerate() {
-        let want = format_frame(&frame(i as u32));
-        assert!(
-            l.ends_with(&format!(" p {want}")),
-            "line {i}: {l} (want {want})"
-        );
-    }
+    assert_dump_got(child, n);
     let _ = std::fs::remove_dir_all(&xdg);
 }
