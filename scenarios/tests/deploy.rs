@@ -1,10 +1,10 @@
-//! The engines' files in deploy/: the Kubernetes Indexed Job and merge Job, the GitHub
-//! Actions workflow and the Dockerfile parse, carry the fields their schemas require (the
-//! batch/v1 Job fields checked by hand: no cluster here for `kubectl --dry-run=server`), and
-//! run the same `hil campaign` command on a campaign that loads.
+//! The engines' files in deploy/: the Kubernetes Indexed Job and merge Job and the GitHub
+//! Actions workflow pass their published schemas (`kubernetes-validate --strict`,
+//! `check-jsonschema`: no cluster here for `kubectl apply --dry-run=server`), and together
+//! with the Dockerfile run the same `hil campaign` command on a campaign that loads.
 //!
-//! YAML is read by python3's PyYAML (converted to JSON); without it the test prints a loud
-//! SKIPPED line.
+//! YAML is read by python3's PyYAML (converted to JSON); without it, or without a
+//! validator, the test prints a loud SKIPPED line (.ci/run installs all three).
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -37,54 +37,84 @@ fn yaml_docs(path: &Path) -> Option<Vec<Value>> {
     Some(serde_json::from_slice(&o.stdout).unwrap())
 }
 
-/// The fields of batch/v1 JobSpec and core/v1 PodSpec's containers that the manifests may
-/// use (a key outside them is a typo the API server would reject in strict mode).
-const JOB_SPEC: &[&str] = &[
-    "activeDeadlineSeconds",
-    "backoffLimit",
-    "backoffLimitPerIndex",
-    "completionMode",
-    "completions",
-    "managedBy",
-    "manualSelector",
-    "maxFailedIndexes",
-    "parallelism",
-    "podFailurePolicy",
-    "podReplacementPolicy",
-    "selector",
-    "successPolicy",
-    "suspend",
-    "template",
-    "ttlSecondsAfterFinished",
-];
-const CONTAINER: &[&str] = &[
-    "args",
-    "command",
-    "env",
-    "image",
-    "imagePullPolicy",
-    "name",
-    "resources",
-    "volumeMounts",
-    "workingDir",
-];
+/// Validate files against their published schemas with a tool nobody here wrote, or None
+/// when the tool is not installed: `kubernetes-validate --strict` (the Kubernetes 1.37
+/// OpenAPI schemas it carries; strict: an unknown field is an error, as the API server's
+/// strict field validation makes it) or `check-jsonschema --builtin-schema
+/// vendor.github-workflows` (SchemaStore's workflow schema, which it carries). Returns the
+/// tool's verdict and its output.
+fn validate(tool: &str, files: &[&Path]) -> Option<(bool, String)> {
+    let mut cmd = match tool {
+        "kubernetes-validate" => {
+            let mut c = Command::new("kubernetes-validate");
+            c.arg("--strict");
+            c
+        }
+        "check-jsonschema" => {
+            let mut c = Command::new("check-jsonschema");
+            c.args(["--builtin-schema", "vendor.github-workflows"]);
+            c
+        }
+        _ => unreachable!("{tool}"),
+    };
+    let o = cmd.args(files).output().ok()?;
+    Some((
+        o.status.success(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        ),
+    ))
+}
 
+/// The engines' files pass their schemas, and a copy with one misspelt field does not (so a
+/// validator that accepts everything fails this test).
+#[test]
+fn the_manifests_and_the_workflow_pass_their_schemas() {
+    let dir = std::env::temp_dir().join(format!("amb-hil-deploy-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cases = [
+        (
+            "kubernetes-validate",
+            vec![
+                root().join("deploy/k8s/campaign-job.yaml"),
+                root().join("deploy/k8s/merge-job.yaml"),
+            ],
+            ("completionMode:", "completionMod:"),
+        ),
+        (
+            "check-jsonschema",
+            vec![root().join("deploy/github-actions/campaign.yml")],
+            ("runs-on:", "runs_on:"),
+        ),
+    ];
+    for (tool, files, (from, to)) in cases {
+        let paths: Vec<&Path> = files.iter().map(PathBuf::as_path).collect();
+        let Some((ok, out)) = validate(tool, &paths) else {
+            println!("SKIPPED: {tool} is not installed (.ci/run installs it)");
+            continue;
+        };
+        assert!(ok, "{tool}: {out}");
+        let text = std::fs::read_to_string(&files[0]).unwrap();
+        assert!(text.contains(from), "{}", files[0].display());
+        let bad = dir.join(files[0].file_name().unwrap());
+        std::fs::write(&bad, text.replacen(from, to, 1)).unwrap();
+        let (ok, out) = validate(tool, &[&bad]).unwrap();
+        assert!(!ok, "{tool} accepted a misspelt field: {out}");
+        assert!(
+            out.contains(to.trim_end_matches(':')) || out.contains("required"),
+            "{tool}: {out}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What the schema does not say: a Job's pods never restart in place, and every mounted
+/// volume is declared.
 fn check_job(job: &Value, file: &str) {
     assert_eq!(job["apiVersion"], "batch/v1", "{file}");
     assert_eq!(job["kind"], "Job", "{file}");
-    assert!(
-        job["metadata"]["name"]
-            .as_str()
-            .is_some_and(|n| !n.is_empty()),
-        "{file}"
-    );
-    let spec = job["spec"].as_object().unwrap();
-    for k in spec.keys() {
-        assert!(
-            JOB_SPEC.contains(&k.as_str()),
-            "{file}: unknown JobSpec field {k}"
-        );
-    }
     let pod = &job["spec"]["template"]["spec"];
     // A Job's pods must not restart in place (Always is rejected for Jobs).
     assert!(
@@ -94,13 +124,6 @@ fn check_job(job: &Value, file: &str) {
     let containers = pod["containers"].as_array().unwrap();
     assert!(!containers.is_empty(), "{file}");
     for c in containers {
-        for k in c.as_object().unwrap().keys() {
-            assert!(
-                CONTAINER.contains(&k.as_str()),
-                "{file}: unknown container field {k}"
-            );
-        }
-        assert!(c["name"].is_string() && c["image"].is_string(), "{file}");
         for m in c["volumeMounts"].as_array().into_iter().flatten() {
             let name = m["name"].as_str().unwrap();
             assert!(
@@ -113,7 +136,7 @@ fn check_job(job: &Value, file: &str) {
             );
         }
     }
-    if spec.contains_key("backoffLimitPerIndex") {
+    if job["spec"].get("backoffLimitPerIndex").is_some() {
         assert_eq!(job["spec"]["completionMode"], "Indexed", "{file}");
     }
 }
