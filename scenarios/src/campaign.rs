@@ -518,7 +518,8 @@ impl Campaign {
     /// The shortest duration shrinking may try for a run failing `invariant`: after the
     /// last event and fault start, the cut's start and the end of the invariant's own
     /// window (a check over a window cut short would fail for want of data, not for the
-    /// failure being shrunk).
+    /// failure being shrunk), and for a bound on the detection time, the window's start plus
+    /// that bound.
     pub fn min_duration(&self, spec: &RunSpec, invariant: &str) -> f64 {
         let period = self.base.profile.period().max(1e-3);
         let mut t = 2.0 * period;
@@ -536,8 +537,19 @@ impl Campaign {
             t = t.max(start + period);
         }
         if let Some(inv) = self.invariants.iter().find(|i| i.name == invariant) {
-            if let Some((_, Some(to))) = inv.window(&spec.faults, spec.duration) {
-                t = t.max(to);
+            match inv.window(&spec.faults, spec.duration) {
+                Some((_, Some(to))) => t = t.max(to),
+                // A bound on the time to an answer is observable only in a run that lasts
+                // that long after the window's start (a shorter one fails it vacuously).
+                Some((from, None))
+                    if inv.check.get("metric").and_then(|m| m.as_str())
+                        == Some(Metric::DetectTimeMs.name()) =>
+                {
+                    if let Some(max_ms) = inv.check.get("max").and_then(toml_num) {
+                        t = t.max(from + max_ms * 1e-3 + period);
+                    }
+                }
+                _ => {}
             }
         }
         t
@@ -558,9 +570,14 @@ impl Campaign {
                 .iter()
                 .map(|s| (s.key.clone(), s.nominal))
                 .collect(),
-            base_events: match self.base_table.get("event") {
-                Some(toml::Value::Array(a)) => a.len(),
-                _ => 0,
+            droppable_events: match self.base_table.get("event") {
+                Some(toml::Value::Array(a)) => a
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, e)| e.get("action").and_then(|a| a.as_str()) != Some("levitate"))
+                    .map(|(k, _)| k)
+                    .collect(),
+                _ => Vec::new(),
             },
             period: self.base.profile.period(),
         }

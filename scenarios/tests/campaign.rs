@@ -291,3 +291,120 @@ fn a_bad_campaign_fails_before_any_run() {
     assert!(!out.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The stuck-probe rule of the campaign's base is set wrong through `[controller_settings]`
+/// (`supervisor.stuck_samples` = 100 000 instead of 40): the campaign finds runs whose stuck
+/// probe is not caught, and shrinks one to the lift-off and the stuck fault. The reproducer
+/// fails under `hil run`, and the same file with the setting put back passes (detection in
+/// 39 periods, 9.75 ms + one period of stamping, docs/architecture.md §8.8): it fails for
+/// the weakened setting, not for a run too short or a rotor at rest.
+#[test]
+fn a_weakened_controller_setting_is_found_and_shrunk_to_two_events() {
+    let out = tmp("weakened");
+    let o = hil(
+        &[
+            "campaign",
+            "scenarios/tests/campaign/weakened.toml",
+            "--out",
+            out.to_str().unwrap(),
+            "-j",
+            "2",
+            "--shrink-budget",
+            "16",
+        ],
+        &[],
+    );
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{stdout}");
+    let csv = String::from_utf8_lossy(&read(&out.join("results.csv"))).into_owned();
+    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    // Exactly the runs with a stuck probe fail, and only the detection invariant.
+    assert!(rows.iter().any(|r| r[col("pass")] == "false"), "{csv}");
+    for r in &rows {
+        let stuck = r[col("all_faults")].contains("sensor_stuck");
+        assert_eq!(r[col("pass")] == "false", stuck, "{r:?}");
+        if stuck {
+            assert_eq!(
+                r[col("failed")],
+                "stuck probe detected within 20 ms",
+                "{r:?}"
+            );
+        }
+    }
+    let r = rows.iter().find(|r| r[col("pass")] == "false").unwrap();
+    let index: u64 = r[col("index")].parse().unwrap();
+    let minimal = out.join(format!("run-{index:05}/minimal.toml"));
+    let text = String::from_utf8_lossy(&read(&minimal)).into_owned();
+    assert!(text.matches("[[event]]").count() <= 2, "{text}");
+    assert_eq!(
+        text.matches("class = \"sensor_stuck\"").count(),
+        1,
+        "{text}"
+    );
+    assert!(!text.contains("sensor_offset"), "{text}");
+
+    let detect = |dir: &Path| -> (bool, f64) {
+        let m: serde_json::Value =
+            serde_json::from_slice(&read(&dir.join("metrics.json"))).unwrap();
+        let c = m["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["metric"] == "detect_time_ms")
+            .unwrap();
+        (
+            c["pass"].as_bool().unwrap(),
+            c["value"].as_f64().unwrap_or(f64::NAN),
+        )
+    };
+    let weak = tmp("weakened-minimal");
+    let o = hil(
+        &[
+            "run",
+            minimal.to_str().unwrap(),
+            "--out",
+            weak.to_str().unwrap(),
+        ],
+        &[],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(!detect(&weak).0);
+    let fixed_file = out.join("fixed.toml");
+    let fixed_text: String = text
+        .lines()
+        .filter(|l| !l.contains("supervisor.stuck_samples"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert!(
+        text.contains("\"supervisor.stuck_samples\" = 100000"),
+        "{text}"
+    );
+    std::fs::write(&fixed_file, fixed_text).unwrap();
+    let fixed = tmp("weakened-fixed");
+    let o = hil(
+        &[
+            "run",
+            fixed_file.to_str().unwrap(),
+            "--out",
+            fixed.to_str().unwrap(),
+        ],
+        &[],
+    );
+    let (pass, ms) = detect(&fixed);
+    assert!(
+        o.status.success() && pass,
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    // 40 readings in a row: 39 periods of 250 µs after the first, plus one period of stamping.
+    assert!((9.75..=10.0 + 1e-9).contains(&ms), "{ms}");
+    for d in [out, weak, fixed] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

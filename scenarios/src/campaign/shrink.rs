@@ -10,8 +10,11 @@ pub struct ShrinkContext {
     pub base_rpm: Option<f64>,
     /// Nominal spindle values by key.
     pub nominal: BTreeMap<String, f64>,
-    /// Number of events of the base.
-    pub base_events: usize,
+    /// The base's events that shrinking may drop, by index: all but its `levitate`s. Every
+    /// answer to a fault is the answer of a levitated rotor; on a rotor at rest the
+    /// supervisor's fault rules are off by design, so dropping the lift-off would make an
+    /// invariant about that answer fail for a reason that is not the run's.
+    pub droppable_events: Vec<usize>,
     /// Control period, s (the shortest fault duration tried).
     pub period: f64,
 }
@@ -27,7 +30,8 @@ pub struct Shrunk {
     pub accepted: usize,
 }
 
-/// Shrink a failing run: greedy passes that each try to drop a fault, drop a base event,
+/// Shrink a failing run: greedy passes that each try to drop a fault, drop a base event
+/// (of `ctx.droppable_events`),
 /// shorten the duration (bisection down to `min_duration`), shorten each fault and move its
 /// parameter towards the benign value, put the speed and profile back to the base's and the
 /// spindle settings back to nominal (bisection when the whole step does not fail), keeping a
@@ -68,7 +72,7 @@ pub fn shrink(
             cand.faults.remove(k);
             attempt(cand, &mut cur)?;
         }
-        for k in 0..ctx.base_events {
+        for &k in &ctx.droppable_events {
             if !cur.dropped_events.contains(&k) {
                 let mut cand = cur.clone();
                 cand.dropped_events.push(k);

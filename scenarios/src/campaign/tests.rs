@@ -231,7 +231,7 @@ fn shrinking_keeps_only_what_the_failure_needs() {
     let ctx = ShrinkContext {
         base_rpm: Some(100.0),
         nominal: [("rotor.mass_kg".to_string(), 10.0)].into(),
-        base_events: 2,
+        droppable_events: vec![0, 1],
         period: 250e-6,
     };
     let mut runs = 0;
