@@ -15,6 +15,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+mod influence;
+
 /// One run's row.
 #[derive(Clone, Debug)]
 pub struct Row {
@@ -359,8 +361,9 @@ pub fn junit(rows: &[Row]) -> String {
     out
 }
 
-/// The summary: runs, failures by invariant and fault class, the failing runs with their
-/// minimal reproducers; the last line is the summed wall time.
+/// The summary: runs, failures by invariant and fault class, the draws ranked by how well
+/// they separate failing from passing runs, the failing runs with their minimal
+/// reproducers; the last line is the summed wall time.
 pub fn summary(rows: &[Row]) -> String {
     let mut out = String::new();
     let failed: Vec<&Row> = rows.iter().filter(|r| !r.pass).collect();
@@ -405,6 +408,18 @@ pub fn summary(rows: &[Row]) -> String {
         for ((inv, class), n) in &table {
             let _ = writeln!(out, "  {inv:<36} {class:<32} {n:>5}");
         }
+        let ranked = influence::ranked(rows, &columns(rows));
+        if !ranked.is_empty() {
+            let _ = writeln!(
+                out,
+                "\ninfluence of the draws on failing (|2·AUC − 1|; failures.svg):\n  {}",
+                ranked
+                    .iter()
+                    .map(|(c, s, _)| format!("{c} {s:.2}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         let _ = writeln!(out, "\nfailing runs:");
         for r in &failed {
             let _ = writeln!(
@@ -424,7 +439,8 @@ pub fn summary(rows: &[Row]) -> String {
 }
 
 /// Merge the runs under `dirs` into `out`: `junit.xml`, `results.csv`, `results.arrow`,
-/// `summary.txt`.
+/// `summary.txt`, and for a campaign `failures.svg` (the runs over the two draws that
+/// decide pass or fail most, module `influence`).
 pub fn merge(dirs: &[PathBuf], out: &Path) -> anyhow::Result<Merged> {
     let rows = collect(dirs)?;
     if rows.is_empty() {
@@ -445,6 +461,9 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> anyhow::Result<Merged> {
     write("results.arrow", &arrow_ipc(&rows)?)?;
     let summary = summary(&rows);
     write("summary.txt", summary.as_bytes())?;
+    if rows.iter().any(|r| !r.campaign.is_empty()) {
+        influence::plot(&out.join("failures.svg"), &rows, &columns(&rows))?;
+    }
     Ok(Merged { rows, summary })
 }
 

@@ -135,7 +135,8 @@ pub fn figure(path: &Path, panels: &[Panel], cols: usize, size: (u32, u32)) -> a
                         .to_string()
                 }
             } else {
-                format!("{v}")
+                // Grid values are sums of steps: 0.21000000000000002 is labelled 0.21.
+                format!("{}", (v * 1e9).round() / 1e9)
             }
         };
         chart
@@ -169,7 +170,7 @@ pub fn figure(path: &Path, panels: &[Panel], cols: usize, size: (u32, u32)) -> a
                 .collect();
             let anno = if s.dots {
                 chart
-                    .draw_series(pts.iter().map(|&q| Circle::new(q, 2, color.filled())))
+                    .draw_series(pts.iter().map(|&q| Circle::new(q, 3, color.filled())))
                     .map_err(|e| err(&e))?
             } else {
                 chart
@@ -177,8 +178,17 @@ pub fn figure(path: &Path, panels: &[Panel], cols: usize, size: (u32, u32)) -> a
                     .map_err(|e| err(&e))?
             };
             if !s.name.is_empty() {
+                let dots = s.dots;
                 anno.label(s.name.clone()).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                    // A dot series' legend mark is a dot, a line's a line.
+                    let (r, line) = if dots {
+                        (3, color.mix(0.0))
+                    } else {
+                        (0, color.mix(1.0))
+                    };
+                    EmptyElement::at((x, y))
+                        + Circle::new((9, 0), r, color.filled())
+                        + PathElement::new(vec![(0, 0), (18, 0)], line.stroke_width(2))
                 });
             }
         }

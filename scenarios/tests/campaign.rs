@@ -140,7 +140,7 @@ fn four_shards_merged_equal_one_unsharded_run() {
         String::from_utf8_lossy(&o.stderr)
     );
 
-    for f in ["results.csv", "results.arrow"] {
+    for f in ["results.csv", "results.arrow", "failures.svg"] {
         assert!(
             read(&whole.join(f)) == read(&merged.join(f)),
             "{f} differs between the unsharded run and the merged shards"
