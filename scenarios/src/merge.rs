@@ -415,7 +415,7 @@ pub fn summary(rows: &[Row]) -> String {
                 "\ninfluence of the draws on failing (|2·AUC − 1|; failures.svg):\n  {}",
                 ranked
                     .iter()
-                    .map(|(c, s, _)| format!("{c} {s:.2}"))
+                    .map(|r| format!("{} {:.2}", r.column, r.influence))
                     .collect::<Vec<_>>()
                     .join(", ")
             );

@@ -53,9 +53,17 @@ pub fn separation(points: &[(f64, bool)]) -> Option<f64> {
     Some((2.0 * auc - 1.0).abs())
 }
 
+/// A drawn parameter and how much it decides pass or fail.
+pub struct Ranked {
+    /// The results column.
+    pub column: String,
+    /// Its [`separation`] (0 when every run passed or every run failed).
+    pub influence: f64,
+}
+
 /// The drawn parameters with at least two distinct values, by influence (largest first;
-/// equal ones in column order), each with its (value, failed) points.
-pub fn ranked(rows: &[Row], columns: &[String]) -> Vec<(String, f64, Vec<(f64, bool)>)> {
+/// equal ones in column order).
+pub fn ranked(rows: &[Row], columns: &[String]) -> Vec<Ranked> {
     let mut out = Vec::new();
     for col in columns.iter().filter(|c| is_draw(c)) {
         let points: Vec<(f64, bool)> = rows
@@ -69,10 +77,13 @@ pub fn ranked(rows: &[Row], columns: &[String]) -> Vec<(String, f64, Vec<(f64, b
         if points.iter().all(|p| Some(p.0) == first) {
             continue;
         }
-        out.push((col.clone(), separation(&points).unwrap_or(0.0), points));
+        out.push(Ranked {
+            column: col.clone(),
+            influence: separation(&points).unwrap_or(0.0),
+        });
     }
     // A stable sort keeps the column order among equals.
-    out.sort_by(|a, b| b.1.total_cmp(&a.1));
+    out.sort_by(|a, b| b.influence.total_cmp(&a.influence));
     out
 }
 
@@ -97,8 +108,8 @@ pub fn plot(
             .filter(|v: &f64| v.is_finite())
     };
     let (xcol, ycol) = match ranked.get(1) {
-        Some(second) => (first.0.as_str(), Some(second.0.as_str())),
-        None => (first.0.as_str(), None),
+        Some(second) => (first.column.as_str(), Some(second.column.as_str())),
+        None => (first.column.as_str(), None),
     };
     let point = |r: &Row| -> Option<(f64, f64)> {
         let x = value(r, xcol)?;
@@ -116,9 +127,9 @@ pub fn plot(
     let label = |c: &str, s: f64| format!("{c} (influence {s:.2})");
     let panel = Panel {
         title: format!("{} runs: {} failed", rows.len(), fail.len()),
-        x_label: label(xcol, first.1),
+        x_label: label(xcol, first.influence),
         y_label: match ycol {
-            Some(c) => label(c, ranked[1].1),
+            Some(c) => label(c, ranked[1].influence),
             None => "run index".into(),
         },
         series: vec![
@@ -133,7 +144,7 @@ pub fn plot(
         ranked
             .iter()
             .take(2)
-            .map(|(c, s, _)| (c.clone(), *s))
+            .map(|r| (r.column.clone(), r.influence))
             .collect(),
     ))
 }
@@ -197,11 +208,11 @@ mod tests {
         ];
         let cols: Vec<String> = rows[0].cols.iter().map(|c| c.0.clone()).collect();
         let r = ranked(&rows, &cols);
-        let names: Vec<&str> = r.iter().map(|x| x.0.as_str()).collect();
+        let names: Vec<&str> = r.iter().map(|x| x.column.as_str()).collect();
         assert_eq!(names, ["fault_duration_s", "rpm"]);
-        assert_eq!(r[0].1, 1.0);
+        assert_eq!(r[0].influence, 1.0);
         // rpm: fails at 90 and 130, passes at 100 and 120: U = 2 of 4, separation 0.
-        assert_eq!(r[1].1, 0.0);
+        assert_eq!(r[1].influence, 0.0);
         let dir = std::env::temp_dir().join(format!("amb-hil-influence-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("failures.svg");
@@ -209,8 +220,8 @@ mod tests {
         assert_eq!(drawn[0].0, "fault_duration_s");
         let svg = std::fs::read_to_string(&path).unwrap();
         assert!(svg.contains("fault_duration_s (influence 1.00)"), "{svg}");
-        // Two passing and two failing dots.
-        assert_eq!(svg.matches("<circle").count(), 4, "{svg}");
+        // Two passing and two failing dots, and a dot for each in the legend.
+        assert_eq!(svg.matches("<circle").count(), 4 + 2, "{svg}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
