@@ -150,14 +150,15 @@ pub struct RunOutcome {
     pub traces: Traces,
 }
 
-/// The bus of a run without `--bus`: `hil-<pid>-<scenario>`, private to this runner process.
+/// The bus of a run without `--bus`: `hil-<pid>-<n>-<scenario>` (the n-th run of this runner process), private to it.
 /// The scenario name comes from a file name ("my liftoff.toml", "lift:off.toml"), so every
 /// character a bus name does not accept becomes '-', and the name is cut to `max` bytes (the
-/// longest that fits a socket path, `local::max_name_len`). The pid part is never cut: runs
-/// of two runners must not share a bus (a too long base directory then fails at the join,
-/// naming the socket path).
-fn run_bus_name(scenario: &str, pid: u32, max: usize) -> String {
-    let mut name = format!("hil-{pid}-");
+/// longest that fits a socket path, `local::max_name_len`). The pid and the run's number in
+/// this process are never cut: runs of two runners, or two runs of one runner on its threads
+/// (`-j`, studies whose trials share a scenario name), must not share a bus (a too long base
+/// directory then fails at the join, naming the socket path).
+fn run_bus_name(scenario: &str, pid: u32, run: u32, max: usize) -> String {
+    let mut name = format!("hil-{pid}-{run}-");
     let keep = max.max(name.len());
     name.extend(scenario.chars().map(|c| {
         if c.is_ascii() && can_protocol::bus::name_byte_ok(c as u8) {
@@ -220,10 +221,16 @@ fn run_bus(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<BusSpec> {
     match &opts.bus {
         Some(b) => Ok(b.clone()),
         None => {
+            /// Runs started by this process so far.
+            static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+            let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             let max = can_protocol::bus::local::max_name_len(&can_protocol::bus::local::base_dir());
-            format!("local:{}", run_bus_name(&sc.name, std::process::id(), max))
-                .parse()
-                .map_err(|e| anyhow::anyhow!("{e}"))
+            format!(
+                "local:{}",
+                run_bus_name(&sc.name, std::process::id(), run, max)
+            )
+            .parse()
+            .map_err(|e| anyhow::anyhow!("{e}"))
         }
     }
 }
@@ -480,21 +487,35 @@ mod bus_name_tests {
     fn every_scenario_file_name_gives_a_valid_bus_name() {
         let long = "x".repeat(200);
         let max = max_name_len(&base_dir());
-        assert_eq!(run_bus_name("my liftoff", 42, max), "hil-42-my-liftoff");
-        assert_eq!(run_bus_name("lift:off", 42, max), "hil-42-lift-off");
-        assert_eq!(run_bus_name("lévitation", 42, max), "hil-42-l-vitation");
+        assert_eq!(
+            run_bus_name("my liftoff", 42, 1, max),
+            "hil-42-1-my-liftoff"
+        );
+        assert_eq!(run_bus_name("lift:off", 42, 1, max), "hil-42-1-lift-off");
+        assert_eq!(
+            run_bus_name("lévitation", 42, 7, max),
+            "hil-42-7-l-vitation"
+        );
+        // Two runs of one process with one scenario name: two buses.
+        assert_ne!(
+            run_bus_name("spin", 42, 1, max),
+            run_bus_name("spin", 42, 2, max)
+        );
         // 4194304: the ceiling of pid_max on 64-bit Linux, as many digits as a pid can have.
         for pid in [1, 42, 4_194_304] {
             for sc in ["my liftoff", "lift:off", long.as_str(), "", "../x", "a/b"] {
                 for m in [max, 30] {
-                    let name = run_bus_name(sc, pid, m);
+                    let name = run_bus_name(sc, pid, u32::MAX, m);
                     assert!(name.len() <= m, "{name}: over {m}");
-                    assert!(name.starts_with(&format!("hil-{pid}-")), "{name}");
+                    assert!(
+                        name.starts_with(&format!("hil-{pid}-{}-", u32::MAX)),
+                        "{name}"
+                    );
                     let spec: BusSpec = format!("local:{name}").parse().unwrap();
                     assert_eq!(spec, BusSpec::Local(name));
                 }
             }
         }
-        assert_eq!(run_bus_name(&long, 42, max).len(), max);
+        assert_eq!(run_bus_name(&long, 42, 1, max).len(), max);
     }
 }

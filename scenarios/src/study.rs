@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 /// A tuned parameter: a dotted controller setting and its search range. A key ending in
 /// `[]` sets both entries of a pair (e.g. `tuning.fd.radial_poles_hz[]`: a double pole).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Param {
     /// Dotted key of the controller configuration, e.g. `tuning.fd.k1`.
     pub key: String,
@@ -170,21 +170,12 @@ pub fn highest_passing(
         tried.push((v, p));
         Ok(p)
     };
-    let n = ((hi - lo) / step.max(1e-12)).floor() as usize;
-    let mut grid: Vec<f64> = (0..=n).map(|k| lo + step * k as f64).collect();
-    if grid.last().is_some_and(|&g| hi - g > 1e-9) {
-        grid.push(hi);
+    let grid = scan_grid(lo, hi, step);
+    let mut results = Vec::with_capacity(grid.len());
+    for &g in &grid {
+        results.push((g, test(g, &mut tried)?));
     }
-    let mut best: Option<(usize, f64)> = None;
-    let mut contiguous = true;
-    for (k, &g) in grid.iter().enumerate() {
-        let pass = test(g, &mut tried)?;
-        contiguous &= pass;
-        if contiguous {
-            best = Some((k, g));
-        }
-    }
-    let Some((k, good)) = best else {
+    let Some((k, good)) = top_of_scan(&results) else {
         return Ok((None, tried));
     };
     let Some(&bad) = grid.get(k + 1) else {
@@ -200,6 +191,27 @@ pub fn highest_passing(
         }
     }
     Ok((Some(good), tried))
+}
+
+/// The scan of a speed search: lo, lo + step, …, and hi.
+pub fn scan_grid(lo: f64, hi: f64, step: f64) -> Vec<f64> {
+    let n = ((hi - lo) / step.max(1e-12)).floor() as usize;
+    let mut grid: Vec<f64> = (0..=n).map(|k| lo + step * k as f64).collect();
+    if grid.last().is_some_and(|&g| hi - g > 1e-9) {
+        grid.push(hi);
+    }
+    grid
+}
+
+/// The top of the passing run that starts at the scan's first point, (index, value), over
+/// (value, passed) in scan order; None when the first point fails.
+pub fn top_of_scan(results: &[(f64, bool)]) -> Option<(usize, f64)> {
+    results
+        .iter()
+        .take_while(|r| r.1)
+        .enumerate()
+        .last()
+        .map(|(k, r)| (k, r.0))
 }
 
 /// Options shared by the studies.
@@ -285,6 +297,47 @@ fn settings_of(params: &[Param], x: &[f64]) -> Vec<Setting> {
         .collect()
 }
 
+/// The scenario with a report-only check of the objective's metric over its window (the
+/// scenario's own checks stay the constraints).
+fn with_objective(base: &Scenario, objective: &Objective) -> Scenario {
+    let mut sc = base.clone();
+    sc.checks.push(Check {
+        metric: objective.metric,
+        probe: None,
+        reference: None,
+        report_only: None,
+        from: objective.from,
+        to: objective.to,
+        min: None,
+        max: None,
+        equals: None,
+    });
+    sc
+}
+
+/// The header of `trials.csv`: the parameter keys, then the objective's metric.
+fn params_header(params: &[Param], objective: &Objective) -> String {
+    let head: Vec<&str> = params.iter().map(|p| p.key.as_str()).collect();
+    format!("{},{}", head.join(","), objective.metric)
+}
+
+/// Write `trials.csv`: the header, then per trial its parameter values and objective
+/// (empty: infeasible).
+fn write_trials_csv(path: &Path, header: &str, trials: &[Trial]) -> anyhow::Result<()> {
+    let mut csv = std::fs::File::create(path).with_context(|| path.display().to_string())?;
+    writeln!(csv, "{header}")?;
+    for t in trials {
+        let xs: Vec<String> = t.x.iter().map(|v| v.to_string()).collect();
+        writeln!(
+            csv,
+            "{},{}",
+            xs.join(","),
+            t.value.map_or(String::new(), |v| v.to_string())
+        )?;
+    }
+    Ok(())
+}
+
 /// Tune controller settings for a scenario: minimise `objective` over the parameter box by
 /// [`coordinate_search`], each point one run of the scenario (the scenario's other checks
 /// are the constraints). Writes `trials.csv` into the output directory.
@@ -298,18 +351,7 @@ pub fn tune(
     opts: &StudyOptions,
 ) -> anyhow::Result<TuneResult> {
     std::fs::create_dir_all(&opts.out).with_context(|| format!("{}", opts.out.display()))?;
-    let mut with_objective = base.clone();
-    with_objective.checks.push(Check {
-        metric: objective.metric,
-        probe: None,
-        reference: None,
-        report_only: None,
-        from: objective.from,
-        to: objective.to,
-        min: None,
-        max: None,
-        equals: None,
-    });
+    let with_objective = with_objective(base, objective);
     let mut n = 0;
     let baseline = objective_of(
         &run_trial(rt, &with_objective, &opts.out.join("baseline"), opts.keep)?,
@@ -331,18 +373,11 @@ pub fn tune(
         );
         Ok(v)
     })?;
-    let mut csv = std::fs::File::create(opts.out.join("trials.csv"))?;
-    let head: Vec<&str> = params.iter().map(|p| p.key.as_str()).collect();
-    writeln!(csv, "{},{}", head.join(","), objective.metric)?;
-    for t in &trials {
-        let xs: Vec<String> = t.x.iter().map(|v| v.to_string()).collect();
-        writeln!(
-            csv,
-            "{},{}",
-            xs.join(","),
-            t.value.map_or(String::new(), |v| v.to_string())
-        )?;
-    }
+    write_trials_csv(
+        &opts.out.join("trials.csv"),
+        &params_header(params, objective),
+        &trials,
+    )?;
     Ok(TuneResult {
         best: settings_of(params, &x),
         value,
@@ -373,6 +408,71 @@ pub struct CeilingResult {
     pub tried: Vec<SpeedTrial>,
 }
 
+/// One speed of a ceiling study: the scenario rescaled to `rpm` ([`Scenario::at_speed`]),
+/// run into `<rpm>rpm/`.
+fn speed_trial(
+    rt: &tokio::runtime::Runtime,
+    base: &Scenario,
+    rpm: f64,
+    opts: &StudyOptions,
+) -> anyhow::Result<SpeedTrial> {
+    let sc = base.at_speed(rpm)?;
+    let o = run_trial(rt, &sc, &opts.out.join(format!("{rpm:.1}rpm")), opts.keep)?;
+    let failed: Vec<String> = o
+        .checks
+        .iter()
+        .filter(|c| !c.counts())
+        .map(|c| format!("{} = {:.3} ({})", c.metric, c.value, c.bound))
+        .collect();
+    eprintln!(
+        "  {rpm:7.1} rpm: {}",
+        if o.pass {
+            "pass".to_string()
+        } else {
+            failed.join("; ")
+        }
+    );
+    Ok(SpeedTrial {
+        rpm,
+        pass: o.pass,
+        failed,
+        values: o
+            .checks
+            .iter()
+            .map(|c| (c.metric.name().to_string(), c.value))
+            .collect(),
+    })
+}
+
+/// The header of `speeds.csv`: speed, verdict, each check of the scenario with its window,
+/// the failed checks.
+fn speeds_header(base: &Scenario) -> String {
+    let names: Vec<String> = base
+        .checks
+        .iter()
+        .map(|c| format!("{}[{}:{}]", c.metric, c.from, c.to))
+        .collect();
+    format!("rpm,pass,{},failed", names.join(","))
+}
+
+/// Write `speeds.csv`: the header, then one row per speed tried.
+fn write_speeds_csv(path: &Path, header: &str, tried: &[SpeedTrial]) -> anyhow::Result<()> {
+    let mut csv = std::fs::File::create(path).with_context(|| path.display().to_string())?;
+    writeln!(csv, "{header}")?;
+    for t in tried {
+        let v: Vec<String> = t.values.iter().map(|(_, v)| v.to_string()).collect();
+        writeln!(
+            csv,
+            "{},{},{},\"{}\"",
+            t.rpm,
+            t.pass,
+            v.join(","),
+            t.failed.join("; ")
+        )?;
+    }
+    Ok(())
+}
+
 /// The highest spin speed in [lo, hi] rpm at which every check of the scenario passes (the
 /// scenario rescaled by [`Scenario::at_speed`]): a scan every `step` rpm, then bisection to
 /// within `tol` rpm ([`highest_passing`]). Writes `speeds.csv`.
@@ -385,54 +485,20 @@ pub fn ceiling(
     std::fs::create_dir_all(&opts.out).with_context(|| format!("{}", opts.out.display()))?;
     let mut tried = Vec::new();
     let (rpm, _) = highest_passing(lo, hi, step, tol, |rpm| {
-        let sc = base.at_speed(rpm)?;
-        let o = run_trial(rt, &sc, &opts.out.join(format!("{rpm:.1}rpm")), opts.keep)?;
-        let failed: Vec<String> = o
-            .checks
-            .iter()
-            .filter(|c| !c.counts())
-            .map(|c| format!("{} = {:.3} ({})", c.metric, c.value, c.bound))
-            .collect();
-        eprintln!(
-            "  {rpm:7.1} rpm: {}",
-            if o.pass {
-                "pass".to_string()
-            } else {
-                failed.join("; ")
-            }
-        );
-        tried.push(SpeedTrial {
-            rpm,
-            pass: o.pass,
-            failed,
-            values: o
-                .checks
-                .iter()
-                .map(|c| (c.metric.name().to_string(), c.value))
-                .collect(),
-        });
-        Ok(o.pass)
+        let t = speed_trial(rt, base, rpm, opts)?;
+        let pass = t.pass;
+        tried.push(t);
+        Ok(pass)
     })?;
-    let mut csv = std::fs::File::create(opts.out.join("speeds.csv"))?;
-    let names: Vec<String> = base
-        .checks
-        .iter()
-        .map(|c| format!("{}[{}:{}]", c.metric, c.from, c.to))
-        .collect();
-    writeln!(csv, "rpm,pass,{},failed", names.join(","))?;
-    for t in &tried {
-        let v: Vec<String> = t.values.iter().map(|(_, v)| v.to_string()).collect();
-        writeln!(
-            csv,
-            "{},{},{},\"{}\"",
-            t.rpm,
-            t.pass,
-            v.join(","),
-            t.failed.join("; ")
-        )?;
-    }
+    write_speeds_csv(&opts.out.join("speeds.csv"), &speeds_header(base), &tried)?;
     Ok(CeilingResult { rpm, tried })
 }
+
+mod sharded;
+pub use sharded::{
+    ceiling_scan, grid_points, is_study, merge_studies, tune_grid, CeilingSearch, Finished, Spread,
+    TuneSearch,
+};
 
 #[cfg(test)]
 mod tests {

@@ -150,10 +150,22 @@ struct TuneArgs {
     /// Grid points per parameter and round.
     #[arg(long, default_value_t = 5)]
     points: usize,
-    /// Rounds of refinement.
+    /// Rounds of refinement (coordinate search).
     #[arg(long, default_value_t = 2)]
     rounds: usize,
-    /// Output directory (trials.csv, best.toml, one directory per trial).
+    /// coordinate: refine around the best point, round after round (sequential); grid:
+    /// every point of the grid, POINTS values per parameter (independent trials: --shard, -j).
+    #[arg(long, default_value = "coordinate")]
+    search: scenarios::study::TuneSearch,
+    /// Only the trials of shard M/N (grid search; by the hash of the trial's settings;
+    /// default: from JOB_COMPLETION_INDEX / JOB_COMPLETIONS when set, else all). Merge the
+    /// shards' directories with `hil merge`.
+    #[arg(long, value_name = "M/N")]
+    shard: Option<scenarios::shard::Shard>,
+    /// Parallel runs (grid search; default: the cores).
+    #[arg(short = 'j', long)]
+    jobs: Option<usize>,
+    /// Output directory (trials.csv, best.toml, study.json, one directory per trial).
     #[arg(long, default_value = "out/tune")]
     out: PathBuf,
     /// Keep every trial's recording and bus log.
@@ -209,7 +221,20 @@ struct CeilingArgs {
     /// Resolution of the final bisection, rpm.
     #[arg(long, default_value_t = 2.0)]
     tol: f64,
-    /// Output directory (speeds.csv, one directory per speed).
+    /// bisect: the scan, then a bisection to TOL (sequential); scan: the scan alone, the
+    /// ceiling to within STEP (independent trials: --shard, -j).
+    #[arg(long, default_value = "bisect")]
+    search: scenarios::study::CeilingSearch,
+    /// Only the speeds of shard M/N (scan search; by the hash of the speed; default: from
+    /// JOB_COMPLETION_INDEX / JOB_COMPLETIONS when set, else all). Merge the shards'
+    /// directories with `hil merge`.
+    #[arg(long, value_name = "M/N")]
+    shard: Option<scenarios::shard::Shard>,
+    /// Parallel runs (scan search; default: the cores).
+    #[arg(short = 'j', long)]
+    jobs: Option<usize>,
+    /// Output directory (speeds.csv, study.json with the scan search, one directory per
+    /// speed).
     #[arg(long, default_value = "out/ceiling")]
     out: PathBuf,
     /// Keep every run's recording and bus log.
@@ -245,7 +270,6 @@ struct MergeArgs {
     out: PathBuf,
 }
 
-/// The runner's single-threaded runtime (bus I/O and child processes).
 /// The runner's runtime: multi-threaded, because Rerun's gRPC client (a live viewer,
 /// `--spawn`) blocks on its sends, which a current-thread runtime cannot allow (it panicked);
 /// one worker is enough, the run loop itself is a single task driven by `block_on`.
@@ -360,6 +384,20 @@ fn campaign_cmd(args: CampaignArgs) -> anyhow::Result<()> {
 /// `hil merge`.
 fn merge_cmd(args: MergeArgs) -> anyhow::Result<()> {
     let MergeArgs { dirs, out } = args;
+    use scenarios::study::{self, Finished};
+    if dirs.iter().any(|d| study::is_study(d)) {
+        if let Some(d) = dirs.iter().find(|d| !study::is_study(d)) {
+            anyhow::bail!(
+                "{}: no study.json, but other directories hold a study's shards",
+                d.display()
+            );
+        }
+        match study::merge_studies(&dirs, &out)? {
+            Finished::Tune(r) => print_tune(&r, &out)?,
+            Finished::Ceiling(r) => print_ceiling(&r, &out),
+        }
+        return Ok(());
+    }
     let m = scenarios::merge::merge(&dirs, &out)?;
     print!("{}", m.summary);
     println!(
@@ -412,24 +450,12 @@ fn study_setup(
     Ok((sc, runtime()?, opts))
 }
 
-/// `hil tune`.
-fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
-    let TuneArgs {
-        scenario,
-        params,
-        objective,
-        points,
-        rounds,
-        out,
-        keep,
-        settings,
-    } = args;
-    let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep)?;
-    let r = scenarios::study::tune(&rt, &sc, &params, &objective, points, rounds, &opts)?;
+/// Print a tuning study's result and write `best.toml` (the best settings, ready for a
+/// scenario's or the controller's file).
+fn print_tune(r: &scenarios::study::TuneResult, out: &Path) -> anyhow::Result<()> {
     let fmt = |v: Option<f64>| v.map_or("infeasible".into(), |v| format!("{v:.4}"));
     println!(
-        "{}: {} at the scenario's settings, {} at the best of {} trials:",
-        objective.metric,
+        "{} at the scenario's settings, {} at the best of {} trials:",
         fmt(r.baseline),
         fmt(r.value),
         r.trials.len()
@@ -439,9 +465,84 @@ fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
         println!("  {s}");
         toml.push_str(&format!("\"{}\" = {}\n", s.key, s.value));
     }
-    std::fs::write(out.join("best.toml"), toml)?;
+    let path = out.join("best.toml");
+    std::fs::write(&path, toml).with_context(|| path.display().to_string())?;
     println!("  outputs: {}/{{trials.csv, best.toml}}", out.display());
     Ok(())
+}
+
+/// Print a ceiling study's result.
+fn print_ceiling(r: &scenarios::study::CeilingResult, out: &Path) {
+    match r.rpm {
+        Some(v) => println!("speed ceiling {v:.1} rpm ({} speeds tried)", r.tried.len()),
+        None => println!(
+            "fails already at the lowest speed, {} rpm",
+            r.tried.first().map_or(f64::NAN, |t| t.rpm)
+        ),
+    }
+    println!("  outputs: {}/speeds.csv", out.display());
+}
+
+/// The shard of a study, refused for a sequential search (its trials depend on each other).
+fn study_shard(
+    shard: Option<scenarios::shard::Shard>,
+    independent: bool,
+    search: &str,
+) -> anyhow::Result<scenarios::shard::Shard> {
+    let s = scenarios::shard::Shard::resolve(shard).map_err(anyhow::Error::msg)?;
+    if s != scenarios::shard::Shard::ALL && !independent {
+        anyhow::bail!(
+            "shard {s}: the {search} search is sequential (each trial depends on the last); \
+             shard the independent one instead (--search {})",
+            if search == "coordinate" {
+                "grid"
+            } else {
+                "scan"
+            }
+        );
+    }
+    Ok(s)
+}
+
+/// `hil tune`.
+fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
+    let TuneArgs {
+        scenario,
+        params,
+        objective,
+        points,
+        rounds,
+        search,
+        shard,
+        jobs,
+        out,
+        keep,
+        settings,
+    } = args;
+    use scenarios::study::TuneSearch;
+    let shard = study_shard(shard, search == TuneSearch::Grid, "coordinate")?;
+    let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep)?;
+    print!("{} of {}: ", objective.metric, sc.name);
+    let r = match search {
+        TuneSearch::Coordinate => {
+            scenarios::study::tune(&rt, &sc, &params, &objective, points, rounds, &opts)?
+        }
+        TuneSearch::Grid => {
+            let spread = scenarios::study::Spread {
+                shard,
+                jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
+            };
+            match scenarios::study::tune_grid(&sc, &params, &objective, points, &opts, spread)? {
+                Some(r) => r,
+                None => {
+                    println!("shard {shard} done; merge the shards with `hil merge`");
+                    println!("  outputs: {}/{{study.json, trials.csv}}", out.display());
+                    return Ok(());
+                }
+            }
+        }
+    };
+    print_tune(&r, &out)
 }
 
 /// `hil ceiling`.
@@ -452,17 +553,35 @@ fn ceiling_cmd(args: CeilingArgs) -> anyhow::Result<()> {
         hi,
         step,
         tol,
+        search,
+        shard,
+        jobs,
         out,
         keep,
         settings,
     } = args;
+    use scenarios::study::CeilingSearch;
+    let shard = study_shard(shard, search == CeilingSearch::Scan, "bisect")?;
     let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep)?;
-    let r = scenarios::study::ceiling(&rt, &sc, (lo, hi, step, tol), &opts)?;
-    match r.rpm {
-        Some(v) => println!("{}: speed ceiling {v:.1} rpm (±{tol} rpm)", sc.name),
-        None => println!("{}: fails already at {lo} rpm", sc.name),
-    }
-    println!("  outputs: {}/speeds.csv", out.display());
+    print!("{}: ", sc.name);
+    let r = match search {
+        CeilingSearch::Bisect => scenarios::study::ceiling(&rt, &sc, (lo, hi, step, tol), &opts)?,
+        CeilingSearch::Scan => {
+            let spread = scenarios::study::Spread {
+                shard,
+                jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
+            };
+            match scenarios::study::ceiling_scan(&sc, (lo, hi, step), &opts, spread)? {
+                Some(r) => r,
+                None => {
+                    println!("shard {shard} done; merge the shards with `hil merge`");
+                    println!("  outputs: {}/{{study.json, speeds.csv}}", out.display());
+                    return Ok(());
+                }
+            }
+        }
+    };
+    print_ceiling(&r, &out);
     Ok(())
 }
 
