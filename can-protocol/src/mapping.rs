@@ -143,7 +143,16 @@ pub struct MappedCodec {
     last_counter: Option<u8>,
     /// Frames lost according to E2E counters.
     pub lost: u64,
+    /// The last period (trigger counter) whose set was taken or counted as missed.
+    accounted: Option<u8>,
+    /// Periods that ended without a complete, valid set, not yet taken by
+    /// [`MappedCodec::take_missed_periods`].
+    missed: u32,
 }
+
+/// Counter distances at or above this are taken as a step back (a late or foreign frame),
+/// not as periods that passed: half the 8-bit counter's range.
+const COUNTER_AHEAD: u8 = 128;
 
 /// A mapped signal bound to the DBC: its message's index and the signal with its scale and
 /// offset; `what` names the mapping key in errors.
@@ -286,6 +295,8 @@ impl MappedCodec {
             dc_link: None,
             last_counter: None,
             lost: 0,
+            accounted: None,
+            missed: 0,
         })
     }
 
@@ -336,17 +347,21 @@ impl MappedCodec {
         let msg = self.cat.message_at(mi);
         if msg.check_frame(frame).is_err() {
             self.fresh[k] = false;
-            return self.settle(k, Received::Malformed);
+            return self.settle(k, Received::Malformed, None);
         }
+        // The frame's counter as written, good CRC or not (period accounting only).
+        let counter = msg
+            .e2e
+            .map(|e| msg.signals[e.counter_signal].raw_bits(frame.data()) as u8);
         if msg.e2e.is_some() {
             match self.sensors[k].rx.classify(msg, frame, now) {
                 E2eStatus::BadCrc => {
                     self.fresh[k] = false;
-                    return self.settle(k, Received::BadCrc);
+                    return self.settle(k, Received::BadCrc, counter);
                 }
                 E2eStatus::Repeated => {
                     self.fresh[k] = false;
-                    return self.settle(k, Received::Repeated);
+                    return self.settle(k, Received::Repeated, counter);
                 }
                 E2eStatus::Lost(n) => self.lost += u64::from(n),
                 E2eStatus::Ok => {}
@@ -372,10 +387,10 @@ impl MappedCodec {
         if self.sensors[k].in_set {
             self.fresh[k] = true;
         }
-        self.settle(k, Received::Stored)
+        self.settle(k, Received::Stored, counter)
     }
 
-    fn settle(&mut self, k: usize, r: Received) -> Received {
+    fn settle(&mut self, k: usize, r: Received, counter: Option<u8>) -> Received {
         if k != self.trigger {
             return r;
         }
@@ -385,11 +400,74 @@ impl MappedCodec {
             .zip(&self.fresh)
             .all(|(s, &f)| f || !s.in_set);
         self.fresh.fill(false);
-        match r {
+        let r = match r {
             Received::Stored if complete => Received::Complete,
             Received::Stored => Received::Incomplete,
             other => other,
+        };
+        self.account(r, counter);
+        r
+    }
+
+    /// Count the periods that ended without a complete, valid set, by the trigger frame's
+    /// E2E counter (one per period: a drive sends one set per control period). A frame of
+    /// period q ends every period before it; a complete set of q is q's set; an incomplete
+    /// one ends q as well. A bad or repeated copy of a period whose set still arrives counts
+    /// nothing: AUTOSAR E2E judges the receiver's cycle, not each frame (README,
+    /// "Unusable sensor sets"). The counter of a frame whose CRC failed is believed only as the
+    /// one after the next (below); a counter that seems to lie ahead by half the range or more
+    /// is taken as behind and ignored. A trigger without E2E has no counter: then each
+    /// incomplete set is one period.
+    fn account(&mut self, r: Received, counter: Option<u8>) {
+        let Some(q) = counter else {
+            if r == Received::Incomplete {
+                self.missed += 1;
+            }
+            return;
+        };
+        let Some(a) = self.accounted else {
+            // The first frame seen: nothing before it is known.
+            match r {
+                Received::Complete => self.accounted = Some(q),
+                Received::Incomplete => {
+                    self.missed += 1;
+                    self.accounted = Some(q);
+                }
+                _ => self.accounted = Some(q.wrapping_sub(1)),
+            }
+            return;
+        };
+        let d = q.wrapping_sub(a);
+        if d == 0 || d >= COUNTER_AHEAD {
+            return;
         }
+        match r {
+            // Periods a+1 ..= q-1 had no set; q's is this one.
+            Received::Complete => {
+                self.missed += u32::from(d - 1);
+                self.accounted = Some(q);
+            }
+            // Periods a+1 ..= q had no set.
+            Received::Incomplete => {
+                self.missed += u32::from(d);
+                self.accounted = Some(q);
+            }
+            // A frame that failed its CRC may carry any counter: it is believed only when it
+            // is the one after the next (period a+1 is then over without a set, q's may still
+            // come), which a stream of corrupted sets gives period after period and a
+            // corrupted counter byte only 1 time in 256.
+            Received::BadCrc if d == 2 => {
+                self.missed += 1;
+                self.accounted = Some(q.wrapping_sub(1));
+            }
+            _ => {}
+        }
+    }
+
+    /// The periods that ended without a complete, valid set since the last call (the
+    /// controller predicts through each of them once).
+    pub fn take_missed_periods(&mut self) -> u32 {
+        std::mem::take(&mut self.missed)
     }
 
     /// Encode a duty set (values saturate at the signals' ranges) with E2E `counter` where
@@ -456,6 +534,73 @@ mod tests {
                 last = m.receive(f, 0.0);
             }
             assert_eq!(last, Received::Repeated);
+        }
+    }
+
+    /// Periods without a usable set, counted per period by the E2E counter (hand-counted):
+    /// sets 0..=3 arrive; twelve corrupted copies of set 4's frames arrive before its genuine
+    /// set (no period lost); set 5 is lost whole; set 6 comes only corrupted, then set 7 and
+    /// set 8 arrive; a repeat of set 8 counts nothing.
+    #[test]
+    fn unusable_sets_are_counted_per_period_not_per_frame() {
+        for profile in [Profile::Fd, Profile::Classic] {
+            let cat = Catalog::amb();
+            let mut m = MappedCodec::new(cat, &MappedCodec::builtin(profile)).unwrap();
+            let pc = ProfileCodec::new(cat, profile).unwrap();
+            let set = |c: u8| {
+                let mut frames = Vec::new();
+                pc.encode_sensors(&SensorSet::hovering(), c, &mut frames)
+                    .unwrap();
+                frames
+            };
+            // A flipped CRC byte (counter and data as sent); unprotected frames stay as sent.
+            let corrupt = |mut f: CanFrame| {
+                let msg = cat.message_at(cat.index_of_id(f.id()).unwrap());
+                if let Some(e) = msg.e2e {
+                    f.data_mut()[e.crc_byte] ^= 0x5A;
+                }
+                f
+            };
+            let mut feed = |frames: &[CanFrame]| -> (Received, u32) {
+                let mut last = Received::Ignored;
+                for f in frames {
+                    last = m.receive(f, 0.0);
+                }
+                (last, m.take_missed_periods())
+            };
+            for c in 0..=3 {
+                assert_eq!(
+                    feed(&set(c)),
+                    (Received::Complete, 0),
+                    "{profile:?} set {c}"
+                );
+            }
+            let bad4: Vec<CanFrame> = (0..12).flat_map(|_| set(4)).map(corrupt).collect();
+            assert_eq!(
+                feed(&bad4).1,
+                0,
+                "{profile:?}: copies of a period still to come"
+            );
+            assert_eq!(feed(&set(4)), (Received::Complete, 0), "{profile:?}");
+            // Set 5 lost: set 6's corrupted trigger ends period 5.
+            let bad6: Vec<CanFrame> = set(6).into_iter().map(corrupt).collect();
+            assert_eq!(feed(&bad6).1, 1, "{profile:?}: period 5");
+            // A corrupted frame whose counter byte is garbage far ahead (set 60's) says nothing.
+            let garbage: Vec<CanFrame> = set(60).into_iter().map(corrupt).collect();
+            assert_eq!(feed(&garbage).1, 0, "{profile:?}: a corrupted counter");
+            // Set 7 complete: period 6 had no set.
+            assert_eq!(
+                feed(&set(7)),
+                (Received::Complete, 1),
+                "{profile:?}: period 6"
+            );
+            assert_eq!(feed(&set(8)), (Received::Complete, 0), "{profile:?}");
+            assert_eq!(feed(&set(8)), (Received::Repeated, 0), "{profile:?}");
+            // A wrap of the counter is one period too: 255 → 0.
+            for c in 9..=255u8 {
+                feed(&set(c));
+            }
+            assert_eq!(feed(&set(0)), (Received::Complete, 0), "{profile:?}: wrap");
         }
     }
 

@@ -21,7 +21,8 @@ use std::time::Instant;
 pub struct ControllerReport {
     /// Complete sensor sets answered.
     pub cycles: u64,
-    /// Sensor sets that were incomplete, stale or failed their CRC.
+    /// Control periods that ended without a complete, valid sensor set (each predicted
+    /// through once; counted by the sets' E2E counters, not by bad frames).
     pub bad_sets: u64,
     /// Frames rejected: malformed.
     pub malformed: u64,
@@ -333,25 +334,23 @@ impl Node {
     async fn frame(&mut self, frame: CanFrame) -> anyhow::Result<()> {
         let t_in = Instant::now();
         let now = self.started.elapsed().as_secs_f64();
-        match self.codec.receive(&frame, now) {
+        let r = self.codec.receive(&frame, now);
+        match r {
             Received::Ignored => self.other_frame(&frame, now).await?,
             Received::Stored => {}
             Received::Malformed => self.report.malformed += 1,
-            Received::BadCrc => {
-                self.report.bad_crc += 1;
-                self.report.bad_sets += 1;
-                self.propagate();
-            }
-            Received::Repeated => {
-                self.report.repeated += 1;
-                self.report.bad_sets += 1;
-                self.propagate();
-            }
-            Received::Incomplete => {
-                self.report.bad_sets += 1;
-                self.propagate();
-            }
-            Received::Complete => self.cycle(t_in).await?,
+            Received::BadCrc => self.report.bad_crc += 1,
+            Received::Repeated => self.report.repeated += 1,
+            Received::Incomplete | Received::Complete => {}
+        }
+        // Once per period that ended without a usable set (not per bad frame: a burst of
+        // corrupted copies beside every genuine set is no lost period), predict through it.
+        for _ in 0..self.codec.take_missed_periods() {
+            self.report.bad_sets += 1;
+            self.propagate();
+        }
+        if r == Received::Complete {
+            self.cycle(t_in).await?;
         }
         Ok(())
     }

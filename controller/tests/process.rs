@@ -153,3 +153,98 @@ fn bad_frames_are_counted_and_the_watchdog_fires() {
     assert_eq!(r["repeated"], 1, "{r}");
     assert_eq!(r["sensor_timeouts"], 1, "{r}");
 }
+
+/// Unusable sensor sets are counted per control period, not per frame (README, "Unusable
+/// sensor sets"): twelve corrupted copies of a set beside every genuine set cost no period,
+/// while nine sets missing in a row (counter 70 → 80) are the ninth unusable period in a row
+/// (> max_bad_sets = 8) and fault the levitating controller with cause E2eError (5).
+#[test]
+fn a_burst_of_bad_frames_beside_every_genuine_set_is_no_lost_period() {
+    let pid = std::process::id();
+    let bus: BusSpec = format!("local:ctl-burst-{pid}").parse().unwrap();
+    let report = std::env::temp_dir().join(format!("amb-ctl-burst-{pid}.json"));
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let mut b = rt.block_on(Bus::open(&bus, BusOptions::default())).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_controller"))
+        .args([
+            "--bus",
+            &bus.to_string(),
+            "--report",
+            report.to_str().unwrap(),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let cat = Catalog::amb();
+    let codec = ProfileCodec::new(cat, Profile::Fd).unwrap();
+    let set = |counter: u8| {
+        let mut f = Vec::new();
+        let mut s = SensorSet::hovering();
+        s.positions = [0.0; 5];
+        codec.encode_sensors(&s, counter, &mut f).unwrap();
+        f
+    };
+    let mut states = Vec::new();
+    let mut after_gap = Vec::new();
+    let state_at = cat
+        .message("TEL_CTL")
+        .unwrap()
+        .signal_index("CtlState")
+        .unwrap();
+    rt.block_on(async {
+        next_named(&mut b, "HB_CTL", Duration::from_secs(10))
+            .await
+            .expect("HB_CTL at start");
+        b.send(&encode_named(cat, "HOST_MODE", &[("Command", 1.0)], 0).unwrap())
+            .await
+            .unwrap();
+        for k in 0..=70u8 {
+            if k >= 30 {
+                // Twelve copies of this period's set with a bad CRC, then the set itself.
+                for _ in 0..12 {
+                    let mut bad = set(k)[0];
+                    bad.data_mut()[5] ^= 4;
+                    b.send(&bad).await.unwrap();
+                }
+            }
+            for f in set(k) {
+                b.send(&f).await.unwrap();
+            }
+            // Every genuine set is answered; its telemetry says the state.
+            let tel = next_named(&mut b, "TEL_CTL", Duration::from_secs(5))
+                .await
+                .expect("TEL_CTL for every genuine set");
+            states.push(tel[state_at]);
+        }
+        // Sets 71..=79 never arrive; 80 does: nine periods without a set.
+        for f in set(80) {
+            b.send(&f).await.unwrap();
+        }
+        while let Some(v) = next_named(&mut b, "HB_CTL", Duration::from_millis(100)).await {
+            after_gap.push((v[2], v[3]));
+            if v[2] == 6.0 {
+                break;
+            }
+        }
+    });
+    let _ = Command::new("kill")
+        .arg("-TERM")
+        .arg(child.id().to_string())
+        .status();
+    assert!(child.wait().unwrap().success());
+    assert_eq!(states.len(), 71);
+    assert!(
+        states[1..].iter().all(|&s| s == 2.0 || s == 3.0),
+        "lifting off or hovering, never Fault, through the bursts: {states:?}"
+    );
+    assert!(
+        after_gap.contains(&(6.0, 5.0)),
+        "E2E fault after the gap: {after_gap:?}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["bad_crc"], 41 * 12, "{r}");
+    // The nine periods of the gap, and nothing for the bursts.
+    assert_eq!(r["bad_sets"], 9, "{r}");
+}

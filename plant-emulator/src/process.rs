@@ -26,7 +26,8 @@ mod frames;
 mod report;
 
 pub use config::{
-    load_plant_file, rpm, to_rpm, Clock, CutFile, CutSchedule, FaultFile, PlantConfig, PlantFile,
+    initial_speed, load_plant_file, parse_plant_file, rpm, to_rpm, Clock, CutFile, CutSchedule,
+    FaultFile, PlantConfig, PlantFile, EXAMPLE_TOML, MAX_FEED_M_PER_MIN,
 };
 use frames::{DutyAssembler, Encoders};
 pub use report::{write_surface, Rejections, RunReport};

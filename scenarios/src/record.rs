@@ -62,15 +62,22 @@ pub struct Recording {
     rec: RecordingStream,
     series: BTreeMap<String, Series>,
     logs_sent: usize,
+    /// The simulated time of the last text event sent, s.
+    last_event_t: f64,
 }
 
-/// The layout a user sees on opening a run: y tracking, cutting-window error, surface and
-/// edge path, currents, timing, events.
+/// The layout a user sees on opening a run, one quantity family (one unit) per panel: y
+/// tracking over the whole run and, framed on the oscillation, while tracking; the
+/// cutting-window error; the surface as it is cut with the edge path; currents; duties;
+/// forces; controller timing; bus load; spin speed; events.
 pub fn blueprint() -> Blueprint {
     Blueprint::new(Vertical::new([
         Horizontal::new([
-            TimeSeriesView::new("y tracking: ideal, reference, true, estimate, probes (µm)")
+            TimeSeriesView::new("y over the run: ideal, reference, true, estimate, probes (µm)")
                 .with_origin("tracking")
+                .into(),
+            TimeSeriesView::new("y while tracking: ideal, reference, true (µm)")
+                .with_origin("oscillation")
                 .into(),
             TimeSeriesView::new("tool-centre error in the cutting windows (µm)")
                 .with_origin("error")
@@ -79,7 +86,7 @@ pub fn blueprint() -> Blueprint {
         .into(),
         Horizontal::new([
             Spatial2DView::new(
-                "generated surface (orange) and edge tips (blue): x 0.1 mm, height µm",
+                "surface as it is cut (orange) and edge tips (blue): x 0.1 mm, height µm",
             )
             .with_origin("surface")
             .into(),
@@ -92,11 +99,17 @@ pub fn blueprint() -> Blueprint {
         ])
         .into(),
         Horizontal::new([
-            TimeSeriesView::new("timing: controller compute (µs), bus load (%)")
-                .with_origin("timing")
-                .into(),
             TimeSeriesView::new("forces (N)")
                 .with_origin("forces")
+                .into(),
+            TimeSeriesView::new("controller compute and round trip (µs)")
+                .with_origin("timing")
+                .into(),
+            TimeSeriesView::new("bus load (%)")
+                .with_origin("bus")
+                .into(),
+            TimeSeriesView::new("spin speed (rpm)")
+                .with_origin("spin")
                 .into(),
             TextLogView::new("states, commands and faults")
                 .with_origin("events")
@@ -134,6 +147,7 @@ impl Recording {
             rec,
             series: BTreeMap::new(),
             logs_sent: 0,
+            last_event_t: 0.0,
         })
     }
 
@@ -163,9 +177,14 @@ impl Recording {
             )?;
             s.sent = s.t.len();
         }
-        for e in &events[self.logs_sent.min(events.len())..] {
-            // Events scheduled ahead are logged at their time; never step back in time.
-            self.rec.set_duration_secs("sim_time", e.t);
+        // The new events in time order (a timeline event is logged at its scheduled time,
+        // which may lie a little ahead of the recorder's events of the same batch), and never
+        // before one already sent: Rerun takes a timeline that steps back as out of order.
+        let mut new: Vec<&LogEvent> = events[self.logs_sent.min(events.len())..].iter().collect();
+        new.sort_by(|a, b| a.t.total_cmp(&b.t));
+        for e in new {
+            self.last_event_t = self.last_event_t.max(e.t);
+            self.rec.set_duration_secs("sim_time", self.last_event_t);
             self.rec.log(
                 "events",
                 &archetypes::TextLog::new(e.text.as_str()).with_level(e.level),
@@ -182,6 +201,23 @@ impl Recording {
         Ok(())
     }
 
+    /// A 2-D line (x, y) from simulated time `t` on (until the next one logged at `path`).
+    pub fn line_at(
+        &mut self,
+        path: &str,
+        t: f64,
+        strips: Vec<Vec<(f32, f32)>>,
+        color: [u8; 3],
+    ) -> anyhow::Result<()> {
+        self.rec.set_duration_secs("sim_time", t);
+        self.rec.log(
+            path,
+            &archetypes::LineStrips2D::new(strips)
+                .with_colors([components::Color::from_rgb(color[0], color[1], color[2])]),
+        )?;
+        Ok(())
+    }
+
     /// A static 2-D line (x, y) shown at every time.
     pub fn static_line(
         &mut self,
@@ -194,6 +230,13 @@ impl Recording {
             &archetypes::LineStrips2D::new(strips)
                 .with_colors([components::Color::from_rgb(color[0], color[1], color[2])]),
         )?;
+        Ok(())
+    }
+
+    /// Write what was sent so far through to the file (a run killed later leaves it readable
+    /// up to here).
+    pub fn sync(&self) -> anyhow::Result<()> {
+        self.rec.flush_blocking()?;
         Ok(())
     }
 

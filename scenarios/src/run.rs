@@ -172,11 +172,41 @@ fn run_bus_name(scenario: &str, pid: u32, run: u32, max: usize) -> String {
     name
 }
 
+/// Hold the output directory for this run: an exclusive `flock` on `DIR/.hil-run.lock`, so
+/// a second run into the same directory stops at once with an error instead of interleaving
+/// its recording with this one's (two `run.rrd` writers left a corrupt file). The kernel
+/// drops the lock when the holder exits, even by SIGKILL: a stale lock file never blocks a
+/// later run. The file stays (removing it would race a run that just opened it).
+fn lock_out(out: &Path) -> anyhow::Result<std::fs::File> {
+    use std::os::fd::AsRawFd;
+    let path = out.join(".hil-run.lock");
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("creating {}", path.display()))?;
+    // SAFETY: flock on a descriptor this function owns; no memory is passed.
+    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let e = std::io::Error::last_os_error();
+        if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
+            anyhow::bail!(
+                "{}: another run is writing into this directory (its lock {} is held); give another --out",
+                out.display(),
+                path.display()
+            );
+        }
+        return Err(e).with_context(|| format!("locking {}", path.display()));
+    }
+    Ok(f)
+}
+
 /// Run one scenario: join the bus, start the controller and the plant, play the timeline
 /// while recording, stop everything, then evaluate and write the outputs.
 pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome> {
     let out = &opts.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let _lock = lock_out(out)?;
     let bus = run_bus(sc, opts)?;
     let clock = opts.clock.unwrap_or(sc.clock);
     let plant_spindle = sc.plant_spindle()?;
@@ -280,6 +310,7 @@ async fn supervise(
                 // The plant is gone and its frames are in: what is left can only be queued,
                 // but the controller's answer to its last frames may still be on its way: the
                 // run ends after one batch time without a frame.
+                Some(RunEnd::PlantFinished) if quiet => return Ok(plant_end(sc, cap.sim)),
                 Some(e) if quiet => return Ok(e.clone()),
                 Some(_) => quiet = true,
                 None if wall0.elapsed() > Duration::from_secs(30) && !cap.started => {
@@ -313,7 +344,7 @@ async fn supervise(
                     && PlantState::from_value(v[m.signal_index("State").unwrap_or(0)])
                         == Some(PlantState::Stopping) =>
             {
-                return Ok(RunEnd::PlantFinished);
+                return Ok(plant_end(sc, cap.sim));
             }
             "TEL_PLANT" => {
                 pacer
@@ -330,6 +361,22 @@ async fn supervise(
     }
 }
 
+/// How a plant that stopped on its own ended the run: finished when its last period is the
+/// scenario's last (the recorder has seen it), else stopped early — by a signal sent to it
+/// (`kill -INT`), which it answers like its end: that is the run's failure, not its end.
+fn plant_end(sc: &Scenario, sim: f64) -> RunEnd {
+    let period = sc.profile.period();
+    if sim + 1.5 * period >= sc.duration {
+        RunEnd::PlantFinished
+    } else {
+        RunEnd::Failed(format!(
+            "plant stopped at t = {sim:.4} s, before the end ({} s): it was stopped from outside \
+             (plant.json's \"end\" says how; plant.stderr.log)",
+            sc.duration
+        ))
+    }
+}
+
 /// One look at the children: a plant that exited is noted in `plant_gone` (the run ends once
 /// its frames are in); a controller that died on its own ends the run now.
 fn watch_children(
@@ -340,6 +387,7 @@ fn watch_children(
     if plant_gone.is_none() {
         if let Some(s) = kids.died(Process::Plant) {
             *plant_gone = Some(if s.success() {
+                // Judged once its frames are in (`plant_end`).
                 RunEnd::PlantFinished
             } else {
                 RunEnd::Failed(exited("plant", s))
@@ -394,8 +442,14 @@ fn finish(
     let plant_report = read_json("plant.json");
     let controller_report = read_json("controller.json");
     let surface = read_surface(&out.join("surface.csv"));
-    let path = edge_path(&cap.tables, sc, plant_spindle);
-    record_surface(&mut cap.rec, sc, surface.as_ref(), path.clone())?;
+    let (path, reach) = edge_path(&cap.tables, sc, plant_spindle).unzip();
+    record_surface(
+        &mut cap.rec,
+        sc,
+        surface.as_ref(),
+        path.clone(),
+        reach.as_deref(),
+    )?;
     cap.rec.flush(&cap.events)?;
     cap.rec.finish()?;
 
@@ -451,12 +505,20 @@ fn finish(
     Ok(outcome)
 }
 
-/// The generated surface and the edge tips' path as static lines of the recording.
+/// Snapshots of the generated surface in the recording over a cut: enough that scrubbing the
+/// time shows it grow, few enough to keep the file small.
+const SURFACE_SNAPSHOTS: usize = 50;
+
+/// The generated surface and the edge tips' path in the recording. The surface is logged as
+/// it is cut: at [`SURFACE_SNAPSHOTS`] times over the cut, the part the tips have reached by
+/// then (`reach`, from [`edge_path`]), so the viewer shows it growing under the time cursor
+/// and whole at the end; the edge path is static.
 fn record_surface(
     rec: &mut Recording,
     sc: &Scenario,
     surface: Option<&(Vec<f64>, Vec<f64>)>,
     path: Option<Vec<Vec<(f32, f32)>>>,
+    reach: Option<&[(f64, f64)]>,
 ) -> anyhow::Result<()> {
     let radius = sc.trajectory.geometry.radius;
     if let Some((u, h)) = surface {
@@ -469,7 +531,23 @@ fn record_surface(
             .step_by(2)
             .map(|(&u, &h)| ((u * 1e4) as f32, ((h + radius) * 1e6) as f32))
             .collect();
-        rec.static_line("surface/generated", vec![pts], [230, 160, 40])?;
+        const ORANGE: [u8; 3] = [230, 160, 40];
+        match reach.filter(|r| r.len() >= 2) {
+            Some(r) => {
+                let (t0, t1) = (r[0].0, r[r.len() - 1].0);
+                for j in 1..=SURFACE_SNAPSHOTS {
+                    let t = t0 + (t1 - t0) * j as f64 / SURFACE_SNAPSHOTS as f64;
+                    // How far the tips had reached by t, in the recording's 0.1 mm.
+                    let k = r.partition_point(|p| p.0 <= t).max(1);
+                    let u_max = (r[k - 1].1 * 1e4) as f32;
+                    let n = pts.partition_point(|p| p.0 <= u_max);
+                    rec.line_at("surface/generated", t, vec![pts[..n].to_vec()], ORANGE)?;
+                }
+                // Whole from the end of the cut on (the last snapshot may miss the rounding).
+                rec.line_at("surface/generated", t1, vec![pts], ORANGE)?;
+            }
+            None => rec.static_line("surface/generated", vec![pts], ORANGE)?,
+        }
     }
     if let Some(strips) = path {
         rec.static_line("surface/edge_tips", strips, [80, 160, 255])?;

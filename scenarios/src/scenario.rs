@@ -249,7 +249,7 @@ impl Scenario {
             .event
             .iter()
             .enumerate()
-            .map(|(n, e)| event::event(n, e, &bad))
+            .map(|(n, e)| event::event(n, e, f.duration_s, &bad))
             .collect::<Result<_, _>>()?;
         events.sort_by(|a, b| a.at.partial_cmp(&b.at).unwrap_or(std::cmp::Ordering::Equal));
         let checks: Vec<Check> = f

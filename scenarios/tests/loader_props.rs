@@ -1,5 +1,5 @@
-//! Fuzzing the TOML loaders (issue 13): the scenario file, the spindle file and the controller
-//! configuration, each corrupted as a careless or hostile user would — one byte changed, or one
+//! Fuzzing the TOML loaders (issue 13): the scenario file, the spindle file, the controller
+//! configuration and the plant file, each corrupted as a careless or hostile user would — one byte changed, or one
 //! number replaced by a value no unit allows — load or fail with an error that names the file,
 //! and never panic. 10⁴ cases per property in CI; `PROPTEST_CASES=1000000` for the README's
 //! long run.
@@ -81,8 +81,37 @@ fn controller_file(text: &str) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+/// Load a plant file; its error, if any, must name the file (or the spindle file it names,
+/// when a changed byte uncommented that key).
+fn plant_file(text: &str) -> Result<(), TestCaseError> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzzed-plant.toml");
+    let bus = "local:fuzz".parse().unwrap();
+    if let Err(e) = plant_emulator::process::parse_plant_file(text, &path, bus) {
+        let e = format!("{e:#}");
+        prop_assert!(
+            e.contains("fuzzed-plant.toml") || e.contains("spindle.toml"),
+            "{e}"
+        );
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: cases(), ..ProptestConfig::default() })]
+
+    /// One byte of the example plant file changed.
+    #[test]
+    fn a_plant_file_with_a_changed_byte_loads_or_names_the_file(pos in any::<usize>(), b in 32u8..127) {
+        plant_file(&mutate_byte(plant_emulator::process::EXAMPLE_TOML, pos, b))?;
+    }
+
+    /// One number of the example plant file replaced by an impossible value.
+    #[test]
+    fn a_plant_file_with_an_impossible_number_loads_or_names_the_file(k in any::<prop::sample::Index>(), v in prop::sample::select(BAD_NUMBERS)) {
+        let text = plant_emulator::process::EXAMPLE_TOML;
+        let at = number_starts(text);
+        plant_file(&replace_number(text, at[k.index(at.len())], v))?;
+    }
 
     /// One byte of the paper scenario changed.
     #[test]

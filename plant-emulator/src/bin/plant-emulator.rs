@@ -4,7 +4,9 @@ use anyhow::Context;
 use can_protocol::BusSpec;
 use clap::Parser;
 use plant_emulator::faults::Fault;
-use plant_emulator::process::{self, load_plant_file, rpm, Clock, CutSchedule, PlantConfig};
+use plant_emulator::process::{
+    self, initial_speed, load_plant_file, Clock, CutSchedule, PlantConfig,
+};
 use spindle::Spindle;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -154,18 +156,13 @@ fn try_main() -> anyhow::Result<()> {
     cfg.faults.extend(cli.faults);
     cfg.sweep = cli.sweep;
     if let Some(t) = cli.cut_at {
-        anyhow::ensure!(
-            cli.feed_m_per_min.is_finite() && cli.feed_m_per_min >= 0.0,
-            "--feed-m-per-min must be ≥ 0"
+        cfg.cut = Some(
+            CutSchedule::checked(t, cli.feed_m_per_min, None)
+                .map_err(|e| anyhow::anyhow!("--cut-at / --feed-m-per-min: {e}"))?,
         );
-        cfg.cut = Some(CutSchedule {
-            start: t,
-            feed: cli.feed_m_per_min / 60.0,
-            stop: None,
-        });
     }
     if let Some(r) = cli.speed_rpm {
-        cfg.speed = rpm(r);
+        cfg.speed = initial_speed(r).map_err(|e| anyhow::anyhow!("--speed-rpm: {e}"))?;
     }
     if let Some(n) = cli.watchdog_periods {
         anyhow::ensure!(n >= 1, "--watchdog-periods must be ≥ 1");

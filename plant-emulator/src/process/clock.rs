@@ -242,12 +242,23 @@ impl Node {
         };
         r.bus = self.bus.stats();
         r.end = end;
-        if let Some(p) = &self.cfg.surface_out {
-            write_surface(&self.plant, p)?;
-        }
+        // The report first: it is what a run interrupted before its cut still has to give.
         if let Some(p) = &self.cfg.report {
             std::fs::write(p, serde_json::to_string_pretty(&self.report)?)
                 .with_context(|| format!("writing {}", p.display()))?;
+        }
+        if let Some(p) = &self.cfg.surface_out {
+            if self.plant.board.is_some() {
+                write_surface(&self.plant, p)?;
+            } else {
+                // Stopped before the cut began: there is no surface, which is not a failure
+                // of the plant (the runner's surface checks report the missing surface).
+                eprintln!(
+                    "plant-emulator: no surface written to {}: the run ended ({}) before the cut began",
+                    p.display(),
+                    self.report.end
+                );
+            }
         }
         result?;
         Ok(self.report)

@@ -42,6 +42,62 @@ pub struct CutSchedule {
     pub stop: Option<f64>,
 }
 
+/// The fastest feed the plant takes, m/min: above the feed of any moulder or planer (they
+/// reach a few hundred m/min); a larger one is a typo (1e308 was accepted and overflowed).
+pub const MAX_FEED_M_PER_MIN: f64 = 600.0;
+
+impl CutSchedule {
+    /// A cut from its values as a user gives them (start s, feed m/min, stop s), checked for
+    /// the plant file and the command line alike: start finite and ≥ 0, feed finite in
+    /// [0, [`MAX_FEED_M_PER_MIN`]], stop finite and after the start. The error names the value.
+    pub fn checked(
+        start_s: f64,
+        feed_m_per_min: f64,
+        stop_s: Option<f64>,
+    ) -> Result<CutSchedule, String> {
+        if !(start_s.is_finite() && start_s >= 0.0) {
+            return Err(format!("start must be ≥ 0 s, got {start_s}"));
+        }
+        if !(feed_m_per_min.is_finite() && (0.0..=MAX_FEED_M_PER_MIN).contains(&feed_m_per_min)) {
+            return Err(format!(
+                "feed must be in [0, {MAX_FEED_M_PER_MIN}] m/min, got {feed_m_per_min}"
+            ));
+        }
+        if let Some(stop) = stop_s {
+            if !(stop.is_finite() && stop > start_s) {
+                return Err(format!(
+                    "stop must be after the start ({start_s} s), got {stop}"
+                ));
+            }
+        }
+        Ok(CutSchedule {
+            start: start_s,
+            feed: feed_m_per_min / 60.0,
+            stop: stop_s,
+        })
+    }
+}
+
+/// An initial spin speed given in rpm, checked (plant file and command line alike): finite and
+/// within what TEL_PLANT.SpinSpeed reports (amb.dbc). Returns it in rad/s.
+pub fn initial_speed(r: f64) -> Result<f64, String> {
+    let omega = rpm(r);
+    let (lo, hi) = can_protocol::Catalog::amb()
+        .message("TEL_PLANT")
+        .and_then(|m| m.signal("SpinSpeed"))
+        .map(|g| (g.min, g.max))
+        .map_err(|e| e.to_string())?;
+    if r.is_finite() && (lo..=hi).contains(&omega) {
+        Ok(omega)
+    } else {
+        Err(format!(
+            "speed must be within what TEL_PLANT.SpinSpeed carries ({:.0} to {:.0} rpm), got {r}",
+            to_rpm(lo),
+            to_rpm(hi)
+        ))
+    }
+}
+
 /// Everything a plant run needs.
 #[derive(Clone, Debug)]
 pub struct PlantConfig {
@@ -205,10 +261,19 @@ impl FaultFile {
     }
 }
 
+/// The example plant file (`plant-emulator/examples/plant.toml`): every key, documented.
+pub const EXAMPLE_TOML: &str = include_str!("../../examples/plant.toml");
+
 /// Read a plant TOML file into a config (the spindle path is relative to the file).
 pub fn load_plant_file(path: &Path, bus: BusSpec) -> anyhow::Result<PlantConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-    let f: PlantFile = spindle::file::parse_toml(&text, &path.display().to_string())?;
+    parse_plant_file(&text, path, bus)
+}
+
+/// A plant file's text into a config, as if read from `path` (which errors name, and the
+/// spindle path is relative to): every value checked, the error naming the file and key.
+pub fn parse_plant_file(text: &str, path: &Path, bus: BusSpec) -> anyhow::Result<PlantConfig> {
+    let f: PlantFile = spindle::file::parse_toml(text, &path.display().to_string())?;
     let dir = path.parent().unwrap_or(Path::new("."));
     let spindle = match &f.spindle {
         Some(p) => Spindle::from_file(&dir.join(p))?,
@@ -247,20 +312,13 @@ pub fn load_plant_file(path: &Path, bus: BusSpec) -> anyhow::Result<PlantConfig>
         cfg.telemetry_every = n;
     }
     if let Some(r) = f.speed_rpm {
-        cfg.speed = rpm(r);
+        cfg.speed = initial_speed(r).map_err(|e| at("speed_rpm", e))?;
     }
     if let Some(c) = &f.cut {
-        if !(c.feed_m_per_min.is_finite() && c.feed_m_per_min >= 0.0) {
-            return Err(at(
-                "cut.feed_m_per_min",
-                format!("must be ≥ 0, got {}", c.feed_m_per_min),
-            ));
-        }
-        cfg.cut = Some(CutSchedule {
-            start: c.start_s,
-            feed: c.feed_m_per_min / 60.0,
-            stop: c.stop_s,
-        });
+        cfg.cut = Some(
+            CutSchedule::checked(c.start_s, c.feed_m_per_min, c.stop_s)
+                .map_err(|e| at("cut", e))?,
+        );
     }
     for (n, ff) in f.fault.iter().enumerate() {
         cfg.faults
@@ -277,4 +335,63 @@ pub fn rpm(r: f64) -> f64 {
 /// rad/s → rpm.
 pub fn to_rpm(omega: f64) -> f64 {
     omega * 60.0 / std::f64::consts::TAU
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(text: &str) -> anyhow::Result<PlantConfig> {
+        parse_plant_file(text, Path::new("p.toml"), "local:x".parse().unwrap())
+    }
+
+    #[test]
+    fn the_example_loads_with_its_values() {
+        let c = load(EXAMPLE_TOML).unwrap();
+        assert_eq!(c.duration, Some(2.0));
+        assert!((c.speed - 100.0 * std::f64::consts::TAU / 60.0).abs() < 1e-12);
+        let cut = c.cut.unwrap();
+        assert_eq!((cut.start, cut.stop), (0.5, Some(1.8)));
+        assert!((cut.feed - 0.785 / 60.0).abs() < 1e-15);
+        assert_eq!(c.faults.len(), 1);
+    }
+
+    #[test]
+    fn impossible_values_name_the_file_and_key() {
+        for (from, to, key) in [
+            ("speed_rpm = 100.0", "speed_rpm = nan", "speed_rpm"),
+            // TEL_PLANT.SpinSpeed carries ±21 474 rad/s (±205 063 rpm).
+            ("speed_rpm = 100.0", "speed_rpm = 1e308", "speed_rpm"),
+            ("speed_rpm = 100.0", "speed_rpm = -210000", "speed_rpm"),
+            ("feed_m_per_min = 0.785", "feed_m_per_min = 1e308", "cut"),
+            ("feed_m_per_min = 0.785", "feed_m_per_min = -1", "cut"),
+            ("feed_m_per_min = 0.785", "feed_m_per_min = 601", "cut"),
+            ("start_s = 0.5", "start_s = -1", "cut"),
+            ("start_s = 0.5", "start_s = nan", "cut"),
+            ("stop_s = 1.8", "stop_s = 0.4", "cut"),
+            ("duration_s = 2.0", "duration_s = 0", "duration_s"),
+            (
+                "compute_time_us = 20.0",
+                "compute_time_us = -1",
+                "compute_time_us",
+            ),
+            (
+                "watchdog_periods = 4",
+                "watchdog_periods = 0",
+                "watchdog_periods",
+            ),
+        ] {
+            assert!(EXAMPLE_TOML.contains(from), "{from}");
+            let e = format!(
+                "{:#}",
+                load(&EXAMPLE_TOML.replacen(from, to, 1)).unwrap_err()
+            );
+            assert!(e.contains("p.toml") && e.contains(key), "{to}: {e}");
+        }
+        // The fastest feed and a speed at the signal's limit are still taken.
+        assert!(load(&EXAMPLE_TOML.replacen("0.785", "600", 1)).is_ok());
+        assert!(
+            load(&EXAMPLE_TOML.replacen("speed_rpm = 100.0", "speed_rpm = -205000", 1)).is_ok()
+        );
+    }
 }

@@ -44,8 +44,14 @@ pub(super) struct Capture {
     /// Where the bus load was last measured: control frames and simulated time.
     load_mark: (usize, f64),
     last_flush: f64,
+    /// When bus.log and the recording were last written through to disk.
+    last_sync: std::time::Instant,
     last_state: Option<f64>,
 }
+
+/// How often a run's bus.log and recording are written through to disk (wall time): what a
+/// SIGKILL of the runner can lose at most.
+const DISK_SYNC: std::time::Duration = std::time::Duration::from_millis(500);
 
 impl Capture {
     /// A capture of scenario `sc` on `iface` into `out` (`bus.log`) and `rec`.
@@ -75,6 +81,7 @@ impl Capture {
             last_sensor_ns: 0,
             load_mark: (0, 0.0),
             last_flush: 0.0,
+            last_sync: std::time::Instant::now(),
             last_state: None,
         })
     }
@@ -179,13 +186,20 @@ impl Capture {
                 .map(|(_, d)| d)
                 .sum();
             let load = wire / (sim - self.load_mark.1);
-            self.rec.push("timing/bus_load_pct", sim, load * 100.0);
+            self.rec.push("bus/load_pct", sim, load * 100.0);
             self.load_mark = (self.control_frames.len(), sim);
         }
         if sim - self.last_flush >= 0.1 {
             feed_recording(&mut self.rec, &self.tables, sc, self.last_flush, sim);
             self.rec.flush(&self.events)?;
             self.last_flush = sim;
+        }
+        // What a SIGKILL of the runner leaves: bus.log and run.rrd on disk up to at most
+        // DISK_SYNC ago (whole lines, whole messages: README, "What survives a kill").
+        if self.last_sync.elapsed() >= DISK_SYNC {
+            self.log.flush().context("bus.log")?;
+            self.rec.sync()?;
+            self.last_sync = std::time::Instant::now();
         }
         Ok(())
     }
@@ -298,6 +312,9 @@ pub(super) fn feed_recording(
             if tracking(t) {
                 let ideal = ideal_y(sc, phi[k]);
                 rec.push("tracking/ideal", t, ideal * 1e6);
+                // The same while tracking only: that panel's range frames the oscillation.
+                rec.push("oscillation/ideal", t, ideal * 1e6);
+                rec.push("oscillation/true", t, y[k] * 1e6);
                 let e = (ty[k] - ideal) * 1e6;
                 rec.push("error/tool_centre", t, e);
                 if metrics::in_window(phi[k], sc.trajectory.angle_offset, geom.phi_l, geom.edges) {
@@ -307,7 +324,7 @@ pub(super) fn feed_recording(
             rec.push("forces/cut_y", t, col("CutForceY")[k]);
             rec.push("forces/bearing_front_y", t, col("BearingForceYF")[k]);
             rec.push("forces/bearing_rear_y", t, col("BearingForceYR")[k]);
-            rec.push("timing/spin_rpm", t, plant_emulator::process::to_rpm(w[k]));
+            rec.push("spin/rpm", t, plant_emulator::process::to_rpm(w[k]));
         }
     }
     if let Some(c) = tables.get("TEL_CTL") {
@@ -315,6 +332,9 @@ pub(super) fn feed_recording(
         for k in c.t.partition_point(|&t| t < from)..c.t.partition_point(|&t| t < to) {
             let t = c.t[k];
             rec.push("tracking/reference", t, col("RefY")[k] * 1e6);
+            if tracking(t) {
+                rec.push("oscillation/reference", t, col("RefY")[k] * 1e6);
+            }
             rec.push("tracking/estimate", t, col("EstY")[k] * 1e6);
             rec.push("timing/compute_us", t, col("ComputeTime")[k] * 1e6);
             for j in 1..=8 {
@@ -366,13 +386,18 @@ pub(super) fn feed_recording(
     }
 }
 
+/// Lines of a 2-D view: strips of (x, y) points.
+pub(super) type Strips = Vec<Vec<(f32, f32)>>;
+
 /// The path of the edge tips near the bottom (|β − π| ≤ φ_l) in board coordinates while the
-/// board feeds: (u in 0.1 mm, height above −R in µm), one strip per pass.
+/// board feeds: (u in 0.1 mm, height above −R in µm), one strip per pass; and how far the
+/// tips have reached into the board by each time, (t s, u m), rising (the surface behind
+/// that point is the one the tool leaves).
 pub(super) fn edge_path(
     tables: &BTreeMap<String, Table>,
     sc: &Scenario,
     spindle: &spindle::Spindle,
-) -> Option<Vec<Vec<(f32, f32)>>> {
+) -> Option<(Strips, Vec<(f64, f64)>)> {
     let (start, feed) = sc.cut?;
     let p = tables.get("TEL_PLANT")?;
     let board = plant_emulator::workpiece::Board::new(spindle, feed / 60.0, start);
@@ -380,6 +405,7 @@ pub(super) fn edge_path(
     let geom = sc.trajectory.geometry;
     let (ty, tz, phi) = (p.col("ToolY")?, p.col("ToolZ")?, p.col("SpinAngle")?);
     let mut strips: Vec<Vec<(f32, f32)>> = Vec::new();
+    let mut reach: Vec<(f64, f64)> = Vec::new();
     let mut open = false;
     for k in 0..p.t.len() {
         let t = p.t[k];
@@ -393,6 +419,9 @@ pub(super) fn edge_path(
                 let (y, z) = edges.tip(e, phi[k], ty[k], tz[k]);
                 let u = board.u_of(z, t);
                 if u >= 0.0 {
+                    if reach.last().is_none_or(|r| u > r.1) {
+                        reach.push((t, u));
+                    }
                     if !open {
                         strips.push(Vec::new());
                         open = true;
@@ -408,7 +437,7 @@ pub(super) fn edge_path(
             open = false;
         }
     }
-    (!strips.is_empty()).then_some(strips)
+    (!strips.is_empty()).then_some((strips, reach))
 }
 
 /// The time series a report draws.

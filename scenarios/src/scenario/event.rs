@@ -7,11 +7,21 @@ use plant_emulator::faults::{parse_target, Fault, FaultClass};
 /// The error of a key of the file being read.
 pub(super) type Bad<'a> = dyn Fn(&str, String) -> ScenarioError + 'a;
 
-/// `event[n]`, checked: its time and its action with every value the action needs.
-pub(super) fn event(n: usize, e: &EventFile, bad: &Bad) -> Result<Event, ScenarioError> {
+/// `event[n]`, checked: its time (within the run of `duration` s) and its action with every
+/// value the action needs.
+pub(super) fn event(
+    n: usize,
+    e: &EventFile,
+    duration: f64,
+    bad: &Bad,
+) -> Result<Event, ScenarioError> {
     let key = |k: &str| format!("event[{n}].{k}");
-    if !(e.at_s.is_finite() && e.at_s >= 0.0) {
-        return Err(bad(&key("at_s"), format!("must be ≥ 0, got {}", e.at_s)));
+    // An event at or after the end would never be sent: an error, not a silent drop.
+    if !(e.at_s.is_finite() && e.at_s >= 0.0 && e.at_s < duration) {
+        return Err(bad(
+            &key("at_s"),
+            format!("must be in [0, duration_s = {duration}) s, got {}", e.at_s),
+        ));
     }
     // A value the action needs: present and finite (NaN or ∞ would reach the bus as
     // a value no signal can carry).

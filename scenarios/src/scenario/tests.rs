@@ -141,6 +141,9 @@ rpm = 100.0
             ),
             ("start_s = 1.0", "start_s = 3.5", "cut.start_s"),
             ("rpm = 100.0", "rpm = nan", "event[0].rpm"),
+            // An event at or after the end would never be sent.
+            ("at_s = 0.1", "at_s = 3.0", "event[0].at_s"),
+            ("at_s = 0.1", "at_s = 7.5", "event[0].at_s"),
         ] {
             let e = error(&CUT.replace(from, to));
             assert!(e.contains("c.toml") && e.contains(key), "{to}: {e}");
