@@ -119,15 +119,73 @@ pub fn blueprint() -> Blueprint {
     ]))
 }
 
+/// Events with the times they are logged at: in time order, and never before `last` (the
+/// time of the last one sent, updated).
+fn in_time_order<'a>(events: &'a [LogEvent], last: &mut f64) -> Vec<(&'a LogEvent, f64)> {
+    let mut v: Vec<&LogEvent> = events.iter().collect();
+    v.sort_by(|a, b| a.t.total_cmp(&b.t));
+    v.into_iter()
+        .map(|e| {
+            *last = last.max(e.t);
+            (e, *last)
+        })
+        .collect()
+}
+
+/// Where a run's recording goes.
+#[derive(Clone, Debug)]
+pub enum Sink<'a> {
+    /// An `.rrd` file.
+    File(&'a std::path::Path),
+    /// A viewer spawned for the run (needs a display).
+    Spawn,
+    /// A running viewer or `rerun --serve-grpc` at this gRPC URL
+    /// (`rerun+http://HOST:PORT/proxy`).
+    Connect(String),
+}
+
+/// The default gRPC URL of a local Rerun viewer or server.
+pub const DEFAULT_CONNECT: &str = "rerun+http://127.0.0.1:9876/proxy";
+
+/// Whether something listens at a `rerun+http://HOST:PORT/...` URL (a TCP connect, 2 s at
+/// most): the error names the URL and what to start.
+fn check_endpoint(url: &str) -> anyhow::Result<()> {
+    use std::net::ToSocketAddrs;
+    let hostport = url
+        .split_once("://")
+        .map(|(_, rest)| rest.split('/').next().unwrap_or(""))
+        .filter(|h| !h.is_empty())
+        .ok_or_else(|| anyhow::anyhow!("--connect {url}: expected rerun+http://HOST:PORT/proxy"))?;
+    let addrs: Vec<_> = hostport
+        .to_socket_addrs()
+        .map_err(|e| anyhow::anyhow!("--connect {url}: {e}"))?
+        .collect();
+    for a in &addrs {
+        if std::net::TcpStream::connect_timeout(a, std::time::Duration::from_secs(2)).is_ok() {
+            return Ok(());
+        }
+    }
+    anyhow::bail!(
+        "--connect {url}: nothing listens there; start a viewer (`rerun`) or a server \
+         (`rerun --serve-grpc`) first"
+    )
+}
+
 impl Recording {
-    /// A recording written to `path` (or streamed to a spawned viewer).
-    pub fn new(name: &str, path: Option<&std::path::Path>) -> anyhow::Result<Recording> {
+    /// A recording written to its [`Sink`].
+    pub fn new(name: &str, sink: Sink) -> anyhow::Result<Recording> {
         let builder = RecordingStreamBuilder::new("amb-hil")
             .recording_name(name)
             .with_blueprint(blueprint());
-        let rec = match path {
-            Some(p) => builder.save(p)?,
-            None => {
+        let rec = match sink {
+            Sink::File(p) => builder.save(p)?,
+            Sink::Connect(url) => {
+                // The SDK would buffer for an endpoint that is not there and wait for it at
+                // the end: say so before anything starts.
+                check_endpoint(&url)?;
+                builder.connect_grpc_opts(url)?
+            }
+            Sink::Spawn => {
                 // A viewer that cannot open a window exits at once, and the stream would then
                 // wait for it forever: say so before anything starts.
                 let display = ["DISPLAY", "WAYLAND_DISPLAY"]
@@ -137,7 +195,8 @@ impl Recording {
                     anyhow::bail!(
                         "--spawn opens the Rerun viewer, which needs a display (DISPLAY or \
                          WAYLAND_DISPLAY is not set); without one, record to run.rrd (drop \
-                         --spawn) and open it later with `rerun run.rrd`"
+                         --spawn), stream to a viewer or server elsewhere (--connect URL), or \
+                         open the file later with `rerun run.rrd`"
                     );
                 }
                 builder.spawn()?
@@ -180,11 +239,9 @@ impl Recording {
         // The new events in time order (a timeline event is logged at its scheduled time,
         // which may lie a little ahead of the recorder's events of the same batch), and never
         // before one already sent: Rerun takes a timeline that steps back as out of order.
-        let mut new: Vec<&LogEvent> = events[self.logs_sent.min(events.len())..].iter().collect();
-        new.sort_by(|a, b| a.t.total_cmp(&b.t));
-        for e in new {
-            self.last_event_t = self.last_event_t.max(e.t);
-            self.rec.set_duration_secs("sim_time", self.last_event_t);
+        let new = &events[self.logs_sent.min(events.len())..];
+        for (e, t) in in_time_order(new, &mut self.last_event_t) {
+            self.rec.set_duration_secs("sim_time", t);
             self.rec.log(
                 "events",
                 &archetypes::TextLog::new(e.text.as_str()).with_level(e.level),
@@ -244,5 +301,36 @@ impl Recording {
     pub fn finish(self) -> anyhow::Result<()> {
         self.rec.flush_blocking()?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn events_are_logged_in_time_order_and_never_step_back() {
+        let ev = |t: f64, text: &str| LogEvent {
+            t,
+            text: text.into(),
+            level: "INFO",
+        };
+        // A timeline event scheduled at 0.6 s was logged; then a batch where the recorder's
+        // state change at 0.5995 s comes after another timeline event at 0.61 s.
+        let mut last = 0.6;
+        let batch = [
+            ev(0.61, "fault"),
+            ev(0.5995, "controller Fault"),
+            ev(0.7, "land"),
+        ];
+        let got: Vec<(&str, f64)> = in_time_order(&batch, &mut last)
+            .into_iter()
+            .map(|(e, t)| (e.text.as_str(), t))
+            .collect();
+        assert_eq!(
+            got,
+            [("controller Fault", 0.6), ("fault", 0.61), ("land", 0.7)]
+        );
+        assert_eq!(last, 0.7);
     }
 }

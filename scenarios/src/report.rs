@@ -138,6 +138,7 @@ pub fn report(rt: &tokio::runtime::Runtime, opts: &ReportOptions) -> anyhow::Res
             clock: None,
             out: opts.runs.join(name),
             spawn: false,
+            connect: None,
             progress: false,
         };
         let o = rt

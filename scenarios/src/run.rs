@@ -14,7 +14,7 @@ pub use outputs::{junit, summary, xml};
 pub use pace::{hold_point, PACE};
 
 use crate::evaluate::{read_surface, sensitivity_curve, CheckResult, RunData, SensitivityPoint};
-use crate::record::Recording;
+use crate::record::{Recording, Sink};
 use crate::scenario::{Process, Scenario};
 use anyhow::Context;
 use can_protocol::values::PlantState;
@@ -40,8 +40,11 @@ pub struct RunOptions {
     pub clock: Option<Clock>,
     /// Output directory.
     pub out: PathBuf,
-    /// Stream to a live viewer instead of writing `run.rrd`.
+    /// Stream to a viewer spawned for the run instead of writing `run.rrd`.
     pub spawn: bool,
+    /// Stream to a running viewer or Rerun gRPC server at this URL instead of writing
+    /// `run.rrd` (wins over `spawn`).
+    pub connect: Option<String>,
     /// Print a progress line.
     pub progress: bool,
 }
@@ -172,6 +175,21 @@ fn run_bus_name(scenario: &str, pid: u32, run: u32, max: usize) -> String {
     name
 }
 
+/// Remove the buses of runner processes that no longer exist (`hil-<pid>-…` with no process
+/// `pid`): a SIGKILLed runner's children die with it (PR_SET_PDEATHSIG) and none can remove
+/// its files, so the next run does (README, "What survives a kill").
+fn sweep_killed_runs() {
+    let dead_owner = |name: &str| {
+        name.strip_prefix("hil-")
+            .and_then(|r| r.split('-').next())
+            .and_then(|pid| pid.parse::<u32>().ok())
+            .is_some_and(|pid| {
+                pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists()
+            })
+    };
+    can_protocol::bus::local::sweep_dead_buses(&can_protocol::bus::local::base_dir(), dead_owner);
+}
+
 /// Hold the output directory for this run: an exclusive `flock` on `DIR/.hil-run.lock`, so
 /// a second run into the same directory stops at once with an error instead of interleaving
 /// its recording with this one's (two `run.rrd` writers left a corrupt file). The kernel
@@ -207,6 +225,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let out = &opts.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let _lock = lock_out(out)?;
+    sweep_killed_runs();
     let bus = run_bus(sc, opts)?;
     let clock = opts.clock.unwrap_or(sc.clock);
     let plant_spindle = sc.plant_spindle()?;
@@ -214,7 +233,12 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         .await
         .with_context(|| format!("joining {bus}"))?;
     let rrd = out.join("run.rrd");
-    let mut rec = Recording::new(&sc.name, (!opts.spawn).then_some(rrd.as_path()))?;
+    let sink = match (&opts.connect, opts.spawn) {
+        (Some(url), _) => Sink::Connect(url.clone()),
+        (None, true) => Sink::Spawn,
+        (None, false) => Sink::File(&rrd),
+    };
+    let mut rec = Recording::new(&sc.name, sink)?;
     rec.as_points("error/in_window")?;
     let mut cap = Capture::new(sc, bus.iface_name().to_string(), out, rec)?;
 
@@ -243,6 +267,14 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         }
         _ => end,
     };
+    drop(host);
+    // A child the timeline killed (or that crashed) left its files; the runner, the last node,
+    // removes its own bus once every node on it is dead.
+    if let (BusSpec::Local(name), None) = (&bus, &opts.bus) {
+        can_protocol::bus::local::sweep_dead_buses(&can_protocol::bus::local::base_dir(), |n| {
+            n == name
+        });
+    }
     finish(sc, out, &plant_spindle, cap, end, bus.to_string(), wall)
 }
 

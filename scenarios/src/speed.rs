@@ -105,6 +105,7 @@ pub fn bench(
                 clock: None,
                 out: out.join(format!("{scheme}-{i}")),
                 spawn: false,
+                connect: None,
                 progress: false,
             };
             let t = Instant::now();

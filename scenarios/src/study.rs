@@ -237,6 +237,7 @@ pub(crate) fn run_trial(
         clock: None,
         out: out.to_path_buf(),
         spawn: false,
+        connect: None,
         progress: false,
     };
     let o = rt

@@ -177,6 +177,58 @@ pub(crate) fn listen_at(path: &Path) -> io::Result<OwnedFd> {
     }
 }
 
+/// Remove the bus directories under `base` whose name `candidate` accepts and whose every node
+/// is dead: what a SIGKILLed run leaves (its nodes died at once, none could remove its
+/// files). Only candidates are probed (a probe is a connection a live node would see, so a
+/// caller passes the names it knows to be dead owners'). A directory counts as dead
+/// when it holds only node files (`.sock`, `.bell`, `.ring`) and every socket among them
+/// refuses a connection; one with a node binding right now (`.binding`), a live socket or
+/// any other file is left alone. Returns the number of directories removed. A node that
+/// joins a swept bus at this moment finds its directory gone when it binds and creates it
+/// again (`open_in`), as when the last node leaves.
+pub fn sweep_dead_buses(base: &Path, candidate: impl Fn(&str) -> bool) -> usize {
+    let Ok(rd) = std::fs::read_dir(base) else {
+        return 0;
+    };
+    let mut removed = 0;
+    let dirs = rd.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| {
+        p.is_dir()
+            && p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(&candidate)
+    });
+    for dir in dirs {
+        let Ok(files) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        let files: Vec<PathBuf> = files.filter_map(|e| e.ok()).map(|e| e.path()).collect();
+        let ext = |p: &Path| {
+            p.extension()
+                .and_then(|x| x.to_str())
+                .unwrap_or("")
+                .to_string()
+        };
+        let node_files = files
+            .iter()
+            .all(|p| matches!(ext(p).as_str(), "sock" | "bell" | "ring"));
+        let all_dead = files
+            .iter()
+            .filter(|p| matches!(ext(p).as_str(), "sock" | "bell"))
+            .all(
+                |p| matches!(connect_to(p), Err(e) if e.kind() == io::ErrorKind::ConnectionRefused),
+            );
+        if node_files && all_dead {
+            for f in &files {
+                let _ = std::fs::remove_file(f);
+            }
+            if std::fs::remove_dir(&dir).is_ok() {
+                removed += 1;
+            }
+        }
+    }
+    removed
+}
+
 pub(crate) fn connect_to(path: &Path) -> io::Result<OwnedFd> {
     let fd = seqpacket()?;
     let (a, len) = sockaddr(path)?;

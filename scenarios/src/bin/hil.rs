@@ -92,9 +92,14 @@ struct RunArgs {
     /// Output directory (with --all: one subdirectory per scenario).
     #[arg(long, default_value = "out")]
     out: PathBuf,
-    /// Stream to a live Rerun viewer instead of writing run.rrd.
-    #[arg(long)]
+    /// Stream to a Rerun viewer spawned for the run instead of writing run.rrd (needs a
+    /// display).
+    #[arg(long, conflicts_with = "connect")]
     spawn: bool,
+    /// Stream to a running Rerun viewer or server (`rerun`, `rerun --serve-grpc`) instead of
+    /// writing run.rrd; URL default rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = scenarios::record::DEFAULT_CONNECT)]
+    connect: Option<String>,
     /// Run without the scenarios' fault events (a mutation check: a fault scenario whose
     /// checks still pass without its fault does not test its fault).
     #[arg(long)]
@@ -632,6 +637,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         clock,
         out,
         spawn,
+        connect,
         without_faults,
         shard,
         jobs,
@@ -662,10 +668,10 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         .filter(|s| shard.contains(&s.name))
         .collect();
     // One bus for every run, or one viewer: one run at a time.
-    let shared = bus.is_some() || spawn;
+    let shared = bus.is_some() || spawn || connect.is_some();
     let jobs = match jobs {
         Some(j) if j > 1 && shared => {
-            anyhow::bail!("-j {j} with --bus or --spawn would share one bus or viewer")
+            anyhow::bail!("-j {j} with --bus, --spawn or --connect would share one bus or viewer")
         }
         Some(j) => j.max(1),
         None if shared => 1,
@@ -691,6 +697,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
                 clock,
                 out: dir_out.clone(),
                 spawn,
+                connect: connect.clone(),
                 progress: jobs == 1,
             };
             let o = runtime()?
@@ -700,8 +707,13 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
             summary(&o, &mut text)?;
             let _lock = stdout.lock();
             print!("{}", String::from_utf8_lossy(&text));
+            let recording = if spawn || connect.is_some() {
+                ""
+            } else {
+                "run.rrd, "
+            };
             println!(
-                "  outputs: {}/{{run.rrd, bus.log, metrics.json, junit.xml}}",
+                "  outputs: {}/{{{recording}bus.log, metrics.json, junit.xml}}",
                 dir_out.display()
             );
             Ok((sc.name.clone(), o.pass, o.wall_time_s))

@@ -29,7 +29,8 @@ pub async fn observe(
     let mut host = Bus::open(bus, BusOptions::default())
         .await
         .with_context(|| format!("joining {bus}"))?;
-    let mut rec = Recording::new("observe", Some(&out.join("run.rrd")))?;
+    let rrd = out.join("run.rrd");
+    let mut rec = Recording::new("observe", crate::record::Sink::File(&rrd))?;
     let mut log = LogWriter::new(std::io::BufWriter::new(
         std::fs::File::create(out.join("bus.log")).context("bus.log")?,
     ));
