@@ -44,6 +44,9 @@ fn main() -> std::process::ExitCode {
 }
 
 fn try_main() -> anyhow::Result<()> {
+    // First: a stop signal from now on (even while the configuration loads) ends the run
+    // cleanly with its report, never by the default action of the signal.
+    can_protocol::shell::install_stop_handlers();
     can_protocol::shell::init_logging();
     let cli = Cli::parse();
     let mut cfg = ControllerConfig::load(cli.config.as_deref(), cli.profile, &cli.settings)?;
@@ -54,7 +57,6 @@ fn try_main() -> anyhow::Result<()> {
     if let Some(s) = &cli.spindle {
         cfg.spindle = spindle::Spindle::from_file(s)?;
     }
-    can_protocol::shell::install_stop_handlers();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

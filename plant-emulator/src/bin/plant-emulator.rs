@@ -127,6 +127,9 @@ fn main() -> std::process::ExitCode {
 }
 
 fn try_main() -> anyhow::Result<()> {
+    // First: a stop signal from now on (even while the configuration loads) ends the run
+    // cleanly with its report, never by the default action of the signal.
+    can_protocol::shell::install_stop_handlers();
     can_protocol::shell::init_logging();
     let cli = Cli::parse();
     let default_bus: BusSpec = "local:amb".parse().map_err(anyhow::Error::msg)?;
@@ -186,7 +189,6 @@ fn try_main() -> anyhow::Result<()> {
     cfg.candump = cli.candump;
     cfg.surface_out = cli.surface_out;
     cfg.report = cli.report;
-    can_protocol::shell::install_stop_handlers();
     let clock = cfg.clock;
     let rt_priority = cli.rt_priority;
     anyhow::ensure!(

@@ -67,8 +67,9 @@ impl Children {
         // reparented and nothing would ever signal it, so it exits at once.
         let parent = std::process::id() as libc::pid_t;
         // SAFETY: the closure runs in the forked child before exec, where only
-        // async-signal-safe calls are allowed: prctl(2), getppid(2) and _exit(2) are plain
-        // system calls, and `last_os_error` only reads errno (no allocation, no lock).
+        // async-signal-safe calls are allowed: prctl(2), getppid(2), _exit(2) and
+        // pthread_sigmask(3) are plain system calls (sigemptyset/sigaddset only write the set
+        // on the stack), and `last_os_error` only reads errno (no allocation, no lock).
         unsafe {
             cmd.pre_exec(move || {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong) != 0 {
@@ -76,6 +77,17 @@ impl Children {
                 }
                 if libc::getppid() != parent {
                     libc::_exit(1);
+                }
+                // SIGINT and SIGTERM stay pending (the mask survives exec) until the child
+                // has its handlers (`shell::install_stop_handlers` unblocks them): a stop
+                // that comes while it starts ends it cleanly, with its report, instead of by
+                // the signal's default action.
+                let mut set: libc::sigset_t = std::mem::zeroed();
+                libc::sigemptyset(&mut set);
+                libc::sigaddset(&mut set, libc::SIGINT);
+                libc::sigaddset(&mut set, libc::SIGTERM);
+                if libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut()) != 0 {
+                    return Err(std::io::Error::last_os_error());
                 }
                 Ok(())
             });
