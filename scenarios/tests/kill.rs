@@ -132,12 +132,10 @@ fn case(
     // Both children up: their command lines name files in the run's directory.
     let up = Instant::now() + Duration::from_secs(60);
     let (plant, controller) = loop {
-        let p = pids_with(&format!("plant-emulator --bus"))
-            .into_iter()
-            .find(|&p| {
-                std::fs::read(format!("/proc/{p}/cmdline"))
-                    .is_ok_and(|c| String::from_utf8_lossy(&c).contains(&run_dir))
-            });
+        let p = pids_with("plant-emulator --bus").into_iter().find(|&p| {
+            std::fs::read(format!("/proc/{p}/cmdline"))
+                .is_ok_and(|c| String::from_utf8_lossy(&c).contains(&run_dir))
+        });
         let c = pids_with(&format!("{run_dir}/controller.json"))
             .first()
             .copied();
