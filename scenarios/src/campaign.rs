@@ -227,26 +227,37 @@ pub struct Invariant {
     unless: Vec<FaultClass>,
     only: Vec<FaultClass>,
     after_fault: bool,
+    /// `min_fault_duration_s`: only faults lasting at least this long count for `only_class`
+    /// and `after_fault` (a fault shorter than what its detection needs, e.g. a probe stuck
+    /// for fewer than `stuck_samples` readings, cannot be detected, by design).
+    min_duration: f64,
 }
 
 impl Invariant {
     /// Whether it applies to a run with these faults: not when a fault's class is in
     /// `unless_class`; with `only_class`, only when a fault's class is in it; with
-    /// `after_fault`, only when the run has a fault.
+    /// `after_fault`, only when the run has a fault; with `min_fault_duration_s`, only faults
+    /// at least that long (or lasting to the end) count for the last two.
     pub fn applies(&self, faults: &[Fault]) -> bool {
         let has = |list: &[FaultClass]| faults.iter().any(|f| list.contains(&f.class));
+        let long = |f: &&Fault| f.duration.is_none_or(|d| d >= self.min_duration);
+        let counted: Vec<&Fault> = faults.iter().filter(long).collect();
         !has(&self.unless)
-            && (self.only.is_empty() || has(&self.only))
-            && (!self.after_fault || !faults.is_empty())
+            && (self.only.is_empty() || counted.iter().any(|f| self.only.contains(&f.class)))
+            && (!self.after_fault || !counted.is_empty())
     }
 
     /// The check's window in a run: its own `from_s`/`to_s`, or with `after_fault` offsets
-    /// from the earliest fault's start; the end at most `duration`. None when it would
+    /// from the earliest counted fault's start (see [`Invariant::applies`]); the end at most `duration`. None when it would
     /// start at or after the end.
     fn window(&self, faults: &[Fault], duration: f64) -> Option<(f64, Option<f64>)> {
         let get = |k: &str| self.check.get(k).and_then(toml_num);
         let t0 = if self.after_fault {
-            faults.iter().map(|f| f.start).fold(f64::INFINITY, f64::min)
+            faults
+                .iter()
+                .filter(|f| f.duration.is_none_or(|d| d >= self.min_duration))
+                .map(|f| f.start)
+                .fold(f64::INFINITY, f64::min)
         } else {
             0.0
         };

@@ -371,6 +371,18 @@ pub(super) fn invariant(
             ))
         }
     };
+    let min_duration = match check.remove("min_fault_duration_s") {
+        None => 0.0,
+        Some(v) => match v.as_float().or(v.as_integer().map(|i| i as f64)) {
+            Some(d) if d.is_finite() && d >= 0.0 => d,
+            _ => {
+                return Err(bad(
+                    &key("min_fault_duration_s"),
+                    format!("expected a duration ≥ 0 s, got {v}"),
+                ))
+            }
+        },
+    };
     if check.contains_key("report_only") {
         return Err(bad(
             &key("report_only"),
@@ -397,5 +409,6 @@ pub(super) fn invariant(
         unless,
         only,
         after_fault,
+        min_duration,
     })
 }

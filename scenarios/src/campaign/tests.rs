@@ -260,3 +260,46 @@ fn shrinking_keeps_only_what_the_failure_needs() {
     let out = shrink(&start, &ctx, 3, |_| 0.1, |_| Ok(Some(true))).unwrap();
     assert_eq!(out.tried, 3);
 }
+
+#[test]
+fn an_invariant_can_count_only_faults_long_enough_to_be_detected() {
+    let c = campaign(
+        r#"
+[fault]
+classes = ["sensor_stuck"]
+at_s = 0.5
+[[invariant]]
+name = "stuck probe detected"
+only_class = ["sensor_stuck"]
+after_fault = true
+min_fault_duration_s = 0.02
+metric = "detect_time_ms"
+max = 20.0
+"#,
+    )
+    .unwrap();
+    let inv = &c.invariants[0];
+    let stuck = |start: f64, duration: Option<f64>| Fault {
+        class: FaultClass::SensorStuck,
+        target: 0,
+        param: 0.0,
+        start,
+        duration,
+    };
+    // 10 ms is too short for 40 readings at 4 kHz to be detected; 20 ms and "to the end"
+    // count.
+    assert!(!inv.applies(&[stuck(0.5, Some(0.01))]));
+    assert!(inv.applies(&[stuck(0.5, Some(0.02))]));
+    assert!(inv.applies(&[stuck(0.5, None)]));
+    // The window starts at the counted fault, not at an earlier short one.
+    let both = [stuck(0.4, Some(0.001)), stuck(0.6, None)];
+    assert!(inv.applies(&both));
+    assert_eq!(inv.window(&both, 1.0).unwrap().0, 0.6);
+    // A bad value is named.
+    let e = campaign(
+        "[fault]\nclasses = [\"sensor_stuck\"]\nat_s = 0.5\n[[invariant]]\nname = \"x\"\nmin_fault_duration_s = -1\nmetric = \"touchdowns\"\nequals = 0\n",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("min_fault_duration_s"), "{e}");
+}
