@@ -295,7 +295,9 @@ impl<R: BufRead> Iterator for LogReader<R> {
                 return self.fail("not UTF-8 text: not a candump log".into());
             };
             let text = text.trim();
-            if text.is_empty() {
+            // Empty lines and comments (`# …`, which canplayer skips too, and `amb-can dump`
+            // writes where it missed frames).
+            if text.is_empty() || text.starts_with('#') {
                 continue;
             }
             return Some(match parse_line(text) {

@@ -83,3 +83,15 @@ fn quiet_broken_pipe() {
         default(info);
     }));
 }
+
+/// Cases per property of the fuzz harnesses (the `proptest` properties of can-protocol and the
+/// loaders): `PROPTEST_CASES` (the README's long run sets 10⁶), else 10⁴. Prints the count on
+/// stderr, so a run with `--nocapture` shows how many cases each property ran.
+pub fn fuzz_cases() -> u32 {
+    let n = std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10_000);
+    eprintln!("fuzz: {n} cases per property");
+    n
+}

@@ -897,12 +897,14 @@ fn play_rejects_bad_input() {
 
 /// `play --fast` a log of `n` frames (frame i: id i mod 0x800, data i as 8 hex digits) while
 /// a listening dump is stopped; the dump is resumed after the play. Both outputs.
-fn play_past_a_stopped_dump(b: &Bench, n: usize) -> (Output, Output) {
+fn play_past_a_stopped_dump(b: &Bench, n: usize, dump_args: &[&str]) -> (Output, Output) {
     let text: String = (0..n)
         .map(|i| format!("(1.{i:06}) can0 {:03X}#{:08X}\n", i % 0x800, i))
         .collect();
     let file = b.file("big.log", &text);
-    let dump = b.peer("dump", &["--idle-timeout", "3"]);
+    let mut args = vec!["--idle-timeout", "3"];
+    args.extend(dump_args);
+    let dump = b.peer("dump", &args);
     stop(dump.pid());
     let played = b.run(&["play", b.spec(), arg(&file), "--fast"]);
     resume(dump.pid());
@@ -915,7 +917,7 @@ fn play_does_not_exit_0_silently_when_frames_are_lost() {
     // dump that writes to a file also lost 12 % of a 100000-frame --fast play on the
     // development machine, silently).
     let b = Bench::on("local-sock", "playloss");
-    let (played, dumped) = play_past_a_stopped_dump(&b, OVERFLOW);
+    let (played, dumped) = play_past_a_stopped_dump(&b, OVERFLOW, &[]);
     let got = dump_lines(&dumped).len();
     assert!(
         got < OVERFLOW,
@@ -934,32 +936,50 @@ fn play_does_not_exit_0_silently_when_frames_are_lost() {
 #[test]
 fn dump_reports_frames_lost_a_whole_ring_behind() {
     // On `local:` a writer never waits and never learns of a slow reader: the reader that fell
-    // a whole ring behind must say so itself, with the exact count, and fail.
+    // a whole ring behind must say so itself, with the exact count, in the log where the gap
+    // is (a `#` comment line, which canplayer and our reader skip) and on stderr, and fail
+    // when asked to.
     let ring = can_protocol::bus::shm::RING_SLOTS as usize;
     let n = ring + 4321;
     let b = Bench::new("ringloss");
-    let (played, out) = play_past_a_stopped_dump(&b, n);
+    let (played, out) = play_past_a_stopped_dump(&b, n, &["--fail-on-loss"]);
     assert!(played.status.success(), "{played:?}");
-    assert!(!out.status.success(), "the dump has holes and must fail");
+    assert!(
+        !out.status.success(),
+        "the dump has holes and --fail-on-loss"
+    );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains(&format!("missed {} frames", n - ring)),
         "{err}"
     );
-    let lines = String::from_utf8(out.stdout).unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    let mut lines = text.lines();
+    let gap = lines.next().unwrap();
+    assert!(
+        gap.starts_with(&format!("# missed {} frames from node ", n - ring)),
+        "{gap}"
+    );
     assert_eq!(
-        lines.lines().count(),
+        lines.clone().count(),
         ring,
         "the newest ring of frames is kept"
     );
     assert!(
         lines
-            .lines()
             .next()
             .unwrap()
             .ends_with(&format!("#{:08X}", n - ring)),
         "the oldest kept frame follows the gap"
     );
+    // The log with its comment reads back, frames only.
+    let back = can_protocol::candump::read_log(text.as_bytes(), "dump").unwrap();
+    assert_eq!(back.len(), ring);
+    // Without --fail-on-loss the same gap is reported and the dump exits 0.
+    let b = Bench::new("ringloss0");
+    let (_, out) = play_past_a_stopped_dump(&b, n, &[]);
+    assert!(out.status.success(), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("# missed "));
 }
 
 /// `NAME: Sig=v unit, …` of one decoded line, as (signal, value, unit).

@@ -59,16 +59,8 @@ fn layout(len: u32) -> impl Strategy<Value = (u32, u32, BitOrder, bool)> {
     })
 }
 
-/// Cases per property: `PROPTEST_CASES` (the README's fuzzing command sets 10⁶), else 10⁴.
-fn cases() -> u32 {
-    std::env::var("PROPTEST_CASES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(10_000)
-}
-
 proptest! {
-    #![proptest_config(ProptestConfig { cases: cases(), .. ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: can_protocol::shell::fuzz_cases(), .. ProptestConfig::default() })]
 
     /// decode(encode(x)) = x within one LSB, for every signal of the bench catalog at once.
     #[test]

@@ -154,6 +154,10 @@ pub async fn run(
     let mut node = Node::new(cfg).await?;
     let first = node.heartbeat();
     node.bus.send(&first).await?;
+    // The bus is waited on in slices, so that a stop signal is seen within one slice however
+    // long the sensor timeout is (lockstep runs set the longest).
+    const STOP_POLL: std::time::Duration = std::time::Duration::from_millis(50);
+    let mut last_item = std::time::Instant::now();
     let end: String = loop {
         if can_protocol::shell::stop_requested() {
             break "stop signal".into();
@@ -161,13 +165,17 @@ pub async fn run(
         if node.ctl.finished() {
             break "host shutdown".into();
         }
-        let item = match tokio::time::timeout(node.sensor_timeout, node.bus.recv()).await {
-            Err(_) => {
+        let left = node.sensor_timeout.saturating_sub(last_item.elapsed());
+        let item = match tokio::time::timeout(left.min(STOP_POLL), node.bus.recv()).await {
+            Err(_) if last_item.elapsed() >= node.sensor_timeout => {
                 node.sensor_watchdog().await?;
+                last_item = std::time::Instant::now();
                 continue;
             }
+            Err(_) => continue,
             Ok(r) => r?,
         };
+        last_item = std::time::Instant::now();
         match item {
             BusItem::Frame(r) => node.frame(r.frame).await?,
             BusItem::Event(BusEvent::Missed { sender, frames }) => {

@@ -24,14 +24,22 @@ async fn next_named(b: &mut Bus, name: &str, wait: Duration) -> Option<Vec<f64>>
     }
 }
 
-#[test]
-fn bad_frames_are_counted_and_the_watchdog_fires() {
+/// The controller process on a fresh `local:` bus named after `name`, with a report file;
+/// the runtime and this test's own node on the bus.
+fn start(
+    name: &str,
+) -> (
+    tokio::runtime::Runtime,
+    Bus,
+    std::process::Child,
+    std::path::PathBuf,
+) {
     let pid = std::process::id();
-    let bus: BusSpec = format!("local:ctl-{pid}").parse().unwrap();
-    let report = std::env::temp_dir().join(format!("amb-ctl-{pid}.json"));
+    let bus: BusSpec = format!("local:{name}-{pid}").parse().unwrap();
+    let report = std::env::temp_dir().join(format!("amb-{name}-{pid}.json"));
     let rt = tokio::runtime::Runtime::new().unwrap();
-    let mut b = rt.block_on(Bus::open(&bus, BusOptions::default())).unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_controller"))
+    let b = rt.block_on(Bus::open(&bus, BusOptions::default())).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_controller"))
         .args([
             "--bus",
             &bus.to_string(),
@@ -42,6 +50,12 @@ fn bad_frames_are_counted_and_the_watchdog_fires() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    (rt, b, child, report)
+}
+
+#[test]
+fn bad_frames_are_counted_and_the_watchdog_fires() {
+    let (rt, mut b, mut child, report) = start("ctl");
     let cat = Catalog::amb();
     let codec = ProfileCodec::new(cat, Profile::Fd).unwrap();
     let mut duty_sets = 0;
@@ -160,22 +174,7 @@ fn bad_frames_are_counted_and_the_watchdog_fires() {
 /// (> max_bad_sets = 8) and fault the levitating controller with cause E2eError (5).
 #[test]
 fn a_burst_of_bad_frames_beside_every_genuine_set_is_no_lost_period() {
-    let pid = std::process::id();
-    let bus: BusSpec = format!("local:ctl-burst-{pid}").parse().unwrap();
-    let report = std::env::temp_dir().join(format!("amb-ctl-burst-{pid}.json"));
-    let rt = tokio::runtime::Runtime::new().unwrap();
-    let mut b = rt.block_on(Bus::open(&bus, BusOptions::default())).unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_controller"))
-        .args([
-            "--bus",
-            &bus.to_string(),
-            "--report",
-            report.to_str().unwrap(),
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let (rt, mut b, mut child, report) = start("ctl-burst");
     let cat = Catalog::amb();
     let codec = ProfileCodec::new(cat, Profile::Fd).unwrap();
     let set = |counter: u8| {

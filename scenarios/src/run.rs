@@ -190,6 +190,43 @@ fn sweep_killed_runs() {
     can_protocol::bus::local::sweep_dead_buses(&can_protocol::bus::local::base_dir(), dead_owner);
 }
 
+/// How long a run on a named `local:` bus listens for another run's plant or controller
+/// before starting its own: both send a heartbeat at least every 100 ms.
+const FOREIGN_WAIT: Duration = Duration::from_millis(250);
+
+/// A `--bus local:NAME` that another run's plant or controller is on (a second `hil run` on
+/// the same bus, or a process left over) would mix two simulations on one bus: listen for
+/// their heartbeats before starting anything, and refuse the bus if one is there. Passive
+/// listeners (`amb-can dump`) are welcome.
+async fn refuse_another_run(host: &mut Bus, bus: &BusSpec) -> anyhow::Result<()> {
+    let end = Instant::now() + FOREIGN_WAIT;
+    while Instant::now() < end {
+        match host.try_recv()? {
+            Some(BusItem::Frame(r)) => {
+                if let Some(Ok((m, _))) =
+                    can_protocol::bench::decode_named(can_protocol::Catalog::amb(), &r.frame)
+                {
+                    if matches!(m.name.as_str(), "HB_PLANT" | "HB_CTL") {
+                        anyhow::bail!(
+                            "{bus}: another run's {} is on this bus ({} heard); give another \
+                             --bus or none (each run then gets a private one)",
+                            if m.name == "HB_PLANT" {
+                                "plant"
+                            } else {
+                                "controller"
+                            },
+                            m.name
+                        );
+                    }
+                }
+            }
+            Some(BusItem::Event(_)) => {}
+            None => tokio::time::sleep(Duration::from_millis(5)).await,
+        }
+    }
+    Ok(())
+}
+
 /// Hold the output directory for this run: an exclusive `flock` on `DIR/.hil-run.lock`, so
 /// a second run into the same directory stops at once with an error instead of interleaving
 /// its recording with this one's (two `run.rrd` writers left a corrupt file). The kernel
@@ -232,6 +269,9 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let mut host = Bus::open(&bus, BusOptions::default())
         .await
         .with_context(|| format!("joining {bus}"))?;
+    if opts.bus.is_some() && matches!(bus, BusSpec::Local(_) | BusSpec::LocalSock(_)) {
+        refuse_another_run(&mut host, &bus).await?;
+    }
     let rrd = out.join("run.rrd");
     let sink = match (&opts.connect, opts.spawn) {
         (Some(url), _) => Sink::Connect(url.clone()),

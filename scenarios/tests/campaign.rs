@@ -1,35 +1,16 @@
-//! `hil campaign` as CI runs it: the same campaign unsharded with two parallel runs, and as
+//! `hil campaign` as CI runs it: the same 40-run campaign unsharded with two parallel runs, and as
 //! four shards (separate processes, one from the Kubernetes Indexed Job variables) merged by
 //! `hil merge`, give the same bytes (apart from the wall-time fields); a run's expanded
 //! scenario reproduces it under `hil run`; a failing run's minimal.toml still fails the same
 //! invariant with only the fault that causes it.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+mod common;
+use common::{hil, root};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("amb-hil-campaign-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-fn hil(args: &[&str], env: &[(&str, &str)]) -> Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_hil"));
-    c.current_dir(root())
-        .args(args)
-        .env_remove("JOB_COMPLETION_INDEX")
-        .env_remove("JOB_COMPLETIONS");
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    c.output().unwrap()
+    common::tmp("campaign", name)
 }
 
 fn read(p: &Path) -> Vec<u8> {
@@ -85,7 +66,7 @@ fn four_shards_merged_equal_one_unsharded_run() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    assert!(stdout.contains("campaign small: 24 runs"), "{stdout}");
+    assert!(stdout.contains("campaign small: 40 runs"), "{stdout}");
 
     let shards: Vec<PathBuf> = (1..=4).map(|m| tmp(&format!("shard{m}"))).collect();
     let mut sizes = Vec::new();
@@ -126,7 +107,7 @@ fn four_shards_merged_equal_one_unsharded_run() {
             .count();
         sizes.push(runs);
     }
-    assert_eq!(sizes.iter().sum::<usize>(), 24, "{sizes:?}");
+    assert_eq!(sizes.iter().sum::<usize>(), 40, "{sizes:?}");
     assert!(sizes.iter().all(|&n| n > 0), "{sizes:?}");
 
     let merged = tmp("merged");
@@ -155,10 +136,10 @@ fn four_shards_merged_equal_one_unsharded_run() {
         String::from_utf8_lossy(&a).matches("<testsuites").count(),
         1
     );
-    // One suite per run: 24, each with its "run completes" case and the invariants.
+    // One suite per run: 40, each with its "run completes" case and the invariants.
     assert_eq!(
         String::from_utf8_lossy(&a).matches("<testsuite ").count(),
-        24
+        40
     );
     assert_eq!(
         without_wall(&read(&whole.join("summary.txt"))),
@@ -199,15 +180,7 @@ fn four_shards_merged_equal_one_unsharded_run() {
     let run_dir = whole.join(format!("run-{index:05}"));
     let file = run_dir.join(format!("small-{index:05}.toml"));
     let again = tmp("again");
-    let o = hil(
-        &[
-            "run",
-            file.to_str().unwrap(),
-            "--out",
-            again.to_str().unwrap(),
-        ],
-        &[],
-    );
+    let o = common::run(&file, &again);
     assert_eq!(o.status.code(), Some(1));
     let checks = |p: &Path| -> Vec<(String, f64, bool)> {
         let m: serde_json::Value = serde_json::from_slice(&read(&p.join("metrics.json"))).unwrap();
@@ -236,15 +209,7 @@ fn four_shards_merged_equal_one_unsharded_run() {
     assert!(text.contains("class = \"loss_burst\""), "{text}");
     assert!(text.matches("[[event]]").count() <= 2, "{text}");
     let shrunk = tmp("minimal");
-    let o = hil(
-        &[
-            "run",
-            minimal.to_str().unwrap(),
-            "--out",
-            shrunk.to_str().unwrap(),
-        ],
-        &[],
-    );
+    let o = common::run(&minimal, &shrunk);
     assert_eq!(o.status.code(), Some(1));
     let c = checks(&shrunk);
     assert!(
@@ -364,15 +329,7 @@ fn a_weakened_controller_setting_is_found_and_shrunk_to_two_events() {
         )
     };
     let weak = tmp("weakened-minimal");
-    let o = hil(
-        &[
-            "run",
-            minimal.to_str().unwrap(),
-            "--out",
-            weak.to_str().unwrap(),
-        ],
-        &[],
-    );
+    let o = common::run(&minimal, &weak);
     assert_eq!(o.status.code(), Some(1));
     assert!(!detect(&weak).0);
     let fixed_file = out.join("fixed.toml");
@@ -387,15 +344,7 @@ fn a_weakened_controller_setting_is_found_and_shrunk_to_two_events() {
     );
     std::fs::write(&fixed_file, fixed_text).unwrap();
     let fixed = tmp("weakened-fixed");
-    let o = hil(
-        &[
-            "run",
-            fixed_file.to_str().unwrap(),
-            "--out",
-            fixed.to_str().unwrap(),
-        ],
-        &[],
-    );
+    let o = common::run(&fixed_file, &fixed);
     let (pass, ms) = detect(&fixed);
     assert!(
         o.status.success() && pass,

@@ -33,12 +33,8 @@ fn hil_run(file: &Path, out_dir: &Path) -> Command {
     c
 }
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+mod common;
+use common::{pids_with, root};
 
 #[test]
 fn a_run_writes_every_output_and_a_failed_check_fails_the_run() {
@@ -330,24 +326,6 @@ fn a_user_error_is_one_line_without_a_backtrace() {
     assert!(!e.to_lowercase().contains("backtrace"), "{e}");
 }
 
-/// Pids of the processes whose command line contains every one of `parts`.
-fn pids_with(parts: &[&str]) -> Vec<i32> {
-    let mut found = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-        if parts.iter().all(|p| cmd.contains(p)) {
-            found.push(pid);
-        }
-    }
-    found
-}
-
 #[test]
 fn a_controller_that_dies_during_the_run_is_named_as_the_runs_failure() {
     // SIGKILL the controller once the run is under way (found by its report path in this
@@ -481,5 +459,58 @@ fn spawn_without_a_display_is_a_clear_error_before_anything_starts() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     // Nothing ran: no bus log, no process report.
     assert!(!dir.join("bus.log").exists() && !dir.join("plant.json").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_second_run_on_a_taken_bus_or_into_a_taken_directory_is_refused_and_the_first_goes_on() {
+    let (dir, file) = scratch_scenario(
+        "taken",
+        "description = \"hover long enough for a second run to try\"\nduration_s = 4.0\n\
+         [[event]]\nat_s = 0.02\naction = \"levitate\"\n\
+         [[check]]\nmetric = \"touchdowns\"\nequals = 0\n",
+    );
+    let bus = format!("local:taken-{}", std::process::id());
+    let first_out = dir.join("first");
+    let mut first = hil_run(&file, &first_out)
+        .args(["--bus", &bus])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // The first run is under way: its plant is up.
+    let report = first_out.join("plant.json");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while pids_with(&["plant-emulator", report.to_str().unwrap()]).is_empty() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the first run never started"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    // Another run on the same bus: refused, naming the bus, before it starts anything.
+    let o = hil_run(&file, &dir.join("second"))
+        .args(["--bus", &bus])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains(&bus) && err.contains("another run"), "{err}");
+    assert!(!dir.join("second/plant.json").exists());
+    // Another run into the same directory: refused by its lock.
+    let o = hil_run(&file, &first_out).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("another run is writing into this directory"),
+        "{err}"
+    );
+    // The first run went on undisturbed.
+    assert!(first.wait().unwrap().success());
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(first_out.join("metrics.json")).unwrap())
+            .unwrap();
+    assert_eq!(m["pass"], true, "{m}");
+    assert_eq!(m["end"], "plant finished");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -8,16 +8,12 @@
 //! lines and `run.rrd` the readable prefix that README's "What survives a kill" promises.
 
 use can_protocol::candump::read_log;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+mod common;
+use common::root;
 
 /// Ten seconds of hover at 100 rpm with a cut from 8 s (f_z = L, two edges).
 const SCENARIO: &str = r#"description = "kill matrix: lift-off, 100 rpm, a cut late in the run"
@@ -39,22 +35,7 @@ equals = 0
 
 /// Pids of the processes whose command line contains `part`.
 fn pids_with(part: &str) -> Vec<i32> {
-    let mut found = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        if String::from_utf8_lossy(&cmd)
-            .replace('\0', " ")
-            .contains(part)
-        {
-            found.push(pid);
-        }
-    }
-    found
+    common::pids_with(&[part])
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -7,14 +7,6 @@
 use proptest::prelude::*;
 use std::path::Path;
 
-/// Cases per property: `PROPTEST_CASES`, else 10⁴.
-fn cases() -> u32 {
-    std::env::var("PROPTEST_CASES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(10_000)
-}
-
 /// The paper scenario, as the catalog has it.
 const SCENARIO: &str = include_str!("../catalog/paper_compensated.toml");
 
@@ -97,7 +89,7 @@ fn plant_file(text: &str) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: cases(), ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: can_protocol::shell::fuzz_cases(), ..ProptestConfig::default() })]
 
     /// One byte of the example plant file changed.
     #[test]

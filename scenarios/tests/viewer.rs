@@ -5,16 +5,12 @@
 //! logged as it is cut (`rerun rrd print -vvv` of what the server saved). Without the `rerun`
 //! CLI the test prints a loud SKIPPED line (.ci/run installs it).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+mod common;
+use common::root;
 
 /// `rerun rrd print -vvv FILE` (every chunk with its rows), or None without the CLI.
 fn rrd_print(file: &Path) -> Option<String> {

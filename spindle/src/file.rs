@@ -590,6 +590,26 @@ fn magnet_angles(
              §3.7 assumes it",
         ));
     }
+    // Magnets only attract: they can push the rotor in every radial direction only when they
+    // surround it, every gap between neighbouring magnets below 180° (three at one angle, or
+    // all on one side, leave a direction no current can produce).
+    let mut around: Vec<f64> = angles_deg.iter().map(|a| a.rem_euclid(360.0)).collect();
+    around.sort_by(f64::total_cmp);
+    let gaps = [
+        around[1] - around[0],
+        around[2] - around[1],
+        360.0 - around[2] + around[0],
+    ];
+    if gaps.iter().any(|&g| g >= 180.0 - 1e-9) {
+        return Err(c.err(
+            "radial_bearing.magnet_angles_deg",
+            format!(
+                "the three magnets must surround the rotor (every gap between neighbours \
+                 below 180°), got gaps of {:.0}°, {:.0}° and {:.0}°",
+                gaps[0], gaps[1], gaps[2]
+            ),
+        ));
+    }
     Ok(magnet_angles)
 }
 

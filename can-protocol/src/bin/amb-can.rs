@@ -40,6 +40,11 @@ enum Cmd {
         /// Create this file once joined (lets scripts wait until the dump listens).
         #[arg(long)]
         ready_file: Option<PathBuf>,
+        /// Exit 1 when frames were missed (a gap in the log). Either way every gap is a
+        /// comment line in the log where it happened (`# missed N frames from node X`) and
+        /// a line on stderr.
+        #[arg(long)]
+        fail_on_loss: bool,
     },
     /// Send frames given in cansend syntax (123#DEADBEEF, 123##1AABB, 12345678#R).
     Send {
@@ -164,7 +169,8 @@ async fn run(cli: Cli) -> Result<()> {
             count,
             idle_timeout,
             ready_file,
-        } => dump(bus, count, idle_timeout, ready_file).await?,
+            fail_on_loss,
+        } => dump(bus, count, idle_timeout, ready_file, fail_on_loss).await?,
         Cmd::Send { bus, frames } => {
             let frames = frames
                 .iter()
@@ -233,6 +239,7 @@ async fn dump(
     count: Option<u64>,
     idle_timeout: Option<f64>,
     ready_file: Option<PathBuf>,
+    fail_on_loss: bool,
 ) -> Result<()> {
     let mut b = Bus::open(&bus, BusOptions::default()).await?;
     touch(&ready_file)?;
@@ -256,13 +263,14 @@ async fn dump(
                 data,
                 timestamp_ns,
             }) => (timestamp_ns, KernelFrame::Error { class, data }),
-            BusItem::Event(can_protocol::BusEvent::Missed { sender, frames }) => {
-                eprintln!("amb-can dump: missed {frames} frames from node {sender}");
-                missed += frames;
-                continue;
-            }
+            // Events go into the log as comments where they happened, and to stderr.
             BusItem::Event(e) => {
-                eprintln!("amb-can dump: {e:?}");
+                if let can_protocol::BusEvent::Missed { frames, .. } = e {
+                    missed += frames;
+                }
+                eprintln!("amb-can dump: {e}");
+                writeln!(out, "# {e}")?;
+                out.flush()?;
                 continue;
             }
         };
@@ -279,7 +287,10 @@ async fn dump(
         n += 1;
     }
     if missed > 0 {
-        bail!("missed {missed} frames: the record has holes");
+        eprintln!("amb-can dump: missed {missed} frames in all: the record has holes");
+        if fail_on_loss {
+            bail!("missed {missed} frames (--fail-on-loss)");
+        }
     }
     Ok(())
 }

@@ -769,16 +769,8 @@ mod fuzz {
     use super::*;
     use proptest::prelude::*;
 
-    /// Cases per property: `PROPTEST_CASES` (the README's fuzzing command sets 10⁶), else 10⁴.
-    fn cases() -> u32 {
-        std::env::var("PROPTEST_CASES")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(10_000)
-    }
-
     proptest! {
-        #![proptest_config(ProptestConfig { cases: cases(), ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig { cases: crate::shell::fuzz_cases(), ..ProptestConfig::default() })]
 
         /// Any datagram a peer could send, with or without the magic and a plausible header,
         /// is taken as a frame, an event or a counted malformed packet: never a panic, and a

@@ -203,6 +203,22 @@ pub enum BusEvent {
     },
 }
 
+impl std::fmt::Display for BusEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        match self {
+            BusEvent::ErrorFrame { class, data, .. } => {
+                write!(f, "error frame, class 0x{class:08X}, data ")?;
+                data.iter().try_for_each(|b| write!(f, "{b:02X}"))
+            }
+            BusEvent::BusOff => f.write_str("bus-off"),
+            BusEvent::Restarted => f.write_str("restarted after bus-off"),
+            BusEvent::Missed { sender, frames } => {
+                write!(f, "missed {frames} frames from node {sender:08x}")
+            }
+        }
+    }
+}
+
 /// What `recv` returns.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum BusItem {

@@ -488,12 +488,14 @@ fn print_ceiling(r: &scenarios::study::CeilingResult, out: &Path) {
     println!("  outputs: {}/speeds.csv", out.display());
 }
 
-/// The shard of a study, refused for a sequential search (its trials depend on each other).
-fn study_shard(
+/// Where a study's trials run: the shard (refused for a sequential search, whose trials
+/// depend on each other) and the local parallel runs.
+fn study_spread(
     shard: Option<scenarios::shard::Shard>,
+    jobs: Option<usize>,
     independent: bool,
     search: &str,
-) -> anyhow::Result<scenarios::shard::Shard> {
+) -> anyhow::Result<scenarios::study::Spread> {
     let s = scenarios::shard::Shard::resolve(shard).map_err(anyhow::Error::msg)?;
     if s != scenarios::shard::Shard::ALL && !independent {
         anyhow::bail!(
@@ -506,7 +508,19 @@ fn study_shard(
             }
         );
     }
-    Ok(s)
+    Ok(scenarios::study::Spread {
+        shard: s,
+        jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
+    })
+}
+
+/// What a shard of a study says when it is done (its result is the merge's).
+fn shard_done(spread: &scenarios::study::Spread, out: &Path, table: &str) {
+    println!(
+        "shard {} done; merge the shards with `hil merge`",
+        spread.shard
+    );
+    println!("  outputs: {}/{{study.json, {table}}}", out.display());
 }
 
 /// `hil tune`.
@@ -525,7 +539,7 @@ fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
         settings,
     } = args;
     use scenarios::study::TuneSearch;
-    let shard = study_shard(shard, search == TuneSearch::Grid, "coordinate")?;
+    let spread = study_spread(shard, jobs, search == TuneSearch::Grid, "coordinate")?;
     let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep)?;
     print!("{} of {}: ", objective.metric, sc.name);
     let r = match search {
@@ -533,15 +547,10 @@ fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
             scenarios::study::tune(&rt, &sc, &params, &objective, points, rounds, &opts)?
         }
         TuneSearch::Grid => {
-            let spread = scenarios::study::Spread {
-                shard,
-                jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
-            };
             match scenarios::study::tune_grid(&sc, &params, &objective, points, &opts, spread)? {
                 Some(r) => r,
                 None => {
-                    println!("shard {shard} done; merge the shards with `hil merge`");
-                    println!("  outputs: {}/{{study.json, trials.csv}}", out.display());
+                    shard_done(&spread, &out, "trials.csv");
                     return Ok(());
                 }
             }
@@ -566,21 +575,16 @@ fn ceiling_cmd(args: CeilingArgs) -> anyhow::Result<()> {
         settings,
     } = args;
     use scenarios::study::CeilingSearch;
-    let shard = study_shard(shard, search == CeilingSearch::Scan, "bisect")?;
+    let spread = study_spread(shard, jobs, search == CeilingSearch::Scan, "bisect")?;
     let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep)?;
     print!("{}: ", sc.name);
     let r = match search {
         CeilingSearch::Bisect => scenarios::study::ceiling(&rt, &sc, (lo, hi, step, tol), &opts)?,
         CeilingSearch::Scan => {
-            let spread = scenarios::study::Spread {
-                shard,
-                jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
-            };
             match scenarios::study::ceiling_scan(&sc, (lo, hi, step), &opts, spread)? {
                 Some(r) => r,
                 None => {
-                    println!("shard {shard} done; merge the shards with `hil merge`");
-                    println!("  outputs: {}/{{study.json, speeds.csv}}", out.display());
+                    shard_done(&spread, &out, "speeds.csv");
                     return Ok(());
                 }
             }

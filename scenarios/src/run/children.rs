@@ -147,6 +147,9 @@ impl Children {
 }
 
 impl Children {
+    /// The controller's sensor timeout in lockstep runs, ms: its configuration's upper bound.
+    const LOCKSTEP_SENSOR_TIMEOUT_MS: u32 = 60_000;
+
     /// The two children of a run of `sc` on `bus` writing into `out` (not started yet): their
     /// command lines from the scenario, their stderr logs emptied.
     pub(super) fn for_run(sc: &Scenario, bus: &BusSpec, out: &Path, clock: Clock) -> Children {
@@ -159,6 +162,19 @@ impl Children {
         ];
         if let Some(c) = &sc.controller {
             ctl_args.extend(["--config".into(), c.display().to_string()]);
+        }
+        if clock == Clock::Lockstep {
+            // The sensor watchdog counts wall time. In lockstep the plant cannot run ahead of
+            // the controller, so a sensor set is never late in simulated time, and a silence
+            // of 200 ms wall is the machine starving a process (a loaded CI host: 31 of 81
+            // failures of a 500-run campaign were that), not the drive. A dead plant ends the
+            // run by itself. So lockstep runs give the watchdog the longest timeout the
+            // controller takes (a scenario's own setting below still wins); real time keeps
+            // the configured one.
+            ctl_args.extend([
+                "--set".into(),
+                format!("bus.sensor_timeout_ms={}", Self::LOCKSTEP_SENSOR_TIMEOUT_MS),
+            ]);
         }
         for s in &sc.controller_settings {
             ctl_args.extend(["--set".into(), s.to_string()]);

@@ -51,17 +51,43 @@ pub(super) fn event(
         "levitate" => Action::Levitate,
         "land" => Action::Land,
         "speed" => speed(e, &key, bad, &need, &optional)?,
-        "track_on" => Action::TrackOn {
-            compensate: e.compensate.unwrap_or(false),
-            start_angle: optional(e.start_angle_deg, "start_angle_deg", 0.0)?.to_radians(),
-            ramp_time: optional(e.ramp_time_s, "ramp_time_s", 0.05)?,
-        },
+        "track_on" => {
+            // An angle is taken modulo a turn; the ramp must fit HOST_MODE.RampTime.
+            let deg = optional(e.start_angle_deg, "start_angle_deg", 0.0)?.rem_euclid(360.0);
+            let ramp = optional(e.ramp_time_s, "ramp_time_s", 0.05)?;
+            Action::TrackOn {
+                compensate: e.compensate.unwrap_or(false),
+                start_angle: carried(
+                    "HOST_MODE",
+                    "StartAngle",
+                    deg.to_radians(),
+                    &key("start_angle_deg"),
+                    (deg, "°"),
+                    bad,
+                )?,
+                ramp_time: carried(
+                    "HOST_MODE",
+                    "RampTime",
+                    ramp,
+                    &key("ramp_time_s"),
+                    (ramp, "s"),
+                    bad,
+                )?,
+            }
+        }
         "track_off" => Action::TrackOff,
-        "compensation" => Action::Compensation {
-            k1: need(e.k1, "k1")?,
-            k2: need(e.k2, "k2")?,
-            k3: need(e.k3, "k3")?,
-        },
+        "compensation" => {
+            // The gains go out in HOST_COMP.
+            let gain = |v: Option<f64>, k: &str, signal: &str| -> Result<f64, ScenarioError> {
+                let v = need(v, k)?;
+                carried("HOST_COMP", signal, v, &key(k), (v, ""), bad)
+            };
+            Action::Compensation {
+                k1: gain(e.k1, "k1", "K1")?,
+                k2: gain(e.k2, "k2", "K2")?,
+                k3: gain(e.k3, "k3", "K3")?,
+            }
+        }
         "reset_fault" => Action::ResetFault,
         "fault" => fault(e, &key, bad)?,
         "kill" => Action::Kill(process(e)?),
@@ -92,6 +118,36 @@ pub(super) fn event(
 type Need<'a> = dyn Fn(Option<f64>, &str) -> Result<f64, ScenarioError> + 'a;
 type Optional<'a> = dyn Fn(Option<f64>, &str, f64) -> Result<f64, ScenarioError> + 'a;
 
+/// `v` if the frame `msg`'s `signal` carries it (its range in amb.dbc), else an error at
+/// `key` that shows the value as the file gave it (`shown` in `unit`, scaled alike).
+fn carried(
+    msg: &str,
+    signal: &str,
+    v: f64,
+    key: &str,
+    (shown, unit): (f64, &str),
+    bad: &Bad,
+) -> Result<f64, ScenarioError> {
+    let range = can_protocol::Catalog::amb()
+        .message(msg)
+        .and_then(|m| m.signal(signal))
+        .map(|g| (g.min, g.max))
+        .map_err(|e| bad(key, e.to_string()))?;
+    if (range.0..=range.1).contains(&v) {
+        return Ok(v);
+    }
+    // The file's unit: the range scaled by the same factor as the value (1 when v is 0).
+    let scale = if v == 0.0 { 1.0 } else { shown / v };
+    Err(bad(
+        key,
+        format!(
+            "{shown} is outside what {msg}.{signal} carries ({:.3} to {:.3} {unit})",
+            range.0 * scale,
+            range.1 * scale
+        ),
+    ))
+}
+
 /// A `speed` event: rpm and acceleration limit, within what HOST_SPEED carries.
 fn speed(
     e: &EventFile,
@@ -102,23 +158,7 @@ fn speed(
 ) -> Result<Action, ScenarioError> {
     // The values go out in HOST_SPEED: they must fit its signals (amb.dbc).
     let fits = |v: f64, k: &str, signal: &str, shown: f64, unit: &str| {
-        let range = can_protocol::Catalog::amb()
-            .message("HOST_SPEED")
-            .and_then(|m| m.signal(signal))
-            .map(|g| (g.min, g.max))
-            .map_err(|e| bad(&key(k), e.to_string()))?;
-        if (range.0..=range.1).contains(&v) {
-            Ok(v)
-        } else {
-            Err(bad(
-                &key(k),
-                format!(
-                    "{shown} is outside what HOST_SPEED.{signal} carries ({:.1} to {:.1} {unit})",
-                    range.0 * shown / v,
-                    range.1 * shown / v
-                ),
-            ))
-        }
+        carried("HOST_SPEED", signal, v, &key(k), (shown, unit), bad)
     };
     let rpm = need(e.rpm, "rpm")?;
     let accel = optional(e.accel_rad_s2, "accel_rad_s2", 0.0)?;

@@ -148,6 +148,39 @@ rpm = 100.0
             let e = error(&CUT.replace(from, to));
             assert!(e.contains("c.toml") && e.contains(key), "{to}: {e}");
         }
+        // Values beyond what their host frame carries (amb.dbc): HOST_COMP's gains ±32.767,
+        // HOST_MODE's ramp 0..65.535 s.
+        for (event, key) in [
+            (
+                "action = \"compensation\"\nk1 = 40.0\nk2 = 0.0\nk3 = 1.0",
+                "event[1].k1",
+            ),
+            (
+                "action = \"compensation\"\nk1 = 2.5\nk2 = 0.0\nk3 = -33.0",
+                "event[1].k3",
+            ),
+            (
+                "action = \"track_on\"\nramp_time_s = -0.1",
+                "event[1].ramp_time_s",
+            ),
+            (
+                "action = \"track_on\"\nramp_time_s = 100.0",
+                "event[1].ramp_time_s",
+            ),
+        ] {
+            let e = error(&format!("{CUT}[[event]]\nat_s = 0.5\n{event}\n"));
+            assert!(e.contains(key) && e.contains("carries"), "{event}: {e}");
+        }
+        // An angle past a turn is the same angle.
+        let sc = Scenario::from_toml_str(
+            &format!(
+                "{CUT}[[event]]\nat_s = 0.5\naction = \"track_on\"\nstart_angle_deg = 450.0\n"
+            ),
+            Path::new("c.toml"),
+        )
+        .unwrap();
+        assert!(sc.events.iter().any(|e| matches!(e.action,
+            Action::TrackOn { start_angle, .. } if (start_angle - std::f64::consts::FRAC_PI_2).abs() < 1e-12)));
         // f_z = L at 100 rpm with two edges is 0.785 m/min; 1 % more is beyond the chord.
         let e = error(&CUT.replace("0.785", "0.7933"));
         assert!(e.contains("chord"), "{e}");

@@ -57,6 +57,34 @@ fn negative_mass_names_file_and_key() {
 }
 
 #[test]
+fn magnets_that_do_not_surround_the_rotor_are_rejected() {
+    // Three at one angle, and all on the upper half (gaps 90°, 90°, 180°): some radial
+    // direction cannot be pushed to by attraction alone.
+    for angles in [
+        "[0.0, 0.0, 0.0]",
+        "[0.0, 90.0, 270.0]",
+        "[0.0, 90.0, 180.0]",
+    ] {
+        let e = with(
+            "magnet_angles_deg = [0.0, 120.0, 240.0]",
+            &format!("magnet_angles_deg = {angles}"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("radial_bearing.magnet_angles_deg") && e.contains("surround"),
+            "{angles}: {e}"
+        );
+    }
+    // Not symmetric, but around the rotor: accepted.
+    assert!(with(
+        "magnet_angles_deg = [0.0, 120.0, 240.0]",
+        "magnet_angles_deg = [0.0, 100.0, 230.0]"
+    )
+    .is_ok());
+}
+
+#[test]
 fn gap_not_larger_than_backup_clearance_is_rejected() {
     let e = with("radial_clearance_mm = 0.25", "radial_clearance_mm = 0.5")
         .unwrap_err()

@@ -1,0 +1,66 @@
+//! What the process tests of `hil` share: the repository root, scratch directories, `hil`
+//! with a clean environment, and finding a run's processes by their command lines.
+#![allow(dead_code)] // each test target uses its own part
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The repository root (the catalog's paths are relative to it).
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// A fresh (removed) scratch path for this test process: `<tmp>/amb-hil-<what>-<pid>-<name>`.
+pub fn tmp(what: &str, name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("amb-hil-{what}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// `hil ARGS` from the repository root, without the Indexed Job variables of the caller's
+/// environment, plus `env`.
+pub fn hil(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_hil"));
+    c.current_dir(root())
+        .args(args)
+        .env_remove("JOB_COMPLETION_INDEX")
+        .env_remove("JOB_COMPLETIONS");
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().unwrap()
+}
+
+/// Pids of the processes whose command line contains every one of `parts`.
+pub fn pids_with(parts: &[&str]) -> Vec<i32> {
+    let mut found = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        if parts.iter().all(|p| cmd.contains(p)) {
+            found.push(pid);
+        }
+    }
+    found
+}
+
+/// `hil run FILE --out DIR`.
+pub fn run(file: &Path, out: &Path) -> Output {
+    hil(
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &[],
+    )
+}
