@@ -74,10 +74,14 @@ proptest! {
             let f = m.encode(&values).unwrap();
             let back = m.decode(&f).unwrap();
             for ((s, v), b) in m.signals.iter().zip(&values).zip(&back) {
+                // Integer signals: half an LSB, plus the rounding of the decode's own float
+                // arithmetic (a few ulps of the value: an exact half-LSB value such as
+                // ToolY = 1.9845120755 m lands 1e-19 m past the half LSB, which a slack relative to
+                // the LSB missed — found by the 10⁶-case run).
                 let tol = match s.kind {
                     SignalKind::Float32 => v.abs() * 1e-7,
                     SignalKind::Float64 => 0.0,
-                    _ => s.factor.abs() * 0.5 * (1.0 + 1e-9),
+                    _ => s.factor.abs() * 0.5 + 4.0 * f64::EPSILON * v.abs().max(s.offset.abs()),
                 };
                 prop_assert!((v - b).abs() <= tol, "{}.{}: {} -> {}", m.name, s.name, v, b);
             }
