@@ -733,6 +733,13 @@ impl Catalog {
             .ok_or_else(|| CodecError::UnknownMessage(name.to_string()))
     }
 
+    /// The physical range `[min, max]` of `message.signal` (what a frame can carry): the
+    /// check of a value against its frame before it is ever encoded.
+    pub fn signal_range(&self, message: &str, signal: &str) -> Result<(f64, f64), CodecError> {
+        let g = self.message(message)?.signal(signal)?;
+        Ok((g.min, g.max))
+    }
+
     /// Index of a message by name (stable for the catalog's lifetime).
     pub fn message_index(&self, name: &str) -> Result<usize, CodecError> {
         self.by_name

@@ -251,6 +251,14 @@ pub(crate) fn run_trial(
     Ok(o)
 }
 
+/// The runtime of one trial run on its own thread (`-j`, campaigns, sharded studies): a
+/// current-thread runtime, so a run's children are forked by, and die with, that thread.
+pub(crate) fn trial_runtime() -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+}
+
 /// The outcome of a tuning study.
 #[derive(Clone, Debug)]
 pub struct TuneResult {

@@ -83,9 +83,7 @@ impl CutSchedule {
 pub fn initial_speed(r: f64) -> Result<f64, String> {
     let omega = rpm(r);
     let (lo, hi) = can_protocol::Catalog::amb()
-        .message("TEL_PLANT")
-        .and_then(|m| m.signal("SpinSpeed"))
-        .map(|g| (g.min, g.max))
+        .signal_range("TEL_PLANT", "SpinSpeed")
         .map_err(|e| e.to_string())?;
     if r.is_finite() && (lo..=hi).contains(&omega) {
         Ok(omega)

@@ -25,10 +25,7 @@ pub struct CampaignOptions {
 }
 
 fn run_rendered(r: &Rendered, dir: &Path, keep: bool) -> anyhow::Result<RunOutcome> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    crate::study::run_trial(&rt, &r.scenario, dir, keep)
+    crate::study::run_trial(&crate::study::trial_runtime()?, &r.scenario, dir, keep)
 }
 
 /// The invariants a run failed, `run completes` first.

@@ -129,9 +129,7 @@ fn carried(
     bad: &Bad,
 ) -> Result<f64, ScenarioError> {
     let range = can_protocol::Catalog::amb()
-        .message(msg)
-        .and_then(|m| m.signal(signal))
-        .map(|g| (g.min, g.max))
+        .signal_range(msg, signal)
         .map_err(|e| bad(key, e.to_string()))?;
     if (range.0..=range.1).contains(&v) {
         return Ok(v);

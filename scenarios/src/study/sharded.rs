@@ -83,11 +83,19 @@ struct Record {
     checks: Vec<(String, Option<f64>)>,
 }
 
+/// The two studies with independent trials (`study.json` writes "tune" or "ceiling").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum Kind {
+    Tune,
+    Ceiling,
+}
+
 /// What a shard (or the whole study) wrote: its description, then its trials.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct StudyFile {
-    /// "tune" or "ceiling".
-    study: String,
+    /// Which study.
+    study: Kind,
     /// The scenario's name.
     scenario: String,
     /// The space searched, as text (parameters and objective, or the speed range).
@@ -144,12 +152,7 @@ fn run_points<T: Sync>(
         jobs,
         items,
         can_protocol::shell::stop_requested,
-        |(k, item)| -> anyhow::Result<Record> {
-            let rt = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()?;
-            f(&rt, *k, item)
-        },
+        |(k, item)| -> anyhow::Result<Record> { f(&trial_runtime()?, *k, item) },
     );
     let mut out = Vec::new();
     for r in results {
@@ -225,7 +228,7 @@ pub fn tune_grid(
         .position(|r| r.index == BASELINE)
         .map(|k| records.remove(k));
     let study = StudyFile {
-        study: "tune".into(),
+        study: Kind::Tune,
         scenario: base.name.clone(),
         space: format!(
             "grid of {points} per parameter: {}; minimise {}@{}:{}",
@@ -290,7 +293,7 @@ pub fn ceiling_scan(
         })
     })?;
     let study = StudyFile {
-        study: "ceiling".into(),
+        study: Kind::Ceiling,
         scenario: base.name.clone(),
         space: format!("scan {lo}..{hi} rpm every {step} rpm"),
         total: grid.len(),
@@ -334,7 +337,7 @@ fn finish(study: &StudyFile, out: &Path) -> anyhow::Result<Option<Finished>> {
     std::fs::write(&path, serde_json::to_string_pretty(study)? + "\n")
         .with_context(|| path.display().to_string())?;
     let whole = study.trials.len() == study.total;
-    if study.study == "tune" {
+    if study.study == Kind::Tune {
         let trials: Vec<Trial> = study
             .trials
             .iter()
@@ -410,7 +413,7 @@ pub fn merge_studies(dirs: &[PathBuf], out: &Path) -> anyhow::Result<Finished> {
             Some(m) => {
                 let what = |s: &StudyFile| {
                     (
-                        s.study.clone(),
+                        s.study,
                         s.scenario.clone(),
                         s.space.clone(),
                         s.total,
@@ -419,7 +422,7 @@ pub fn merge_studies(dirs: &[PathBuf], out: &Path) -> anyhow::Result<Finished> {
                 };
                 if what(m) != what(&s) {
                     bail!(
-                        "{}: another study ({} of {}, {}) than {} of {} ({})",
+                        "{}: another study ({:?} of {}, {}) than {:?} of {} ({})",
                         path.display(),
                         s.study,
                         s.scenario,
@@ -470,7 +473,7 @@ pub fn merge_studies(dirs: &[PathBuf], out: &Path) -> anyhow::Result<Finished> {
             }
         );
     }
-    if m.study == "tune" && m.baseline.is_none() {
+    if m.study == Kind::Tune && m.baseline.is_none() {
         bail!("the baseline trial is in no shard given (a shard missing?)");
     }
     m.shard = Shard::ALL.to_string();
