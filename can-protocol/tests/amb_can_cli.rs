@@ -895,20 +895,64 @@ fn play_rejects_bad_input() {
     }
 }
 
-/// `play --fast` a log of `n` frames (frame i: id i mod 0x800, data i as 8 hex digits) while
-/// a listening dump is stopped; the dump is resumed after the play. Both outputs.
-fn play_past_a_stopped_dump(b: &Bench, n: usize, dump_args: &[&str]) -> (Output, Output) {
+/// A candump log of `n` frames (frame i: id i mod 0x800, data i as 8 hex digits).
+fn numbered_log(b: &Bench, n: usize) -> PathBuf {
     let text: String = (0..n)
         .map(|i| format!("(1.{i:06}) can0 {:03X}#{:08X}\n", i % 0x800, i))
         .collect();
-    let file = b.file("big.log", &text);
+    b.file("big.log", &text)
+}
+
+/// `play --fast PLAY_ARGS` a numbered log of `n` frames while a listening dump is stopped;
+/// the dump is resumed after the play. Both outputs.
+fn play_past_a_stopped_dump(
+    b: &Bench,
+    n: usize,
+    play_args: &[&str],
+    dump_args: &[&str],
+) -> (Output, Output) {
+    let file = numbered_log(b, n);
     let mut args = vec!["--idle-timeout", "3"];
     args.extend(dump_args);
     let dump = b.peer("dump", &args);
     stop(dump.pid());
-    let played = b.run(&["play", b.spec(), arg(&file), "--fast"]);
+    let mut play = vec!["play", b.spec(), arg(&file), "--fast"];
+    play.extend(play_args);
+    let played = b.run(&play);
     resume(dump.pid());
     (played, dump.finish())
+}
+
+#[test]
+fn play_waits_for_a_stopped_dump_on_local_and_loses_nothing() {
+    // A listener stopped for 2 s while a log of more than a ring plays: on `local:` play waits
+    // for it (back-pressure), and every frame arrives in order. Without the wait the play ends
+    // within the 2 s and the dump finds only the newest ring of frames.
+    let n = can_protocol::bus::shm::RING_SLOTS as usize + 4321;
+    let b = Bench::new("playwait");
+    let file = numbered_log(&b, n);
+    let dump = b.peer("dump", &["--idle-timeout", "3", "--fail-on-loss"]);
+    stop(dump.pid());
+    let mut play = b
+        .cmd()
+        .args(["play", b.spec(), arg(&file), "--fast"])
+        .spawn()
+        .expect("amb-can binary");
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < deadline && play.try_wait().unwrap().is_none() {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    resume(dump.pid());
+    // The dump's output is read while play finishes: a full pipe would stop the dump again.
+    let dumped = std::thread::spawn(move || dump.finish());
+    let played = collect(play, "play");
+    assert!(played.status.success(), "{played:?}");
+    let out = dumped.join().unwrap();
+    let lines = dump_lines(&out);
+    assert_eq!(lines.len(), n, "every frame arrived, none lost");
+    for (i, l) in lines.iter().enumerate() {
+        assert_eq!(l.frame, format!("{:03X}#{:08X}", i % 0x800, i), "in order");
+    }
 }
 
 #[test]
@@ -917,7 +961,7 @@ fn play_does_not_exit_0_silently_when_frames_are_lost() {
     // dump that writes to a file also lost 12 % of a 100000-frame --fast play on the
     // development machine, silently).
     let b = Bench::on("local-sock", "playloss");
-    let (played, dumped) = play_past_a_stopped_dump(&b, OVERFLOW, &[]);
+    let (played, dumped) = play_past_a_stopped_dump(&b, OVERFLOW, &[], &[]);
     let got = dump_lines(&dumped).len();
     assert!(
         got < OVERFLOW,
@@ -935,14 +979,14 @@ fn play_does_not_exit_0_silently_when_frames_are_lost() {
 
 #[test]
 fn dump_reports_frames_lost_a_whole_ring_behind() {
-    // On `local:` a writer never waits and never learns of a slow reader: the reader that fell
-    // a whole ring behind must say so itself, with the exact count, in the log where the gap
-    // is (a `#` comment line, which canplayer and our reader skip) and on stderr, and fail
-    // when asked to.
+    // On `local:` a writer that does not wait (`play --no-wait`, every node but a player)
+    // never learns of a slow reader: the reader that fell a whole ring behind must say so
+    // itself, with the exact count, in the log where the gap is (a `#` comment line, which
+    // canplayer and our reader skip) and on stderr, and fail when asked to.
     let ring = can_protocol::bus::shm::RING_SLOTS as usize;
     let n = ring + 4321;
     let b = Bench::new("ringloss");
-    let (played, out) = play_past_a_stopped_dump(&b, n, &["--fail-on-loss"]);
+    let (played, out) = play_past_a_stopped_dump(&b, n, &["--no-wait"], &["--fail-on-loss"]);
     assert!(played.status.success(), "{played:?}");
     assert!(
         !out.status.success(),
@@ -977,7 +1021,7 @@ fn dump_reports_frames_lost_a_whole_ring_behind() {
     assert_eq!(back.len(), ring);
     // Without --fail-on-loss the same gap is reported and the dump exits 0.
     let b = Bench::new("ringloss0");
-    let (_, out) = play_past_a_stopped_dump(&b, n, &[]);
+    let (_, out) = play_past_a_stopped_dump(&b, n, &["--no-wait"], &[]);
     assert!(out.status.success(), "{out:?}");
     assert!(String::from_utf8_lossy(&out.stdout).starts_with("# missed "));
 }

@@ -420,6 +420,58 @@ fn shm_a_reader_a_whole_ring_behind_sees_the_gap_and_nobody_waits() {
     });
 }
 
+/// Send frame `i` as a player does: wait for room, then send.
+async fn paced(tx: &mut ShmBus, i: u32) {
+    tx.wait_for_readers().await.unwrap();
+    tx.send(&frame(i)).unwrap();
+}
+
+#[test]
+fn shm_a_player_waits_for_readers_not_for_players_and_not_for_the_gone() {
+    rt().block_on(async {
+        let base = tmp_base("pace-shm");
+        let player = BusOptions {
+            pace_to_readers: true,
+            ..BusOptions::default()
+        };
+        let mut tx = ShmBus::open_in(&base, "p", player.clone()).unwrap();
+        let other_player = ShmBus::open_in(&base, "p", player).unwrap();
+        let mut reader = ShmBus::open_in(&base, "p", BusOptions::default()).unwrap();
+        while tx.peer_count() < 2 || reader.peer_count() < 2 {
+            tokio::task::yield_now().await;
+        }
+        // A whole ring fits without waiting (the other player reads nothing and is not
+        // waited for); frame RING_SLOTS would overwrite frame 0, which the reader has not read.
+        let ring = RING_SLOTS as u32;
+        for i in 0..ring {
+            tokio::time::timeout(Duration::from_secs(5), paced(&mut tx, i))
+                .await
+                .expect("a ring's worth never waits");
+        }
+        let blocked = tokio::time::timeout(Duration::from_millis(300), tx.wait_for_readers()).await;
+        assert!(blocked.is_err(), "the next frame waits for the reader");
+        // The reader takes one frame: its poll copies every slot written so far out of the
+        // ring (into its queue), so exactly one more ring fits.
+        assert_eq!(recv_frame(&mut reader).await, frame(0));
+        for i in ring..2 * ring {
+            tokio::time::timeout(Duration::from_secs(5), paced(&mut tx, i))
+                .await
+                .expect("room for what was read");
+        }
+        let blocked = tokio::time::timeout(Duration::from_millis(300), tx.wait_for_readers()).await;
+        assert!(blocked.is_err(), "and no more");
+        // The reader leaves: the player is no longer held (its connection closes).
+        drop(reader);
+        tokio::time::timeout(Duration::from_secs(5), tx.wait_for_readers())
+            .await
+            .expect("a reader that left holds nobody")
+            .unwrap();
+        assert_eq!(tx.stats().tx_dropped, 0);
+        drop(other_player);
+        let _ = std::fs::remove_dir_all(&base);
+    });
+}
+
 #[test]
 fn shm_a_node_that_joins_sends_and_leaves_at_once_is_read_to_the_end() {
     rt().block_on(async {

@@ -70,7 +70,9 @@ enum Cmd {
         #[arg(long)]
         dbc: Option<PathBuf>,
     },
-    /// Replay a candump log onto a bus, keeping its timing unless --fast.
+    /// Replay a candump log onto a bus, keeping its timing unless --fast. On `local:` it waits
+    /// for every listener to have room (a slow listener slows the replay, nothing is lost);
+    /// on `local-sock:` and SocketCAN a listener's full queue drops frames and play fails.
     Play {
         /// Bus to join.
         bus: BusSpec,
@@ -79,6 +81,10 @@ enum Cmd {
         /// Send back to back, ignoring timestamps.
         #[arg(long)]
         fast: bool,
+        /// `local:` only: never wait for listeners, as a CAN node does; one that falls a whole
+        /// ring behind loses the oldest frames and reports it (`dump --fail-on-loss`).
+        #[arg(long)]
+        no_wait: bool,
     },
     /// Decode a candump log with a DBC (default: the bench catalog).
     Decode {
@@ -189,7 +195,12 @@ async fn run(cli: Cli) -> Result<()> {
             counter,
             dbc,
         } => signal(bus, message, values, counter, dbc).await?,
-        Cmd::Play { bus, log, fast } => play(bus, log, fast).await?,
+        Cmd::Play {
+            bus,
+            log,
+            fast,
+            no_wait,
+        } => play(bus, log, fast, no_wait).await?,
         Cmd::Decode { log, dbc } => decode(log, dbc)?,
         Cmd::Echo {
             bus,
@@ -325,12 +336,16 @@ async fn signal(
 }
 
 /// `amb-can play`.
-async fn play(bus: BusSpec, log: PathBuf, fast: bool) -> Result<()> {
+async fn play(bus: BusSpec, log: PathBuf, fast: bool, no_wait: bool) -> Result<()> {
     let file = std::fs::File::open(&log).with_context(|| format!("opening {}", log.display()))?;
     // Streamed: a log of any length plays in constant memory; a bad line stops the
     // replay there, named.
     let recs = LogReader::new(BufReader::new(file), &log.display().to_string());
-    let mut b = Bus::open(&bus, BusOptions::default()).await?;
+    let opts = BusOptions {
+        pace_to_readers: !no_wait,
+        ..BusOptions::default()
+    };
+    let mut b = Bus::open(&bus, opts).await?;
     let start = tokio::time::Instant::now();
     let mut t0 = None;
     let mut sent = 0usize;

@@ -153,6 +153,11 @@ pub struct BusOptions {
     /// answer comes within microseconds (the lockstep handoff between plant and controller);
     /// zero (the default) sleeps at once, which costs a wake-up of tens of µs per sleep.
     pub spin: std::time::Duration,
+    /// `local:` only: this node is a player (`amb-can play`). Before each frame it waits until
+    /// every reading node has room for it in this node's ring, so a slow reader slows the
+    /// player down instead of losing frames; and it reads nothing itself, so two players never
+    /// wait for each other. Off (the default) a sender never waits, as on a real CAN bus.
+    pub pace_to_readers: bool,
 }
 
 impl Default for BusOptions {
@@ -162,6 +167,7 @@ impl Default for BusOptions {
             filters: Vec::new(),
             error_frames: true,
             spin: std::time::Duration::ZERO,
+            pace_to_readers: false,
         }
     }
 }
@@ -313,10 +319,14 @@ impl Bus {
         }
     }
 
-    /// Send a frame. Never blocks on a slow receiver: a full peer drops and counts.
+    /// Send a frame. Never blocks on a slow receiver (a full peer drops and counts), except
+    /// on `local:` with [`BusOptions::pace_to_readers`], which waits for room in every reader.
     pub async fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         match self {
-            Bus::Local(b) => b.send(frame),
+            Bus::Local(b) => {
+                b.wait_for_readers().await?;
+                b.send(frame)
+            }
             Bus::LocalSock(b) => b.send(frame),
             #[cfg(target_os = "linux")]
             Bus::SocketCan(b) => b.send(frame).await,

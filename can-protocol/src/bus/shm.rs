@@ -31,8 +31,15 @@
 //! node sent after it joined, per sender in the order sent, merged across senders by send time
 //! (among the frames of one poll); sending never blocks and never fails for a slow reader — a
 //! reader that falls a whole ring behind loses the oldest frames and sees the gap as a
-//! [`super::BusEvent::Missed`] (the sender cannot know, so its `tx_dropped` stays 0); buses of
+//! [`super::BusEvent::Missed`] (the sender does not wait, so its `tx_dropped` stays 0); buses of
 //! different names share nothing.
+//!
+//! Players ([`BusOptions::pace_to_readers`], `amb-can play`) are the exception: every reading
+//! node publishes, in its own ring's header, how far it has read each peer's ring (after each
+//! poll, once the slots are copied), and a player waits before a frame that would overwrite a
+//! slot some reader has not read. So a slow or stopped reader slows the player down and loses
+//! nothing; a player reads nothing and publishes no cursor, so players never wait for each
+//! other.
 //!
 //! Optional spinning ([`BusOptions::spin`]): a reader that expects an answer within
 //! microseconds (the lockstep handoff between plant and controller) polls the rings for that
@@ -64,8 +71,11 @@ pub const RING_SLOTS: u64 = 1 << 14;
 const SLOT_BYTES: usize = 128;
 /// Packet words per slot (24-byte header + the largest kernel frame, rounded up).
 const SLOT_WORDS: usize = (HEADER + CANFD_MTU).div_ceil(8);
-const RING_HEADER: usize = 256;
-const RING_MAGIC: u64 = u64::from_le_bytes(*b"AMBRING1");
+const RING_HEADER: usize = 2048;
+const RING_MAGIC: u64 = u64::from_le_bytes(*b"AMBRING2");
+/// Peers whose read cursors a node publishes in its ring's header (a bus has a handful of
+/// nodes; beyond this many a player does not wait for this reader, see [`RingHeader`]).
+const CURSORS: usize = 64;
 /// The stamp of a slot being written.
 const BUSY: u64 = u64::MAX;
 /// Poll the sockets (new peers, doorbells, peers gone) at least this often while busy.
@@ -85,6 +95,24 @@ struct RingHeader {
     /// 1 while the ring's owner sleeps waiting for frames: a writer clears it and rings the
     /// owner's bell.
     parked: AtomicU32,
+    /// 1 when the ring's owner reads the bus (every node but a player, see
+    /// [`BusOptions::pace_to_readers`]).
+    reader: AtomicU32,
+    /// 1 when the owner reads more peers than [`CURSORS`]: a peer without an entry is then
+    /// read without being published, and a player does not wait for this reader.
+    cursors_full: AtomicU32,
+    _pad2: [u32; 13],
+    /// How far the owner has read each peer's ring: written by the owner only, after each
+    /// poll; read by a player before it overwrites a slot.
+    cursors: [Cursor; CURSORS],
+}
+
+/// One published read cursor: whose ring, and the next sequence number the owner will read.
+#[repr(C)]
+struct Cursor {
+    /// The peer's node id + 1; 0 for a free entry.
+    peer: AtomicU64,
+    cursor: AtomicU64,
 }
 
 #[repr(C)]
@@ -341,6 +369,8 @@ struct Peer {
     ring: Ring,
     /// Next sequence number to read from its ring.
     cursor: u64,
+    /// Our entry for it in our ring's published cursors, if one was free.
+    entry: Option<usize>,
 }
 
 /// A connection to another node (either of us may have opened it).
@@ -365,6 +395,8 @@ pub struct ShmBus {
     ring_fd: OwnedFd,
     peers: Vec<Peer>,
     last_socket_poll: Instant,
+    /// [`BusOptions::pace_to_readers`].
+    pace: bool,
     rx: Rx,
     packet: [u8; HEADER + CANFD_MTU],
     slot_buf: [u8; SLOT_WORDS * 8],
@@ -442,11 +474,15 @@ impl ShmBus {
             ring_fd,
             peers: Vec::new(),
             last_socket_poll: Instant::now(),
+            pace: opts.pace_to_readers,
             rx: Rx::new(opts),
             packet: [0; HEADER + CANFD_MTU],
             slot_buf: [0; SLOT_WORDS * 8],
             rbuf: [0; 64],
         };
+        if !bus.pace {
+            bus.ring.header().reader.store(1, Ordering::Release);
+        }
         bus.packet[0..4].copy_from_slice(MAGIC);
         bus.packet[4..8].copy_from_slice(&node_id.to_le_bytes());
         bus.greet_all().map_err(io)?;
@@ -498,7 +534,13 @@ impl ShmBus {
                         // What it sent before we joined is not ours.
                         let cursor = ring.header().head.load(Ordering::Acquire);
                         self.rx.expect(id, cursor);
-                        self.peers.push(Peer { id, ring, cursor });
+                        let entry = self.publish_new(id, cursor);
+                        self.peers.push(Peer {
+                            id,
+                            ring,
+                            cursor,
+                            entry,
+                        });
                     }
                 }
                 Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => {
@@ -630,10 +672,12 @@ impl ShmBus {
                                         let fd = self.conns[idx].fd.as_raw_fd();
                                         let _ = send_packet(fd, &[1]);
                                     }
+                                    let entry = self.publish_new(id, 0);
                                     self.peers.push(Peer {
                                         id,
                                         ring,
                                         cursor: 0,
+                                        entry,
                                     });
                                 }
                                 None => self.rx.stats.rx_malformed += 1,
@@ -660,12 +704,15 @@ impl ShmBus {
         if gone {
             // Peers without a connection left: read what they sent, then let them go.
             let conns = &self.conns;
-            let (rx, buf) = (&mut self.rx, &mut self.slot_buf);
+            let (rx, buf, own) = (&mut self.rx, &mut self.slot_buf, self.ring.header());
             self.peers.retain_mut(|p| {
                 if conns.iter().any(|c| c.peer == Some(p.id)) {
                     return true;
                 }
                 Self::read_peer(rx, p, buf);
+                if let Some(i) = p.entry {
+                    own.cursors[i].peer.store(0, Ordering::Release);
+                }
                 false
             });
         }
@@ -690,8 +737,84 @@ impl ShmBus {
                 Self::read_peer(&mut self.rx, p, &mut self.slot_buf);
             }
         }
+        if any {
+            // Published only now, once the slots are copied: a player may overwrite them.
+            let own = self.ring.header();
+            for p in &self.peers {
+                if let Some(i) = p.entry {
+                    own.cursors[i].cursor.store(p.cursor, Ordering::Release);
+                }
+            }
+        }
         self.rx.flush();
         any
+    }
+
+    /// Take a free entry of our published cursors for a new peer, starting at `cursor`.
+    fn publish_new(&self, id: u32, cursor: u64) -> Option<usize> {
+        let own = self.ring.header();
+        let taken: Vec<usize> = self.peers.iter().filter_map(|p| p.entry).collect();
+        let Some(i) = (0..CURSORS).find(|i| !taken.contains(i)) else {
+            own.cursors_full.store(1, Ordering::Release);
+            return None;
+        };
+        own.cursors[i].cursor.store(cursor, Ordering::Relaxed);
+        own.cursors[i]
+            .peer
+            .store(u64::from(id) + 1, Ordering::Release);
+        Some(i)
+    }
+
+    /// How far a reading peer has read our ring, as it published it; `None` for a peer that
+    /// does not read (a player) or does not publish us (its table is full).
+    fn read_by(&self, p: &Peer) -> Option<u64> {
+        let h = p.ring.header();
+        if h.reader.load(Ordering::Acquire) == 0 {
+            return None;
+        }
+        let me = u64::from(self.node_id) + 1;
+        match h
+            .cursors
+            .iter()
+            .find(|c| c.peer.load(Ordering::Acquire) == me)
+        {
+            Some(c) => Some(c.cursor.load(Ordering::Acquire)),
+            // It has not taken our hello in yet; it will read our ring from its start.
+            None if h.cursors_full.load(Ordering::Acquire) == 0 => Some(0),
+            None => None,
+        }
+    }
+
+    /// With [`BusOptions::pace_to_readers`]: wait until the next frame overwrites no slot
+    /// that a reading peer has not read yet. A peer that leaves or dies is let go by the
+    /// socket poll, so the wait ends with it.
+    pub async fn wait_for_readers(&mut self) -> Result<(), BusError> {
+        if !self.pace {
+            return Ok(());
+        }
+        let mut spins = 0u32;
+        loop {
+            if self.last_socket_poll.elapsed() >= SOCKET_POLL {
+                self.poll_sockets()?;
+            }
+            let seq = self.seq;
+            if !self
+                .peers
+                .iter()
+                .filter_map(|p| self.read_by(p))
+                .any(|c| seq.saturating_sub(c) >= RING_SLOTS)
+            {
+                return Ok(());
+            }
+            // A reader that keeps up frees room within microseconds; one that is stopped may
+            // take any time: yield first, then sleep.
+            spins += 1;
+            if spins < 64 {
+                std::thread::yield_now();
+            } else {
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        }
     }
 
     /// Whether a peer's ring holds something beyond our cursor (no copy).
