@@ -457,49 +457,6 @@ pub fn encode_named(
     Ok(f)
 }
 
-/// A prepared encoder of one message with a fixed list of signals (looked up once), for
-/// frames sent every cycle (status, telemetry). Values saturate at each signal's range, as
-/// a measured quantity on a real bus does; NaN encodes as 0.
-#[derive(Clone, Debug)]
-pub struct MessageEncoder {
-    msg: MessageDef,
-    signals: Vec<usize>,
-}
-
-impl MessageEncoder {
-    /// Prepare `message` with `signals` (in the order values will be given).
-    pub fn new(cat: &Catalog, message: &str, signals: &[&str]) -> Result<Self, CodecError> {
-        let msg = cat.message(message)?.clone();
-        let signals = signals
-            .iter()
-            .map(|n| msg.signal_index(n))
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(MessageEncoder { msg, signals })
-    }
-
-    /// The message.
-    pub fn message(&self) -> &MessageDef {
-        &self.msg
-    }
-
-    /// Encode `values` (one per prepared signal, saturating) protected with `counter`.
-    pub fn encode(&self, values: &[f64], counter: u8) -> CanFrame {
-        let mut f = self.msg.empty_frame();
-        for (&si, &v) in self.signals.iter().zip(values) {
-            let s = &self.msg.signals[si];
-            let v = if v.is_nan() {
-                0.0
-            } else {
-                v.clamp(s.min, s.max)
-            };
-            // In range by construction: encoding cannot fail.
-            let _ = s.encode(f.data_mut(), v, &self.msg.name);
-        }
-        e2e::protect(&self.msg, &mut f, counter);
-        f
-    }
-}
-
 /// Decode a protected frame by name: `None` when the id is unknown, an error for wrong
 /// length or CRC; values by signal name.
 pub fn decode_named<'a>(
@@ -519,21 +476,6 @@ pub fn decode_named<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn message_encoder_saturates_and_protects() {
-        let cat = Catalog::amb();
-        let enc =
-            MessageEncoder::new(cat, "DRV_STATUS", &["DcLinkVoltage", "WatchdogTrips"]).unwrap();
-        let f = enc.encode(&[1e6, 3.0], 7);
-        let (_, v) = decode_named(cat, &f).unwrap().unwrap();
-        let m = cat.message("DRV_STATUS").unwrap();
-        let volt = v[m.signal_index("DcLinkVoltage").unwrap()];
-        assert!((volt - 655.35).abs() < 1e-9, "{volt}");
-        assert_eq!(v[m.signal_index("WatchdogTrips").unwrap()], 3.0);
-        assert_eq!(e2e::verify(m, &f), Some(7));
-        assert!(MessageEncoder::new(cat, "DRV_STATUS", &["Nope"]).is_err());
-    }
 
     fn sample() -> SensorSet {
         SensorSet {

@@ -70,6 +70,16 @@ pub enum CodecError {
         /// Largest encodable value.
         max: f64,
     },
+    /// A decoded code that the signal's value table (`VAL_`) does not have.
+    #[error("{message}.{signal}: code {value} is not in the signal's value table")]
+    UnknownCode {
+        /// Message name.
+        message: String,
+        /// Signal name.
+        signal: String,
+        /// The decoded value.
+        value: f64,
+    },
     /// A frame whose length differs from the message definition.
     #[error("{message}: frame of {got} bytes, definition says {expected}")]
     WrongLength {

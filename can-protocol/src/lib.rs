@@ -8,17 +8,22 @@
 pub mod bench;
 pub mod bus;
 pub mod candump;
+pub mod codegen;
 pub mod dbc;
 pub mod e2e;
 pub mod error;
 pub mod frame;
 pub mod mapping;
+pub mod messages;
 pub mod shell;
+pub mod typed;
 pub mod values;
 pub mod wire;
 
-pub use bench::{DutySet, MessageEncoder, Profile, ProfileCodec, SensorSet};
+pub use bench::{DutySet, Profile, ProfileCodec, SensorSet};
 pub use bus::{Bus, BusEvent, BusItem, BusOptions, BusSpec, Filter, Received};
 pub use dbc::{Catalog, MessageDef, SignalDef};
 pub use error::{CodecError, DbcLoadError, FrameError};
 pub use frame::{CanFrame, CanId};
+pub use messages::AnyMessage;
+pub use typed::{decode_as, Message, Signal};

@@ -1,13 +1,14 @@
 //! The value tables of `amb.dbc` (`VAL_`) as Rust enums: the codes every process sends and
-//! compares, written once here and held to the DBC by a test (same codes, same labels, no
-//! entry missing on either side).
+//! compares, written once here (with a doc comment per value, which the DBC's labels lack)
+//! and held to the DBC by a test: every table of the DBC is mirrored by exactly one enum, code
+//! for code and label for label, and every enum mirrors a table. The generated messages
+//! (`codegen.rs`) type each signal with the enum that mirrors its table.
 
-/// Declares a value-table enum: its variants with their codes and DBC labels, and the
-/// (message, signal) pairs of `amb.dbc` whose `VAL_` table it mirrors.
+/// Declares a value-table enum: its variants with their codes and DBC labels.
 macro_rules! value_table {
     (
         $(#[$doc:meta])*
-        $name:ident in [$(($msg:literal, $sig:literal)),+] {
+        $name:ident {
             $($(#[$vdoc:meta])* $variant:ident = $code:literal $label:literal,)+
         }
     ) => {
@@ -21,8 +22,13 @@ macro_rules! value_table {
         impl $name {
             /// Every value, in code order.
             pub const ALL: &'static [$name] = &[$($name::$variant),+];
-            /// The (message, signal) pairs of `amb.dbc` that carry this table.
-            pub const SIGNALS: &'static [(&'static str, &'static str)] = &[$(($msg, $sig)),+];
+            /// The enum's name (the generated messages' field type).
+            pub const TYPE: &'static str = stringify!($name);
+
+            /// The table as the DBC writes it: (code, label), in code order.
+            pub fn table() -> Vec<(i64, &'static str)> {
+                Self::ALL.iter().map(|v| (i64::from(v.code()), v.label())).collect()
+            }
 
             /// The code on the wire.
             pub fn code(self) -> u8 {
@@ -59,6 +65,12 @@ macro_rules! value_table {
             }
         }
 
+        impl crate::typed::FromCode for $name {
+            fn from_value(v: f64) -> Option<$name> {
+                $name::from_value(v)
+            }
+        }
+
         impl std::fmt::Display for $name {
             fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
                 f.write_str(self.label())
@@ -69,7 +81,7 @@ macro_rules! value_table {
 
 value_table! {
     /// `HOST_MODE.Command`: what the host asks of the controller (and the drive).
-    HostCommand in [("HOST_MODE", "Command")] {
+    HostCommand {
         /// Nothing (a HOST_MODE frame carrying only settings).
         Nop = 0 "Nop",
         /// Lift off.
@@ -89,7 +101,7 @@ value_table! {
 
 value_table! {
     /// `HOST_FAULT.FaultAction`.
-    FaultAction in [("HOST_FAULT", "FaultAction")] {
+    FaultAction {
         /// Inject the frame's fault now, until cleared.
         Inject = 0 "Inject",
         /// Clear injected faults of the frame's class and target.
@@ -101,7 +113,7 @@ value_table! {
 
 value_table! {
     /// The drive's fault code (`DRV_STATUS.DriveFault`, `FD_SENS.DriveFault`).
-    DriveFault in [("DRV_STATUS", "DriveFault"), ("FD_SENS", "DriveFault")] {
+    DriveFault {
         /// No fault.
         None = 0 "None",
         /// Watchdog: no valid duty set for the watchdog's periods, bridges latched off.
@@ -119,7 +131,7 @@ value_table! {
 
 value_table! {
     /// The controller's supervisor state (`TEL_CTL.CtlState`, `HB_CTL.State`).
-    CtlState in [("TEL_CTL", "CtlState"), ("HB_CTL", "State")] {
+    CtlState {
         /// Starting.
         Init = 0 "Init",
         /// On the backup bearings, no force.
@@ -139,7 +151,7 @@ value_table! {
 
 value_table! {
     /// Why the supervisor changed state (`HB_CTL.Cause`).
-    CtlCause in [("HB_CTL", "Cause")] {
+    CtlCause {
         /// No cause.
         None = 0 "None",
         /// A host command.
@@ -165,7 +177,7 @@ value_table! {
 
 value_table! {
     /// The host's heartbeat state (`HB_HOST.State`).
-    HostState in [("HB_HOST", "State")] {
+    HostState {
         /// Starting.
         Init = 0 "Init",
         /// Running (and pacing a lockstep plant through `Uptime`).
@@ -177,7 +189,7 @@ value_table! {
 
 value_table! {
     /// The plant's heartbeat state (`HB_PLANT.State`).
-    PlantState in [("HB_PLANT", "State")] {
+    PlantState {
         /// Starting.
         Init = 0 "Init",
         /// Waiting for the controller's first duty set.
@@ -191,31 +203,57 @@ value_table! {
     }
 }
 
+/// Every value-table enum: its name and its table as the DBC writes it.
+pub fn all_tables() -> [(&'static str, Vec<(i64, &'static str)>); 7] {
+    [
+        (HostCommand::TYPE, HostCommand::table()),
+        (FaultAction::TYPE, FaultAction::table()),
+        (DriveFault::TYPE, DriveFault::table()),
+        (CtlState::TYPE, CtlState::table()),
+        (CtlCause::TYPE, CtlCause::table()),
+        (HostState::TYPE, HostState::table()),
+        (PlantState::TYPE, PlantState::table()),
+    ]
+}
+
+/// The enum that mirrors a DBC value table exactly, if one does.
+pub fn enum_for(table: &[(i64, String)]) -> Option<&'static str> {
+    all_tables().into_iter().find_map(|(name, t)| {
+        (t.len() == table.len() && t.iter().zip(table).all(|(a, b)| a.0 == b.0 && a.1 == b.1))
+            .then_some(name)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::Catalog;
 
-    /// Every enum against every `VAL_` table it mirrors: the same (code, label) pairs.
-    fn same_as_dbc(name: &str, signals: &[(&str, &str)], ours: Vec<(i64, &str)>) {
-        for (msg, sig) in signals {
-            let s = Catalog::amb()
-                .message(msg)
-                .and_then(|m| m.signal(sig))
-                .unwrap_or_else(|e| panic!("{name}: {msg}.{sig}: {e}"));
-            let dbc: Vec<(i64, &str)> = s.values.iter().map(|(c, l)| (*c, l.as_str())).collect();
-            assert_eq!(ours, dbc, "{name} against {msg}.{sig}");
+    #[test]
+    fn every_table_of_amb_dbc_has_its_enum_and_every_enum_a_table() {
+        use crate::messages::HostFault;
+        use crate::Message;
+        let mut used = std::collections::BTreeSet::new();
+        for m in Catalog::amb().messages() {
+            for s in m.signals.iter().filter(|s| !s.values.is_empty()) {
+                // The fault classes live with their behaviour, in the plant
+                // (`plant_emulator::faults::FaultClass`, held to this table by its own test).
+                if m.name == HostFault::NAME && s.name == HostFault::FAULT_CLASS.name {
+                    continue;
+                }
+                let e = enum_for(&s.values)
+                    .unwrap_or_else(|| panic!("{}.{}: no enum mirrors its table", m.name, s.name));
+                used.insert(e);
+            }
+        }
+        for (name, _) in all_tables() {
+            assert!(used.contains(name), "{name} mirrors no table of amb.dbc");
         }
     }
 
     macro_rules! check {
         ($($t:ident),+) => {
             $(
-                same_as_dbc(
-                    stringify!($t),
-                    $t::SIGNALS,
-                    $t::ALL.iter().map(|v| (i64::from(v.code()), v.label())).collect(),
-                );
                 for v in $t::ALL {
                     assert_eq!($t::from_code(v.code()), Some(*v));
                     assert_eq!($t::from_value(v.value()), Some(*v));
@@ -227,7 +265,7 @@ mod tests {
     }
 
     #[test]
-    fn every_table_matches_amb_dbc() {
+    fn codes_round_trip() {
         check!(
             HostCommand,
             FaultAction,
@@ -237,5 +275,18 @@ mod tests {
             HostState,
             PlantState
         );
+    }
+
+    #[test]
+    fn a_table_that_differs_in_one_label_has_no_enum() {
+        let mut t: Vec<(i64, String)> = CtlState::table()
+            .into_iter()
+            .map(|(c, l)| (c, l.to_string()))
+            .collect();
+        assert_eq!(enum_for(&t), Some("CtlState"));
+        t[3].1 = "Hovering".into();
+        assert_eq!(enum_for(&t), None);
+        t.pop();
+        assert_eq!(enum_for(&t[..3]), None);
     }
 }

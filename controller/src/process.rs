@@ -7,12 +7,16 @@ use crate::config::ControllerConfig;
 use crate::cycle::{Command, Controller, Input, State};
 use crate::trajectory::LagCompensation;
 use anyhow::Context;
-use can_protocol::bench::{decode_named, Rejection};
+use can_protocol::bench::Rejection;
 use can_protocol::e2e::{E2eReceivers, E2eStatus};
+use can_protocol::error::CodecError;
 use can_protocol::mapping::{MappedCodec, Received};
+use can_protocol::messages::{
+    HbCtl, HbPlant, HostComp, HostCut, HostMode, HostSpeed, HostTraj, TelCtl,
+};
 use can_protocol::values::{HostCommand, PlantState};
 use can_protocol::{
-    Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, MessageEncoder,
+    AnyMessage, Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, Message,
 };
 use std::time::Instant;
 
@@ -127,8 +131,6 @@ pub fn runout_terms(ctl: &Controller) -> Vec<RunoutTerm> {
 struct Node {
     bus: Bus,
     codec: MappedCodec,
-    tel: MessageEncoder,
-    hb: MessageEncoder,
     ctl: Controller,
     report: ControllerReport,
     /// E2E counters: duty sets (without a sensor counter to echo), HB_CTL, TEL_CTL.
@@ -207,38 +209,6 @@ impl Node {
         let bus = Bus::open(&cfg.bus, opts)
             .await
             .with_context(|| format!("joining {}", cfg.bus))?;
-        let tel = MessageEncoder::new(
-            amb,
-            "TEL_CTL",
-            &[
-                "EstY",
-                "EstZ",
-                "EstX",
-                "EstPsi",
-                "EstTheta",
-                "RefY",
-                "RefYAcc",
-                "ForceYF",
-                "ForceZF",
-                "ForceYR",
-                "ForceZR",
-                "ForceX",
-                "CurRef1",
-                "CurRef2",
-                "CurRef3",
-                "CurRef4",
-                "CurRef5",
-                "CurRef6",
-                "CurRef7",
-                "CurRef8",
-                "CtlState",
-                "ComputeTime",
-                "RefZ",
-                "CutForceY",
-                "CutForceZ",
-            ],
-        )?;
-        let hb = MessageEncoder::new(amb, "HB_CTL", &["State", "Cause", "Uptime"])?;
         let mut ctl = Controller::new(&cfg.spindle, cfg.tuning, cfg.limits, cfg.trajectory.clone());
         if let Some(f) = cfg.prefilter {
             ctl.enable_prefilter(f);
@@ -247,22 +217,17 @@ impl Node {
             ctl.enable_learning(l);
         }
         ctl.cut_feedforward = cfg.cut_feedforward;
-        let wanted = [
-            "HB_PLANT",
-            "HOST_MODE",
-            "HOST_TRAJ",
-            "HOST_COMP",
-            "HOST_CUT",
-            "HOST_SPEED",
-        ]
-        .iter()
-        .map(|n| amb.message(n).map(|m| m.id))
-        .collect::<Result<_, _>>()?;
+        let wanted = vec![
+            HbPlant::def().id,
+            HostMode::def().id,
+            HostTraj::def().id,
+            HostComp::def().id,
+            HostCut::def().id,
+            HostSpeed::def().id,
+        ];
         Ok(Node {
             bus,
             codec,
-            tel,
-            hb,
             ctl,
             report: ControllerReport::default(),
             counters: [0; 3],
@@ -280,14 +245,12 @@ impl Node {
     /// HB_CTL: state, cause and the controller's uptime in cycles.
     fn heartbeat(&mut self) -> CanFrame {
         let c = &mut self.counters[1];
-        let f = self.hb.encode(
-            &[
-                f64::from(self.ctl.state() as u8),
-                f64::from(self.ctl.cause() as u8),
-                self.ctl.cycles as f64 * self.period,
-            ],
-            *c,
-        );
+        let f = HbCtl {
+            state: self.ctl.state(),
+            cause: self.ctl.cause(),
+            uptime: self.ctl.cycles as f64 * self.period,
+        }
+        .encode(*c);
         *c = c.wrapping_add(1);
         f
     }
@@ -388,9 +351,7 @@ impl Node {
         }
         let dt = t_in.elapsed().as_secs_f64();
         self.compute.push(dt);
-        let tel = self
-            .tel
-            .encode(&telemetry(&out, self.ctl.state(), dt), self.counters[2]);
+        let tel = telemetry(&out, self.ctl.state(), dt).encode(self.counters[2]);
         self.counters[2] = self.counters[2].wrapping_add(1);
         self.bus.send(&tel).await?;
         if self
@@ -410,13 +371,20 @@ impl Node {
         if !self.wanted.contains(&frame.id()) {
             return Ok(());
         }
-        let Some(res) = decode_named(Catalog::amb(), frame) else {
+        let Some(res) = AnyMessage::decode(frame) else {
             return Ok(());
         };
-        let (m, v) = match res {
-            Ok(x) => x,
+        let msg = match res {
+            Ok((msg, _)) => msg,
             Err(Rejection::BadCrc) => {
                 self.report.bad_crc += 1;
+                return Ok(());
+            }
+            // A code outside its value table: an unusable command (a heartbeat's is ignored).
+            Err(Rejection::Malformed(CodecError::UnknownCode { .. })) => {
+                if frame.id() != HbPlant::def().id {
+                    self.report.bad_commands += 1;
+                }
                 return Ok(());
             }
             Err(_) => {
@@ -424,29 +392,48 @@ impl Node {
                 return Ok(());
             }
         };
-        let get = |n: &str| m.signal_index(n).map(|i| v[i]).unwrap_or(0.0);
-        match m.name.as_str() {
-            "HB_PLANT" if PlantState::from_value(get("State")) == Some(PlantState::Stopping) => {
+        match msg {
+            AnyMessage::HbPlant(HbPlant {
+                state: PlantState::Stopping,
+                ..
+            }) => {
                 self.plant_stopped = true;
             }
             // Answer a waiting plant so it knows the controller is here.
-            "HB_PLANT" if get("State") == 1.0 => {
+            AnyMessage::HbPlant(HbPlant {
+                state: PlantState::WaitingForController,
+                ..
+            }) => {
                 let f = self.heartbeat();
                 self.bus.send(&f).await?;
             }
-            "HOST_MODE" | "HOST_TRAJ" | "HOST_COMP" | "HOST_CUT" | "HOST_SPEED" => {
+            AnyMessage::HostMode(_)
+            | AnyMessage::HostTraj(_)
+            | AnyMessage::HostComp(_)
+            | AnyMessage::HostCut(_)
+            | AnyMessage::HostSpeed(_) => {
+                let Some(m) = Catalog::amb().by_id(frame.id()) else {
+                    return Ok(());
+                };
                 if self.host_rx.classify(m, frame, now) == E2eStatus::Repeated {
                     self.report.repeated += 1;
                     return Ok(());
                 }
-                match host_command(&m.name, &get) {
+                match host_command(&msg) {
                     Some(cmd) => {
                         tracing::info!(?cmd, "host command");
                         self.ctl.command(cmd);
                         self.announce().await?;
                     }
                     None => {
-                        if !(m.name == "HOST_MODE" && get("Command") == 0.0) {
+                        let nop = matches!(
+                            msg,
+                            AnyMessage::HostMode(HostMode {
+                                command: HostCommand::Nop,
+                                ..
+                            })
+                        );
+                        if !nop {
                             self.report.bad_commands += 1;
                             tracing::warn!(message = %m.name, "unusable host command");
                         }
@@ -477,38 +464,38 @@ impl Node {
     }
 }
 
-/// TEL_CTL's values in the encoder's order: estimate, reference, forces, current references,
-/// state, compute time, z reference, predicted cutting force.
-fn telemetry(out: &crate::cycle::Output, state: State, dt: f64) -> [f64; 25] {
+/// TEL_CTL: estimate, reference, forces, current references, state, compute time, z
+/// reference, predicted cutting force.
+fn telemetry(out: &crate::cycle::Output, state: State, dt: f64) -> TelCtl {
     let e = &out.estimate;
     let (f, c) = (&out.forces, &out.current_ref);
-    [
-        e.pose.y,
-        e.pose.z,
-        e.pose.x,
-        e.pose.psi,
-        e.pose.theta,
-        out.ref_y.y,
-        out.ref_y.a,
-        f[0],
-        f[1],
-        f[2],
-        f[3],
-        f[4],
-        c[0],
-        c[1],
-        c[2],
-        c[3],
-        c[4],
-        c[5],
-        c[6],
-        c[7],
-        f64::from(state as u8),
-        dt,
-        out.ref_z,
-        out.cut_force.0,
-        out.cut_force.1,
-    ]
+    TelCtl {
+        est_y: e.pose.y,
+        est_z: e.pose.z,
+        est_x: e.pose.x,
+        est_psi: e.pose.psi,
+        est_theta: e.pose.theta,
+        ref_y: out.ref_y.y,
+        ref_y_acc: out.ref_y.a,
+        force_yf: f[0],
+        force_zf: f[1],
+        force_yr: f[2],
+        force_zr: f[3],
+        force_x: f[4],
+        cur_ref1: c[0],
+        cur_ref2: c[1],
+        cur_ref3: c[2],
+        cur_ref4: c[3],
+        cur_ref5: c[4],
+        cur_ref6: c[5],
+        cur_ref7: c[6],
+        cur_ref8: c[7],
+        ctl_state: state,
+        compute_time: dt,
+        ref_z: out.ref_z,
+        cut_force_y: out.cut_force.0,
+        cut_force_z: out.cut_force.1,
+    }
 }
 
 /// The report's figures of the control law at the end: compute-time quantiles, state, runout,
@@ -548,52 +535,50 @@ fn fill_report(report: &mut ControllerReport, ctl: &Controller, compute: &mut [f
 }
 
 /// A host frame's command, if usable.
-fn host_command(message: &str, get: &impl Fn(&str) -> f64) -> Option<Command> {
-    match message {
-        "HOST_MODE" => Some(match HostCommand::from_value(get("Command"))? {
+fn host_command(msg: &AnyMessage) -> Option<Command> {
+    match *msg {
+        AnyMessage::HostMode(m) => Some(match m.command {
             HostCommand::Levitate => Command::Levitate,
             HostCommand::Land => Command::Land,
             HostCommand::TrackOn => Command::TrackOn {
-                compensate: get("LagCompensation") != 0.0,
-                start_angle: get("StartAngle"),
-                ramp_time: get("RampTime"),
+                compensate: m.lag_compensation,
+                start_angle: m.start_angle,
+                ramp_time: m.ramp_time,
             },
             HostCommand::TrackOff => Command::TrackOff,
             HostCommand::ResetFault => Command::ResetFault,
             HostCommand::Shutdown => Command::Shutdown,
             HostCommand::Nop => return None,
         }),
-        "HOST_TRAJ" => {
-            let radius = get("ToolRadius");
-            let positions = get("Positions") as u32;
-            let edges = get("Edges") as u32;
-            crate::trajectory::Geometry::from_positions(radius, positions, edges).ok()?;
+        AnyMessage::HostTraj(t) => {
+            let (positions, edges) = (t.positions as u32, t.edges as u32);
+            crate::trajectory::Geometry::from_positions(t.tool_radius, positions, edges).ok()?;
             Some(Command::Trajectory {
-                radius,
+                radius: t.tool_radius,
                 positions,
                 edges,
-                angle_offset: get("AngleOffset"),
+                angle_offset: t.angle_offset,
             })
         }
-        "HOST_COMP" => Some(Command::Compensation(LagCompensation {
-            k1: get("K1"),
-            k2: get("K2"),
-            k3: get("K3"),
+        AnyMessage::HostComp(c) => Some(Command::Compensation(LagCompensation {
+            k1: c.k1,
+            k2: c.k2,
+            k3: c.k3,
         })),
-        "HOST_SPEED" => {
-            let (setpoint, accel_limit) = (get("SpeedSetpoint"), get("AccelLimit"));
-            (setpoint.is_finite() && accel_limit.is_finite() && accel_limit >= 0.0).then_some(
-                Command::Speed {
-                    setpoint,
-                    accel_limit,
-                },
-            )
-        }
-        "HOST_CUT" => {
+        AnyMessage::HostSpeed(HostSpeed {
+            speed_setpoint: setpoint,
+            accel_limit,
+        }) => (setpoint.is_finite() && accel_limit.is_finite() && accel_limit >= 0.0).then_some(
+            Command::Speed {
+                setpoint,
+                accel_limit,
+            },
+        ),
+        AnyMessage::HostCut(c) => {
             let plan = crate::cutting::CutPlan {
-                feed: get("FeedRate"),
-                depth: get("DepthOfCut"),
-                approach: get("Approach"),
+                feed: c.feed_rate,
+                depth: c.depth_of_cut,
+                approach: c.approach,
             };
             // Feed 0 ends the cut whatever the other values; otherwise all must be usable.
             (plan.feed == 0.0 || plan.validate(f64::INFINITY).is_ok()).then_some(Command::Cut(plan))
@@ -609,21 +594,20 @@ mod tests {
     #[test]
     fn host_speed_is_the_drive_command_and_bad_values_are_refused() {
         // amb.dbc HOST_SPEED: SpeedSetpoint rad/s, AccelLimit rad/s².
-        let frame = |set: f64, lim: f64| {
-            move |n: &str| match n {
-                "SpeedSetpoint" => set,
-                "AccelLimit" => lim,
-                _ => 0.0,
-            }
+        let frame = |speed_setpoint: f64, accel_limit: f64| {
+            AnyMessage::HostSpeed(HostSpeed {
+                speed_setpoint,
+                accel_limit,
+            })
         };
         assert_eq!(
-            host_command("HOST_SPEED", &frame(10.472, 50.0)),
+            host_command(&frame(10.472, 50.0)),
             Some(Command::Speed {
                 setpoint: 10.472,
                 accel_limit: 50.0
             })
         );
-        assert_eq!(host_command("HOST_SPEED", &frame(f64::NAN, 0.0)), None);
-        assert_eq!(host_command("HOST_SPEED", &frame(10.0, -1.0)), None);
+        assert_eq!(host_command(&frame(f64::NAN, 0.0)), None);
+        assert_eq!(host_command(&frame(10.0, -1.0)), None);
     }
 }

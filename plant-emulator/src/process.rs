@@ -14,9 +14,14 @@ use anyhow::Context;
 use can_protocol::bench::{Part, Rejection, SensorSet};
 use can_protocol::candump::LogWriter;
 use can_protocol::e2e::{E2eReceiver, E2eReceivers, E2eStatus};
+use can_protocol::error::CodecError;
+use can_protocol::messages::{DrvStatus, HbCtl, HbHost, HbPlant, PlantTiming, TelPlant};
 use can_protocol::values::{DriveFault, FaultAction, HostCommand, HostState, PlantState};
 use can_protocol::wire;
-use can_protocol::{Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, ProfileCodec};
+use can_protocol::{
+    decode_as, AnyMessage, Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, Message,
+    ProfileCodec,
+};
 use spindle::COILS;
 use std::time::Instant;
 
@@ -29,7 +34,7 @@ pub use config::{
     initial_speed, load_plant_file, parse_plant_file, rpm, to_rpm, Clock, CutFile, CutSchedule,
     FaultFile, PlantConfig, PlantFile, EXAMPLE_TOML, MAX_FEED_M_PER_MIN,
 };
-use frames::{DutyAssembler, Encoders};
+use frames::DutyAssembler;
 pub use report::{write_surface, Rejections, RunReport};
 
 /// The running plant node.
@@ -38,7 +43,6 @@ struct Node {
     bus: Bus,
     iface: String,
     codec: ProfileCodec,
-    enc: Encoders,
     plant: Plant,
     faults: FaultState,
     duty_rx: Vec<E2eReceiver>,
@@ -53,7 +57,7 @@ struct Node {
     log: Option<LogWriter<std::io::BufWriter<std::fs::File>>>,
     report: RunReport,
     bridges_latched_off: bool,
-    drive_fault: u8,
+    drive_fault: DriveFault,
     /// Coils with an open circuit or a failed bridge (DRV_STATUS.FaultCoilMask).
     fault_coil_mask: u8,
     since_duty: u32,
@@ -64,7 +68,7 @@ struct Node {
     shutdown: bool,
     latency_sum: f64,
     wall_start: Instant,
-    last_status: (u8, u8),
+    last_status: Option<(u8, DriveFault)>,
     /// Raw duty frames received during the current period (before faults).
     raw_duty_frames: usize,
     /// The fault layer dropped or altered a duty frame this period.
@@ -118,15 +122,15 @@ impl Node {
         c
     }
 
-    fn heartbeat_state(&self) -> u8 {
+    fn heartbeat_state(&self) -> PlantState {
         if self.shutdown {
-            PlantState::Stopping.code()
+            PlantState::Stopping
         } else if self.bridges_latched_off {
-            PlantState::BridgesOff.code()
+            PlantState::BridgesOff
         } else if !self.ever_duty {
-            PlantState::WaitingForController.code()
+            PlantState::WaitingForController
         } else {
-            PlantState::Running.code()
+            PlantState::Running
         }
     }
 
@@ -146,15 +150,15 @@ impl Node {
         inp.speed_setpoint = self.speed_setpoint;
         inp.accel_limit = self.accel_limit;
         let fault = if self.bridges_latched_off {
-            DriveFault::Watchdog.code()
+            DriveFault::Watchdog
         } else if d.bridge_failed.iter().any(|&b| b) {
-            DriveFault::BridgeFailure.code()
+            DriveFault::BridgeFailure
         } else if d.coil_open.iter().any(|&b| b) {
-            DriveFault::CoilOpen.code()
+            DriveFault::CoilOpen
         } else if d.dc_link_factor < 0.7 {
-            DriveFault::DcLinkUndervoltage.code()
+            DriveFault::DcLinkUndervoltage
         } else {
-            DriveFault::None.code()
+            DriveFault::None
         };
         self.drive_fault = fault;
         self.fault_coil_mask = (0..COILS)
@@ -191,7 +195,7 @@ impl Node {
         let sf = self.faults.sensor_faults(t, &clean);
         let mut set = self.plant.sample(&sf);
         set.bridge_enable = self.bridge_mask();
-        set.drive_fault = self.drive_fault;
+        set.drive_fault = self.drive_fault.code();
         let mut frames = Vec::with_capacity(4);
         self.codec
             .encode_sensors(&set, self.sensor_counter, &mut frames)?;
@@ -207,38 +211,41 @@ impl Node {
         let period = self.cfg.profile.period();
         let status = (self.bridge_mask(), self.drive_fault);
         // Status 10 times per 100 periods and at every change.
-        if k.is_multiple_of(10) || status != self.last_status {
-            self.last_status = status;
+        if k.is_multiple_of(10) || Some(status) != self.last_status {
+            self.last_status = Some(status);
             let c = self.bump(CNT_STATUS);
-            all.push(self.enc.status.encode(
-                &[
-                    f64::from(status.0),
-                    f64::from(status.1),
-                    f64::from(self.fault_coil_mask),
-                    self.plant.inputs.dc_link,
-                    self.report.watchdog_trips as f64,
-                ],
-                c,
-            ));
+            all.push(
+                DrvStatus {
+                    bridge_enable: f64::from(status.0),
+                    drive_fault: status.1,
+                    fault_coil_mask: f64::from(self.fault_coil_mask),
+                    dc_link_voltage: self.plant.inputs.dc_link,
+                    watchdog_trips: self.report.watchdog_trips as f64,
+                }
+                .encode(c),
+            );
         }
         let every_100ms = (0.1 / period).round().max(1.0) as u64;
         if k.is_multiple_of(every_100ms) {
             let c = self.bump(CNT_HB);
             let state = self.heartbeat_state();
             all.push(
-                self.enc
-                    .heartbeat
-                    .encode(&[f64::from(state), f64::from(self.drive_fault), t], c),
+                HbPlant {
+                    state,
+                    cause: self.drive_fault.value(),
+                    uptime: t,
+                }
+                .encode(c),
             );
             let c = self.bump(CNT_TIMING);
-            all.push(self.enc.timing.encode(
-                &[
-                    self.report.jitter_max_s,
-                    self.report.overruns as f64,
-                    self.report.missed_commands as f64,
-                ],
-                c,
-            ));
+            all.push(
+                PlantTiming {
+                    jitter_max: self.report.jitter_max_s,
+                    overruns: self.report.overruns as f64,
+                    missed_commands: self.report.missed_commands as f64,
+                }
+                .encode(c),
+            );
         }
         if self.cfg.telemetry_every > 0 && k.is_multiple_of(u64::from(self.cfg.telemetry_every)) {
             let f = self.plant.forces();
@@ -246,31 +253,31 @@ impl Node {
             let (ty, tz) = self.plant.tool_centre();
             let contact = f.contact.iter().any(|&c| c);
             let c = self.bump(CNT_TEL);
-            all.push(self.enc.telemetry.encode(
-                &[
-                    t,
-                    x[1],
-                    x[2],
-                    x[0],
-                    x[3],
-                    x[4],
-                    x[10].rem_euclid(std::f64::consts::TAU),
-                    x[11],
-                    ty,
-                    tz,
-                    f.cut.fy + self.plant.inputs.extra_force.0,
-                    f.cut.fz + self.plant.inputs.extra_force.1,
-                    f.bearing[0],
-                    f.bearing[1],
-                    f.bearing[2],
-                    f.bearing[3],
-                    f.bearing[4],
-                    self.plant.inputs.dc_link,
-                    f64::from(self.plant.touchdowns),
-                    f64::from(u8::from(contact)),
-                ],
-                c,
-            ));
+            all.push(
+                TelPlant {
+                    sim_time: t,
+                    true_y: x[1],
+                    true_z: x[2],
+                    true_x: x[0],
+                    true_psi: x[3],
+                    true_theta: x[4],
+                    spin_angle: x[10].rem_euclid(std::f64::consts::TAU),
+                    spin_speed: x[11],
+                    tool_y: ty,
+                    tool_z: tz,
+                    cut_force_y: f.cut.fy + self.plant.inputs.extra_force.0,
+                    cut_force_z: f.cut.fz + self.plant.inputs.extra_force.1,
+                    bearing_force_yf: f.bearing[0],
+                    bearing_force_zf: f.bearing[1],
+                    bearing_force_yr: f.bearing[2],
+                    bearing_force_zr: f.bearing[3],
+                    axial_force: f.bearing[4],
+                    dc_link_voltage: self.plant.inputs.dc_link,
+                    touchdowns: f64::from(self.plant.touchdowns),
+                    contact,
+                }
+                .encode(c),
+            );
         }
         let at = match self.cfg.clock {
             Clock::Realtime => 0,
@@ -308,26 +315,24 @@ impl Node {
             }
             return true;
         }
-        match Catalog::amb().by_id(frame.id()).map(|m| m.name.as_str()) {
-            Some("HOST_MODE") | Some("HOST_SPEED") | Some("HOST_FAULT") => {
+        let id = frame.id();
+        match () {
+            _ if is_host_command(id) => {
                 let t = self.log_time(self.plant.t);
                 self.log_frame(t, &frame);
                 self.host_frame(&frame);
             }
-            Some("HB_HOST") => {
-                if let Some(Ok((m, v))) = can_protocol::bench::decode_named(Catalog::amb(), &frame)
-                {
-                    let get = |n: &str| m.signal_index(n).map(|i| v[i]).unwrap_or(0.0);
-                    // State 2 = Stopping: the host no longer paces.
-                    self.host_ack =
-                        if HostState::from_value(get("State")) == Some(HostState::Stopping) {
-                            f64::INFINITY
-                        } else {
-                            self.host_ack.max(get("Uptime"))
-                        };
+            _ if id == HbHost::def().id => {
+                if let Some(Ok((hb, _))) = decode_as::<HbHost>(&frame) {
+                    // Stopping: the host no longer paces.
+                    self.host_ack = if hb.state == HostState::Stopping {
+                        f64::INFINITY
+                    } else {
+                        self.host_ack.max(hb.uptime)
+                    };
                 }
             }
-            Some("HB_CTL") => {
+            _ if id == HbCtl::def().id => {
                 if !self.expect_controller {
                     tracing::info!("controller heartbeat: waiting for duty sets again");
                 }
@@ -386,14 +391,18 @@ impl Node {
     }
 
     fn host_frame(&mut self, frame: &CanFrame) {
-        let cat = Catalog::amb();
-        let Some(res) = can_protocol::bench::decode_named(cat, frame) else {
+        let Some(res) = AnyMessage::decode(frame) else {
             return;
         };
-        let (m, v) = match res {
-            Ok(x) => x,
+        let msg = match res {
+            Ok((msg, _)) => msg,
             Err(Rejection::BadCrc) => {
                 self.report.rejected.bad_crc += 1;
+                return;
+            }
+            // A code outside its value table (command, fault action).
+            Err(Rejection::Malformed(CodecError::UnknownCode { .. })) => {
+                self.report.rejected.bad_command += 1;
                 return;
             }
             Err(_) => {
@@ -401,15 +410,17 @@ impl Node {
                 return;
             }
         };
+        let Some(m) = Catalog::amb().by_id(frame.id()) else {
+            return;
+        };
         if self.host_rx.classify(m, frame, self.plant.t) == E2eStatus::Repeated {
             self.report.rejected.repeated += 1;
             return;
         }
-        let get = |name: &str| m.signal_index(name).map(|i| v[i]).unwrap_or(0.0);
         let t = self.plant.t;
-        match m.name.as_str() {
-            "HOST_MODE" => match HostCommand::from_value(get("Command")) {
-                Some(HostCommand::ResetFault) => {
+        match msg {
+            AnyMessage::HostMode(m) => match m.command {
+                HostCommand::ResetFault => {
                     // ResetFault: the drive re-arms if the cause is gone.
                     if self.bridges_latched_off {
                         tracing::info!(t, "host reset: bridges re-enabled");
@@ -417,32 +428,30 @@ impl Node {
                     self.bridges_latched_off = false;
                     self.since_duty = 0;
                 }
-                Some(HostCommand::Shutdown) => {
+                HostCommand::Shutdown => {
                     tracing::info!(t, "host shutdown");
                     self.shutdown = true;
                 }
-                Some(_) => {}
-                None => self.report.rejected.bad_command += 1,
+                _ => {}
             },
-            "HOST_SPEED" => {
-                self.speed_setpoint = get("SpeedSetpoint");
-                self.accel_limit = get("AccelLimit");
+            AnyMessage::HostSpeed(s) => {
+                self.speed_setpoint = s.speed_setpoint;
+                self.accel_limit = s.accel_limit;
                 tracing::info!(t, speed = self.speed_setpoint, "speed setpoint");
             }
-            "HOST_FAULT" => {
-                let code = get("FaultClass") as u8;
-                let target = get("FaultTarget") as u8;
-                let action = FaultAction::from_value(get("FaultAction"));
-                let param = get("FaultParam");
+            AnyMessage::HostFault(f) => {
+                let code = f.fault_class as u8;
+                let target = f.fault_target as u8;
+                let (action, param) = (f.fault_action, f.fault_param);
                 match (action, FaultClass::from_code(code)) {
-                    (Some(FaultAction::ClearAll), _) => self.faults.clear_all(t),
-                    (Some(FaultAction::Inject), Some(c))
+                    (FaultAction::ClearAll, _) => self.faults.clear_all(t),
+                    (FaultAction::Inject, Some(c))
                         if target <= c.max_target() && c.check_param(param).is_ok() =>
                     {
                         tracing::info!(t, class = %c, target, param, "fault injected by host");
                         self.faults.inject(c, target, param, t);
                     }
-                    (Some(FaultAction::Clear), Some(c)) => self.faults.clear(c, target),
+                    (FaultAction::Clear, Some(c)) => self.faults.clear(c, target),
                     _ => {
                         tracing::warn!(code, target, ?action, param, "unusable fault command");
                         self.report.rejected.bad_command += 1;
@@ -520,7 +529,6 @@ pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
     let mut node = Node {
         iface: cfg.bus.iface_name().to_string(),
         bus,
-        enc: Encoders::new(cat)?,
         plant,
         faults: FaultState::new(cfg.faults.clone(), cfg.seed),
         duty_rx: (0..n_duty).map(|_| E2eReceiver::new(1.0)).collect(),
@@ -537,7 +545,7 @@ pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
             ..RunReport::default()
         },
         bridges_latched_off: false,
-        drive_fault: 0,
+        drive_fault: DriveFault::None,
         fault_coil_mask: 0,
         since_duty: 0,
         ever_duty: false,
@@ -547,7 +555,7 @@ pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
         shutdown: false,
         latency_sum: 0.0,
         wall_start: Instant::now(),
-        last_status: (0xFF, 0xFF),
+        last_status: None,
         raw_duty_frames: 0,
         reply_spoiled: false,
         period_start: 0.0,
@@ -564,4 +572,10 @@ pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
         Clock::Realtime => node.realtime().await,
     };
     node.finish(result).await
+}
+
+/// Whether `id` is a host command the plant obeys: HOST_MODE, HOST_SPEED or HOST_FAULT.
+pub(crate) fn is_host_command(id: can_protocol::CanId) -> bool {
+    use can_protocol::messages::{HostFault, HostMode, HostSpeed};
+    [HostMode::def().id, HostSpeed::def().id, HostFault::def().id].contains(&id)
 }

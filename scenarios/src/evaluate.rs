@@ -5,6 +5,11 @@
 use crate::metrics::{self, Metric};
 use crate::record::Table;
 use crate::scenario::{Check, Scenario};
+use can_protocol::messages::{
+    ClDutyA, ClDutyB, ClSensCurA, ClSensCurB, ClSensPosA, ClSensPosB, FdDuty, FdSens, HbCtl,
+    TelCtl, TelPlant,
+};
+use can_protocol::Message as _;
 use can_protocol::{Catalog, DutySet, ProfileCodec, SensorSet};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -81,9 +86,11 @@ pub fn finished_region(
 }
 
 /// Messages that carry the probe positions, the coil currents, the duties (either profile).
-pub(crate) const SENSOR_POSITION_MSGS: [&str; 3] = ["FD_SENS", "CL_SENS_POS_A", "CL_SENS_POS_B"];
-pub(crate) const SENSOR_CURRENT_MSGS: [&str; 3] = ["FD_SENS", "CL_SENS_CUR_A", "CL_SENS_CUR_B"];
-pub(crate) const DUTY_MSGS: [&str; 3] = ["FD_DUTY", "CL_DUTY_A", "CL_DUTY_B"];
+pub(crate) const SENSOR_POSITION_MSGS: [&str; 3] =
+    [FdSens::NAME, ClSensPosA::NAME, ClSensPosB::NAME];
+pub(crate) const SENSOR_CURRENT_MSGS: [&str; 3] =
+    [FdSens::NAME, ClSensCurA::NAME, ClSensCurB::NAME];
+pub(crate) const DUTY_MSGS: [&str; 3] = [FdDuty::NAME, ClDutyA::NAME, ClDutyB::NAME];
 
 /// A recorded signal, from whichever of `msgs` carries it: (t, values).
 pub(crate) fn signal<'a>(
@@ -101,7 +108,13 @@ pub(crate) fn probe_signal(
     tables: &BTreeMap<String, Table>,
     probe: usize,
 ) -> Option<(&[f64], &[f64])> {
-    let sig = ["PosFrontY", "PosFrontZ", "PosRearY", "PosRearZ", "PosAxial"][probe];
+    let sig = [
+        FdSens::POS_FRONT_Y.name,
+        FdSens::POS_FRONT_Z.name,
+        FdSens::POS_REAR_Y.name,
+        FdSens::POS_REAR_Z.name,
+        FdSens::POS_AXIAL.name,
+    ][probe];
     signal(tables, &SENSOR_POSITION_MSGS, sig)
 }
 
@@ -207,11 +220,17 @@ impl RunData<'_> {
     /// period's time (see `SimStamps`): its period's row is the first one after its stamp.
     fn probe_pairs(&self, probe: usize, from: f64, to: f64) -> Option<Vec<(f64, f64)>> {
         let (t, v) = probe_signal(self.tables, probe)?;
-        let p = self.tables.get("TEL_PLANT")?;
-        let cols: Vec<&[f64]> = ["TrueX", "TrueY", "TrueZ", "TruePsi", "TrueTheta"]
-            .iter()
-            .map(|n| p.col(n))
-            .collect::<Option<_>>()?;
+        let p = self.tables.get(TelPlant::NAME)?;
+        let cols: Vec<&[f64]> = [
+            TelPlant::TRUE_X.name,
+            TelPlant::TRUE_Y.name,
+            TelPlant::TRUE_Z.name,
+            TelPlant::TRUE_PSI.name,
+            TelPlant::TRUE_THETA.name,
+        ]
+        .iter()
+        .map(|n| p.col(n))
+        .collect::<Option<_>>()?;
         let layout = &self.spindle.layout;
         let plane = [
             layout.front_sensor,
@@ -254,7 +273,7 @@ impl RunData<'_> {
     /// the run has no data for it.
     pub fn value(&self, metric: Metric, probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
-        let plant = self.tables.get("TEL_PLANT");
+        let plant = self.tables.get(TelPlant::NAME);
         let rows = |t: &Table| rows_in(t, from, to);
         let num = |k: &str| self.plant[k].as_f64().unwrap_or(nan);
         let fault = |k: &str| self.plant["faults"][k].as_f64().unwrap_or(nan);
@@ -300,13 +319,17 @@ impl RunData<'_> {
             Metric::DetectTimeMs => self.detect_time(metric, probe, from, to),
             Metric::FinalState => self
                 .tables
-                .get("TEL_CTL")
-                .and_then(|c| c.at("CtlState", to))
-                .or_else(|| self.tables.get("HB_CTL").and_then(|h| h.at("State", to)))
+                .get(TelCtl::NAME)
+                .and_then(|c| c.at(TelCtl::CTL_STATE.name, to))
+                .or_else(|| {
+                    self.tables
+                        .get(HbCtl::NAME)
+                        .and_then(|h| h.at(HbCtl::STATE.name, to))
+                })
                 .unwrap_or(nan),
             Metric::SpinSpeedRpm => {
                 let Some(p) = plant else { return nan };
-                let w = &p.col("SpinSpeed").unwrap_or(&[])[rows(p)];
+                let w = &p.col(TelPlant::SPIN_SPEED.name).unwrap_or(&[])[rows(p)];
                 if w.is_empty() {
                     return nan;
                 }
@@ -315,7 +338,10 @@ impl RunData<'_> {
             Metric::NetBearingForce1xN => self.net_bearing_force1x_n(metric, probe, from, to),
             Metric::CutForcePeakN => {
                 let Some(p) = plant else { return nan };
-                let (Some(y), Some(z)) = (p.col("CutForceY"), p.col("CutForceZ")) else {
+                let (Some(y), Some(z)) = (
+                    p.col(TelPlant::CUT_FORCE_Y.name),
+                    p.col(TelPlant::CUT_FORCE_Z.name),
+                ) else {
                     return nan;
                 };
                 let f: Vec<f64> = rows(p).map(|k| y[k].hypot(z[k])).collect();
@@ -345,16 +371,16 @@ impl RunData<'_> {
     /// LagUs, LagDeg, OvershootPct, WindowErrorRmsUm, WindowErrorMaxUm, OutsideErrorRmsUm (see [`Metric`]).
     fn tracking(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
-        let plant = self.tables.get("TEL_PLANT");
+        let plant = self.tables.get(TelPlant::NAME);
         let rows = |t: &Table| rows_in(t, from, to);
         let geom = self.sc.trajectory.geometry;
         let Some(p) = plant else { return nan };
         let (t, y, ty, phi, w) = (
             &p.t,
-            p.col("TrueY").unwrap_or(&[]),
-            p.col("ToolY").unwrap_or(&[]),
-            p.col("SpinAngle").unwrap_or(&[]),
-            p.col("SpinSpeed").unwrap_or(&[]),
+            p.col(TelPlant::TRUE_Y.name).unwrap_or(&[]),
+            p.col(TelPlant::TOOL_Y.name).unwrap_or(&[]),
+            p.col(TelPlant::SPIN_ANGLE.name).unwrap_or(&[]),
+            p.col(TelPlant::SPIN_SPEED.name).unwrap_or(&[]),
         );
         let r = rows(p);
         if r.is_empty() {
@@ -396,10 +422,13 @@ impl RunData<'_> {
     /// HoverErrorRmsUm, PeakDisplacementUm (see [`Metric`]).
     fn hover(&self, metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
-        let plant = self.tables.get("TEL_PLANT");
+        let plant = self.tables.get(TelPlant::NAME);
         let rows = |t: &Table| rows_in(t, from, to);
         let Some(p) = plant else { return nan };
-        let (y, z) = (p.col("TrueY").unwrap_or(&[]), p.col("TrueZ").unwrap_or(&[]));
+        let (y, z) = (
+            p.col(TelPlant::TRUE_Y.name).unwrap_or(&[]),
+            p.col(TelPlant::TRUE_Z.name).unwrap_or(&[]),
+        );
         let r: Vec<f64> = rows(p)
             .map(|k| (y[k] * y[k] + z[k] * z[k]).sqrt())
             .collect();
@@ -435,15 +464,15 @@ impl RunData<'_> {
     /// BearingForceAcRmsN (see [`Metric`]).
     fn bearing_force_ac(&self, _metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
-        let plant = self.tables.get("TEL_PLANT");
+        let plant = self.tables.get(TelPlant::NAME);
         let rows = |t: &Table| rows_in(t, from, to);
         let Some(p) = plant else { return nan };
         let r = rows(p);
         let cols: Vec<&[f64]> = [
-            "BearingForceYF",
-            "BearingForceZF",
-            "BearingForceYR",
-            "BearingForceZR",
+            TelPlant::BEARING_FORCE_YF.name,
+            TelPlant::BEARING_FORCE_ZF.name,
+            TelPlant::BEARING_FORCE_YR.name,
+            TelPlant::BEARING_FORCE_ZR.name,
         ]
         .iter()
         .map(|n| p.col(n).map_or(&[][..], |c| &c[r.clone()]))
@@ -559,14 +588,14 @@ impl RunData<'_> {
     /// Touchdowns (see [`Metric`]).
     fn touchdown_count(&self, _metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
-        let plant = self.tables.get("TEL_PLANT");
+        let plant = self.tables.get(TelPlant::NAME);
         let Some(p) = plant else { return nan };
         let a = if from <= 0.0 {
             0.0
         } else {
-            p.at("Touchdowns", from).unwrap_or(0.0)
+            p.at(TelPlant::TOUCHDOWNS.name, from).unwrap_or(0.0)
         };
-        p.at("Touchdowns", to).unwrap_or(nan) - a
+        p.at(TelPlant::TOUCHDOWNS.name, to).unwrap_or(nan) - a
     }
 
     /// BusLoadPct, BusLoadModelErrorPct (see [`Metric`]).
@@ -596,15 +625,15 @@ impl RunData<'_> {
     /// DetectTimeMs (see [`Metric`]).
     fn detect_time(&self, _metric: Metric, _probe: Option<usize>, from: f64, to: f64) -> f64 {
         let nan = f64::NAN;
-        let Some(h) = self.tables.get("HB_CTL") else {
+        let Some(h) = self.tables.get(HbCtl::NAME) else {
             return nan;
         };
-        let st = h.col("State").unwrap_or(&[]);
+        let st = h.col(HbCtl::STATE.name).unwrap_or(&[]);
         // The state just before the window. The recorder stamps a frame with the
         // last plant time it saw, and a reaction in the fault's own period can reach
         // it before that period's telemetry: allow one millisecond of skew.
         let skew = 1e-3;
-        let before = h.at("State", from - skew);
+        let before = h.at(HbCtl::STATE.name, from - skew);
         let first = h.t.partition_point(|&x| x < from - skew);
         let last = h.t.partition_point(|&x| x <= to);
         for (t, s) in h.t[first..last].iter().zip(&st[first..last]) {
@@ -624,11 +653,11 @@ impl RunData<'_> {
         to: f64,
     ) -> f64 {
         let nan = f64::NAN;
-        let plant = self.tables.get("TEL_PLANT");
+        let plant = self.tables.get(TelPlant::NAME);
         let rows = |t: &Table| rows_in(t, from, to);
         let Some(p) = plant else { return nan };
         let r = rows(p);
-        let (Some(w), false) = (p.col("SpinSpeed"), r.is_empty()) else {
+        let (Some(w), false) = (p.col(TelPlant::SPIN_SPEED.name), r.is_empty()) else {
             return nan;
         };
         let omega = w[r.clone()].iter().sum::<f64>() / r.len() as f64;
@@ -639,8 +668,13 @@ impl RunData<'_> {
             }
             _ => nan,
         };
-        0.5 * (amplitude("BearingForceYF", "BearingForceYR")
-            + amplitude("BearingForceZF", "BearingForceZR"))
+        0.5 * (amplitude(
+            TelPlant::BEARING_FORCE_YF.name,
+            TelPlant::BEARING_FORCE_YR.name,
+        ) + amplitude(
+            TelPlant::BEARING_FORCE_ZF.name,
+            TelPlant::BEARING_FORCE_ZR.name,
+        ))
     }
 
     /// ProbeErrorMeanUm, ProbeErrorRmsUm, ProbeReadingPeakUm, ProbeTrueMeanUm, ProbeTruePeakUm (see [`Metric`]).

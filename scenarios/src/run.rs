@@ -17,8 +17,9 @@ use crate::evaluate::{read_surface, sensitivity_curve, CheckResult, RunData, Sen
 use crate::record::{Recording, Sink};
 use crate::scenario::{Process, Scenario};
 use anyhow::Context;
+use can_protocol::messages::{HbCtl, HbPlant, TelPlant};
 use can_protocol::values::PlantState;
-use can_protocol::{Bus, BusItem, BusOptions, BusSpec};
+use can_protocol::{AnyMessage, Bus, BusItem, BusOptions, BusSpec, Message};
 use capture::{edge_path, traces, Capture};
 use children::{exited, Children};
 use pace::Pacer;
@@ -203,21 +204,19 @@ async fn refuse_another_run(host: &mut Bus, bus: &BusSpec) -> anyhow::Result<()>
     while Instant::now() < end {
         match host.try_recv()? {
             Some(BusItem::Frame(r)) => {
-                if let Some(Ok((m, _))) =
-                    can_protocol::bench::decode_named(can_protocol::Catalog::amb(), &r.frame)
-                {
-                    if matches!(m.name.as_str(), "HB_PLANT" | "HB_CTL") {
-                        anyhow::bail!(
-                            "{bus}: another run's {} is on this bus ({} heard); give another \
-                             --bus or none (each run then gets a private one)",
-                            if m.name == "HB_PLANT" {
-                                "plant"
-                            } else {
-                                "controller"
-                            },
-                            m.name
-                        );
-                    }
+                let id = r.frame.id();
+                let who = if id == HbPlant::def().id {
+                    Some(("plant", HbPlant::NAME))
+                } else if id == HbCtl::def().id {
+                    Some(("controller", HbCtl::NAME))
+                } else {
+                    None
+                };
+                if let (Some((who, name)), Some(Ok(_))) = (who, AnyMessage::decode(&r.frame)) {
+                    anyhow::bail!(
+                        "{bus}: another run's {who} is on this bus ({name} heard); give another \
+                         --bus or none (each run then gets a private one)"
+                    );
                 }
             }
             Some(BusItem::Event(_)) => {}
@@ -407,18 +406,18 @@ async fn supervise(
             continue;
         };
         match m.name.as_str() {
-            "HB_CTL" => {
+            HbCtl::NAME => {
                 pacer.controller_heartbeat(host, cap.sim).await?;
                 cap.controller_state(m, &v);
             }
-            "HB_PLANT"
+            HbPlant::NAME
                 if cap.started
-                    && PlantState::from_value(v[m.signal_index("State").unwrap_or(0)])
+                    && PlantState::from_value(v[HbPlant::STATE.index])
                         == Some(PlantState::Stopping) =>
             {
                 return Ok(plant_end(sc, cap.sim));
             }
-            "TEL_PLANT" => {
+            TelPlant::NAME => {
                 pacer
                     .telemetry(host, kids, &mut cap.events, cap.sim)
                     .await?;

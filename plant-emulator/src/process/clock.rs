@@ -3,7 +3,7 @@
 
 use anyhow::Context;
 use can_protocol::values::PlantState;
-use can_protocol::{BusItem, Catalog};
+use can_protocol::BusItem;
 use std::time::{Duration, Instant};
 
 use super::*;
@@ -21,22 +21,23 @@ impl Node {
             if last_hb.elapsed() >= Duration::from_millis(100) {
                 last_hb = Instant::now();
                 let c = self.bump(CNT_HB);
-                let f = self.enc.heartbeat.encode(
-                    &[f64::from(PlantState::WaitingForController.code()), 0.0, 0.0],
-                    c,
-                );
+                let f = HbPlant {
+                    state: PlantState::WaitingForController,
+                    cause: 0.0,
+                    uptime: 0.0,
+                }
+                .encode(c);
                 self.bus.send(&f).await?;
             }
             match tokio::time::timeout(Duration::from_millis(20), self.bus.recv()).await {
                 Ok(Ok(BusItem::Frame(r))) => {
-                    let name = Catalog::amb().by_id(r.frame.id()).map(|m| m.name.clone());
-                    match name.as_deref() {
-                        Some("HB_CTL") => self.expect_controller = true,
-                        Some("HB_HOST") => host_seen = true,
-                        Some("HOST_MODE") | Some("HOST_SPEED") | Some("HOST_FAULT") => {
-                            self.host_frame(&r.frame)
-                        }
-                        _ => {}
+                    let id = r.frame.id();
+                    if id == HbCtl::def().id {
+                        self.expect_controller = true;
+                    } else if id == HbHost::def().id {
+                        host_seen = true;
+                    } else if super::is_host_command(id) {
+                        self.host_frame(&r.frame);
                     }
                 }
                 Ok(Ok(_)) | Err(_) => {}
@@ -218,10 +219,12 @@ impl Node {
         // Tell the bus we are stopping (best effort).
         self.shutdown = true;
         let c = self.bump(CNT_HB);
-        let hb = self.enc.heartbeat.encode(
-            &[f64::from(PlantState::Stopping.code()), 0.0, self.plant.t],
-            c,
-        );
+        let hb = HbPlant {
+            state: PlantState::Stopping,
+            cause: 0.0,
+            uptime: self.plant.t,
+        }
+        .encode(c);
         let _ = self.bus.send(&hb).await;
         self.log_frame(self.log_time(self.plant.t), &hb);
         if let Some(log) = &mut self.log {

@@ -3,6 +3,8 @@
 
 use crate::faults::{Fault, FaultClass};
 use anyhow::Context;
+use can_protocol::messages::TelPlant;
+use can_protocol::Message as _;
 use can_protocol::{BusSpec, Profile};
 use serde::Deserialize;
 use spindle::Spindle;
@@ -83,7 +85,7 @@ impl CutSchedule {
 pub fn initial_speed(r: f64) -> Result<f64, String> {
     let omega = rpm(r);
     let (lo, hi) = can_protocol::Catalog::amb()
-        .signal_range("TEL_PLANT", "SpinSpeed")
+        .signal_range(TelPlant::NAME, TelPlant::SPIN_SPEED.name)
         .map_err(|e| e.to_string())?;
     if r.is_finite() && (lo..=hi).contains(&omega) {
         Ok(omega)

@@ -1,64 +1,6 @@
-//! The plant's outgoing frames (positional encoders of its messages) and the assembly of the
-//! controller's duty frames into complete sets.
+//! The assembly of the controller's duty frames into complete sets.
 
-use can_protocol::{Catalog, DutySet, MessageEncoder};
-
-pub(super) struct Encoders {
-    pub(super) status: MessageEncoder,
-    pub(super) timing: MessageEncoder,
-    pub(super) heartbeat: MessageEncoder,
-    pub(super) telemetry: MessageEncoder,
-}
-
-impl Encoders {
-    pub(super) fn new(cat: &Catalog) -> anyhow::Result<Encoders> {
-        Ok(Encoders {
-            status: MessageEncoder::new(
-                cat,
-                "DRV_STATUS",
-                &[
-                    "BridgeEnable",
-                    "DriveFault",
-                    "FaultCoilMask",
-                    "DcLinkVoltage",
-                    "WatchdogTrips",
-                ],
-            )?,
-            timing: MessageEncoder::new(
-                cat,
-                "PLANT_TIMING",
-                &["JitterMax", "Overruns", "MissedCommands"],
-            )?,
-            heartbeat: MessageEncoder::new(cat, "HB_PLANT", &["State", "Cause", "Uptime"])?,
-            telemetry: MessageEncoder::new(
-                cat,
-                "TEL_PLANT",
-                &[
-                    "SimTime",
-                    "TrueY",
-                    "TrueZ",
-                    "TrueX",
-                    "TruePsi",
-                    "TrueTheta",
-                    "SpinAngle",
-                    "SpinSpeed",
-                    "ToolY",
-                    "ToolZ",
-                    "CutForceY",
-                    "CutForceZ",
-                    "BearingForceYF",
-                    "BearingForceZF",
-                    "BearingForceYR",
-                    "BearingForceZR",
-                    "AxialForce",
-                    "DcLinkVoltage",
-                    "Touchdowns",
-                    "Contact",
-                ],
-            )?,
-        })
-    }
-}
+use can_protocol::DutySet;
 
 /// Assembles duty sets from duty frames (all frames of a set carry the same counter).
 pub(super) struct DutyAssembler {

@@ -10,7 +10,9 @@ use crate::scenario::Scenario;
 use anyhow::{bail, Context};
 use can_protocol::bench::decode_named;
 use can_protocol::candump::LogWriter;
+use can_protocol::messages::{FdSens, HbCtl, TelCtl, TelPlant};
 use can_protocol::values::CtlState;
+use can_protocol::Message as _;
 use can_protocol::{wire, Bus, BusEvent, BusItem, Catalog, MessageDef, ProfileCodec, Received};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
@@ -120,9 +122,9 @@ impl Capture {
         }
         let decoded = decode_named(Catalog::amb(), &f);
         if let Some(Ok((m, v))) = &decoded {
-            if m.name == "TEL_PLANT" {
+            if m.name == TelPlant::NAME {
                 self.started = true;
-                self.sim = v[m.signal_index("SimTime").unwrap_or(0)];
+                self.sim = v[TelPlant::SIM_TIME.index];
                 self.stamps.telemetry(r.timestamp_ns, self.sim);
             }
         }
@@ -150,8 +152,8 @@ impl Capture {
 
     /// A controller heartbeat: a change of its state goes into the event log.
     pub(super) fn controller_state(&mut self, m: &MessageDef, v: &[f64]) {
-        let st = v[m.signal_index("State").unwrap_or(0)];
-        let cause = v[m.signal_index("Cause").unwrap_or(0)];
+        let st = v[HbCtl::STATE.index];
+        let cause = v[HbCtl::CAUSE.index];
         if self.last_state == Some(st) {
             return;
         }
@@ -169,8 +171,8 @@ impl Capture {
         };
         let text = format!(
             "controller → {} ({})",
-            label("State", st),
-            label("Cause", cause)
+            label(HbCtl::STATE.name, st),
+            label(HbCtl::CAUSE.name, cause)
         );
         self.log_event(text, level);
         self.last_state = Some(st);
@@ -292,18 +294,18 @@ pub(super) fn feed_recording(
     let geom = sc.trajectory.geometry;
     let tracking = |t: f64| {
         tables
-            .get("TEL_CTL")
-            .and_then(|c| c.at("CtlState", t))
+            .get(TelCtl::NAME)
+            .and_then(|c| c.at(TelCtl::CTL_STATE.name, t))
             .is_some_and(|s| CtlState::from_value(s) == Some(CtlState::Tracking))
     };
-    if let Some(p) = tables.get("TEL_PLANT") {
+    if let Some(p) = tables.get(TelPlant::NAME) {
         let col = |n: &str| p.col(n).unwrap_or(&[]);
         let (ty, y, z, phi, w) = (
-            col("ToolY"),
-            col("TrueY"),
-            col("TrueZ"),
-            col("SpinAngle"),
-            col("SpinSpeed"),
+            col(TelPlant::TOOL_Y.name),
+            col(TelPlant::TRUE_Y.name),
+            col(TelPlant::TRUE_Z.name),
+            col(TelPlant::SPIN_ANGLE.name),
+            col(TelPlant::SPIN_SPEED.name),
         );
         for k in p.t.partition_point(|&t| t < from)..p.t.partition_point(|&t| t < to) {
             let t = p.t[k];
@@ -321,22 +323,34 @@ pub(super) fn feed_recording(
                     rec.push("error/in_window", t, e);
                 }
             }
-            rec.push("forces/cut_y", t, col("CutForceY")[k]);
-            rec.push("forces/bearing_front_y", t, col("BearingForceYF")[k]);
-            rec.push("forces/bearing_rear_y", t, col("BearingForceYR")[k]);
+            rec.push("forces/cut_y", t, col(TelPlant::CUT_FORCE_Y.name)[k]);
+            rec.push(
+                "forces/bearing_front_y",
+                t,
+                col(TelPlant::BEARING_FORCE_YF.name)[k],
+            );
+            rec.push(
+                "forces/bearing_rear_y",
+                t,
+                col(TelPlant::BEARING_FORCE_YR.name)[k],
+            );
             rec.push("spin/rpm", t, plant_emulator::process::to_rpm(w[k]));
         }
     }
-    if let Some(c) = tables.get("TEL_CTL") {
+    if let Some(c) = tables.get(TelCtl::NAME) {
         let col = |n: &str| c.col(n).unwrap_or(&[]);
         for k in c.t.partition_point(|&t| t < from)..c.t.partition_point(|&t| t < to) {
             let t = c.t[k];
-            rec.push("tracking/reference", t, col("RefY")[k] * 1e6);
+            rec.push("tracking/reference", t, col(TelCtl::REF_Y.name)[k] * 1e6);
             if tracking(t) {
-                rec.push("oscillation/reference", t, col("RefY")[k] * 1e6);
+                rec.push("oscillation/reference", t, col(TelCtl::REF_Y.name)[k] * 1e6);
             }
-            rec.push("tracking/estimate", t, col("EstY")[k] * 1e6);
-            rec.push("timing/compute_us", t, col("ComputeTime")[k] * 1e6);
+            rec.push("tracking/estimate", t, col(TelCtl::EST_Y.name)[k] * 1e6);
+            rec.push(
+                "timing/compute_us",
+                t,
+                col(TelCtl::COMPUTE_TIME.name)[k] * 1e6,
+            );
             for j in 1..=8 {
                 let n = format!("CurRef{j}");
                 rec.push(&format!("currents/ref/coil{j}"), t, col(&n)[k]);
@@ -347,8 +361,8 @@ pub(super) fn feed_recording(
     for msg in SENSOR_POSITION_MSGS[..2].iter().copied() {
         if let Some(s) = tables.get(msg) {
             for (sig, path) in [
-                ("PosFrontY", "tracking/probe_front_y"),
-                ("PosRearY", "tracking/probe_rear_y"),
+                (FdSens::POS_FRONT_Y.name, "tracking/probe_front_y"),
+                (FdSens::POS_REAR_Y.name, "tracking/probe_rear_y"),
             ] {
                 if let Some(c) = s.col(sig) {
                     let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
@@ -399,11 +413,15 @@ pub(super) fn edge_path(
     spindle: &spindle::Spindle,
 ) -> Option<(Strips, Vec<(f64, f64)>)> {
     let (start, feed) = sc.cut?;
-    let p = tables.get("TEL_PLANT")?;
+    let p = tables.get(TelPlant::NAME)?;
     let board = plant_emulator::workpiece::Board::new(spindle, feed / 60.0, start);
     let edges = plant_emulator::workpiece::Edges::new(&spindle.tool);
     let geom = sc.trajectory.geometry;
-    let (ty, tz, phi) = (p.col("ToolY")?, p.col("ToolZ")?, p.col("SpinAngle")?);
+    let (ty, tz, phi) = (
+        p.col(TelPlant::TOOL_Y.name)?,
+        p.col(TelPlant::TOOL_Z.name)?,
+        p.col(TelPlant::SPIN_ANGLE.name)?,
+    );
     let mut strips: Vec<Vec<(f32, f32)>> = Vec::new();
     let mut reach: Vec<(f64, f64)> = Vec::new();
     let mut open = false;
@@ -452,18 +470,21 @@ pub(super) fn traces(
         edge_path,
         ..Traces::default()
     };
-    if let Some(p) = tables.get("TEL_PLANT") {
+    if let Some(p) = tables.get(TelPlant::NAME) {
         let col = |n: &str| p.col(n).map(<[f64]>::to_vec).unwrap_or_default();
         tr.t = p.t.clone();
-        tr.true_y = col("TrueY");
-        tr.tool_y = col("ToolY");
-        tr.spin_angle = col("SpinAngle");
-        tr.spin_speed = col("SpinSpeed");
+        tr.true_y = col(TelPlant::TRUE_Y.name);
+        tr.tool_y = col(TelPlant::TOOL_Y.name);
+        tr.spin_angle = col(TelPlant::SPIN_ANGLE.name);
+        tr.spin_speed = col(TelPlant::SPIN_SPEED.name);
         tr.ideal_y = tr.spin_angle.iter().map(|&phi| ideal_y(sc, phi)).collect();
     }
-    if let Some(c) = tables.get("TEL_CTL") {
+    if let Some(c) = tables.get(TelCtl::NAME) {
         tr.t_ctl = c.t.clone();
-        tr.ref_y = c.col("RefY").map(<[f64]>::to_vec).unwrap_or_default();
+        tr.ref_y = c
+            .col(TelCtl::REF_Y.name)
+            .map(<[f64]>::to_vec)
+            .unwrap_or_default();
     }
     tr
 }

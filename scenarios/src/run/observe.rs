@@ -8,6 +8,8 @@ use crate::scenario::Scenario;
 use anyhow::Context;
 use can_protocol::bench::decode_named;
 use can_protocol::candump::LogWriter;
+use can_protocol::messages::{HbCtl, TelPlant};
+use can_protocol::Message as _;
 use can_protocol::{Bus, BusEvent, BusItem, BusOptions, BusSpec, Catalog};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -63,13 +65,13 @@ pub async fn observe(
         let Some(Ok((m, v))) = decode_named(cat, &r.frame) else {
             continue;
         };
-        if m.name == "TEL_PLANT" {
-            sim = v[m.signal_index("SimTime").unwrap_or(0)];
-        } else if !tables.contains_key("TEL_PLANT") {
+        if m.name == TelPlant::NAME {
+            sim = v[TelPlant::SIM_TIME.index];
+        } else if !tables.contains_key(TelPlant::NAME) {
             // No emulator telemetry on a real bench: wall time since joining.
             sim = wall0.elapsed().as_secs_f64();
         }
-        if m.name == "HB_CTL" {
+        if m.name == HbCtl::NAME {
             events.push(LogEvent {
                 t: sim,
                 text: format!("HB_CTL state {} cause {}", v[2], v[3]),

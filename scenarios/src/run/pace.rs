@@ -4,9 +4,9 @@
 use super::children::Children;
 use crate::record::LogEvent;
 use crate::scenario::{Action, Event, Process, Scenario};
-use can_protocol::bench::encode_named;
+use can_protocol::messages::{HbHost, HostComp, HostCut, HostMode, HostSpeed};
 use can_protocol::values::{HostCommand, HostState};
-use can_protocol::{Bus, CanFrame, Catalog};
+use can_protocol::{AnyMessage, Bus, CanFrame, Message};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
@@ -83,12 +83,12 @@ impl Pacer {
     }
 
     fn heartbeat(&mut self, state: HostState, uptime: f64) -> anyhow::Result<CanFrame> {
-        let f = encode_named(
-            Catalog::amb(),
-            "HB_HOST",
-            &[("State", state.value()), ("Uptime", uptime)],
-            self.hb_counter,
-        )?;
+        let f = HbHost {
+            state,
+            cause: 0.0,
+            uptime,
+        }
+        .encode_checked(self.hb_counter)?;
         self.hb_counter = self.hb_counter.wrapping_add(1);
         Ok(f)
     }
@@ -163,11 +163,17 @@ impl Pacer {
     }
 }
 
-/// The host command of an action: message and signal values (none for the actions the runner
-/// carries out itself).
-fn host_command(action: &Action) -> Option<(&'static str, Vec<(&'static str, f64)>)> {
-    let mode = |c: HostCommand| Some(("HOST_MODE", vec![("Command", c.value())]));
-    match action {
+/// The host command of an action (none for the actions the runner carries out itself).
+fn host_command(action: &Action) -> Option<AnyMessage> {
+    let mode = |command: HostCommand| {
+        Some(AnyMessage::HostMode(HostMode {
+            command,
+            lag_compensation: false,
+            start_angle: 0.0,
+            ramp_time: 0.0,
+        }))
+    };
+    match *action {
         Action::Levitate => mode(HostCommand::Levitate),
         Action::Land => mode(HostCommand::Land),
         Action::TrackOff => mode(HostCommand::TrackOff),
@@ -176,34 +182,26 @@ fn host_command(action: &Action) -> Option<(&'static str, Vec<(&'static str, f64
             compensate,
             start_angle,
             ramp_time,
-        } => Some((
-            "HOST_MODE",
-            vec![
-                ("Command", HostCommand::TrackOn.value()),
-                ("LagCompensation", f64::from(u8::from(*compensate))),
-                ("StartAngle", *start_angle),
-                ("RampTime", *ramp_time),
-            ],
-        )),
-        Action::Speed { omega, accel } => Some((
-            "HOST_SPEED",
-            vec![("SpeedSetpoint", *omega), ("AccelLimit", *accel)],
-        )),
-        Action::Compensation { k1, k2, k3 } => {
-            Some(("HOST_COMP", vec![("K1", *k1), ("K2", *k2), ("K3", *k3)]))
-        }
+        } => Some(AnyMessage::HostMode(HostMode {
+            command: HostCommand::TrackOn,
+            lag_compensation: compensate,
+            start_angle,
+            ramp_time,
+        })),
+        Action::Speed { omega, accel } => Some(AnyMessage::HostSpeed(HostSpeed {
+            speed_setpoint: omega,
+            accel_limit: accel,
+        })),
+        Action::Compensation { k1, k2, k3 } => Some(AnyMessage::HostComp(HostComp { k1, k2, k3 })),
         Action::Cut {
             feed,
             depth,
             approach,
-        } => Some((
-            "HOST_CUT",
-            vec![
-                ("FeedRate", *feed),
-                ("DepthOfCut", *depth),
-                ("Approach", *approach),
-            ],
-        )),
+        } => Some(AnyMessage::HostCut(HostCut {
+            feed_rate: feed,
+            depth_of_cut: depth,
+            approach,
+        })),
         Action::Fault(_) | Action::Kill(_) | Action::Restart(_) => None,
     }
 }
@@ -254,9 +252,9 @@ async fn do_event(
         Action::Restart(p) => kids.spawn(*p)?,
         _ => {}
     }
-    if let Some((msg, values)) = host_command(action) {
-        let c = counters.entry(msg).or_insert(0);
-        let f = encode_named(Catalog::amb(), msg, &values, *c)?;
+    if let Some(msg) = host_command(action) {
+        let c = counters.entry(msg.name()).or_insert(0);
+        let f = msg.encode_checked(*c)?;
         *c = c.wrapping_add(1);
         host.send(&f).await?;
     }

@@ -2,6 +2,8 @@
 //! it needs present, finite and within what its frame carries.
 
 use super::*;
+use can_protocol::messages::{HostComp, HostMode, HostSpeed};
+use can_protocol::Message as _;
 use plant_emulator::faults::{parse_target, Fault, FaultClass};
 
 /// The error of a key of the file being read.
@@ -58,16 +60,16 @@ pub(super) fn event(
             Action::TrackOn {
                 compensate: e.compensate.unwrap_or(false),
                 start_angle: carried(
-                    "HOST_MODE",
-                    "StartAngle",
+                    HostMode::NAME,
+                    HostMode::START_ANGLE.name,
                     deg.to_radians(),
                     &key("start_angle_deg"),
                     (deg, "°"),
                     bad,
                 )?,
                 ramp_time: carried(
-                    "HOST_MODE",
-                    "RampTime",
+                    HostMode::NAME,
+                    HostMode::RAMP_TIME.name,
                     ramp,
                     &key("ramp_time_s"),
                     (ramp, "s"),
@@ -80,12 +82,12 @@ pub(super) fn event(
             // The gains go out in HOST_COMP.
             let gain = |v: Option<f64>, k: &str, signal: &str| -> Result<f64, ScenarioError> {
                 let v = need(v, k)?;
-                carried("HOST_COMP", signal, v, &key(k), (v, ""), bad)
+                carried(HostComp::NAME, signal, v, &key(k), (v, ""), bad)
             };
             Action::Compensation {
-                k1: gain(e.k1, "k1", "K1")?,
-                k2: gain(e.k2, "k2", "K2")?,
-                k3: gain(e.k3, "k3", "K3")?,
+                k1: gain(e.k1, "k1", HostComp::K1.name)?,
+                k2: gain(e.k2, "k2", HostComp::K2.name)?,
+                k3: gain(e.k3, "k3", HostComp::K3.name)?,
             }
         }
         "reset_fault" => Action::ResetFault,
@@ -156,17 +158,23 @@ fn speed(
 ) -> Result<Action, ScenarioError> {
     // The values go out in HOST_SPEED: they must fit its signals (amb.dbc).
     let fits = |v: f64, k: &str, signal: &str, shown: f64, unit: &str| {
-        carried("HOST_SPEED", signal, v, &key(k), (shown, unit), bad)
+        carried(HostSpeed::NAME, signal, v, &key(k), (shown, unit), bad)
     };
     let rpm = need(e.rpm, "rpm")?;
     let accel = optional(e.accel_rad_s2, "accel_rad_s2", 0.0)?;
     let omega = plant_emulator::process::rpm(rpm);
     Ok(Action::Speed {
-        omega: fits(omega, "rpm", "SpeedSetpoint", rpm, "rpm")?,
+        omega: fits(omega, "rpm", HostSpeed::SPEED_SETPOINT.name, rpm, "rpm")?,
         accel: if accel == 0.0 {
             0.0
         } else {
-            fits(accel, "accel_rad_s2", "AccelLimit", accel, "rad/s²")?
+            fits(
+                accel,
+                "accel_rad_s2",
+                HostSpeed::ACCEL_LIMIT.name,
+                accel,
+                "rad/s²",
+            )?
         },
     })
 }
