@@ -104,7 +104,7 @@ fn message(out: &mut String, index: usize, m: &MessageDef) {
         let unit = if s.unit.is_empty() {
             String::new()
         } else {
-            format!(" [{}]", s.unit)
+            format!(" ({})", s.unit)
         };
         let comment = if s.comment.is_empty() {
             String::new()

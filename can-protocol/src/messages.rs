@@ -14,9 +14,9 @@ pub struct HostMode {
     pub command: HostCommand,
     /// `LagCompensation`
     pub lag_compensation: bool,
-    /// `StartAngle` [rad]: Encoder angle at which tracking starts. Resolution 0.1 mrad.
+    /// `StartAngle` (rad): Encoder angle at which tracking starts. Resolution 0.1 mrad.
     pub start_angle: f64,
-    /// `RampTime` [s]: Amplitude ramp time for tracking on/off, lift-off and landing. Resolution 1 ms.
+    /// `RampTime` (s): Amplitude ramp time for tracking on/off, lift-off and landing. Resolution 1 ms.
     pub ramp_time: f64,
 }
 
@@ -70,9 +70,9 @@ impl Message for HostMode {
 /// `HOST_SPEED` (id 051, 8 bytes, sent by HOST).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HostSpeed {
-    /// `SpeedSetpoint` [rad/s]: Spindle speed setpoint. Resolution 1 mrad/s (0.0095 rpm).
+    /// `SpeedSetpoint` (rad/s): Spindle speed setpoint. Resolution 1 mrad/s (0.0095 rpm).
     pub speed_setpoint: f64,
-    /// `AccelLimit` [rad/s^2]: Spindle acceleration limit. Resolution 0.01 rad/s^2.
+    /// `AccelLimit` (rad/s^2): Spindle acceleration limit. Resolution 0.01 rad/s^2.
     pub accel_limit: f64,
 }
 
@@ -108,13 +108,13 @@ impl Message for HostSpeed {
 /// `HOST_TRAJ` (id 052, 8 bytes, sent by HOST).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HostTraj {
-    /// `ToolRadius` [m]: Cutting-edge radius R. Resolution 1 um.
+    /// `ToolRadius` (m): Cutting-edge radius R. Resolution 1 um.
     pub tool_radius: f64,
     /// `Positions`: N: number of straight-cut positions per revolution (phi_l = 2 pi / (2 N)).
     pub positions: f64,
     /// `Edges`: Number of cutting edges on the tool.
     pub edges: f64,
-    /// `AngleOffset` [rad]: Encoder angle of edge 1 at phi = 0. Resolution 0.1 mrad.
+    /// `AngleOffset` (rad): Encoder angle of edge 1 at phi = 0. Resolution 0.1 mrad.
     pub angle_offset: f64,
 }
 
@@ -274,11 +274,11 @@ impl Message for HostFault {
 /// `HOST_CUT` (id 055, 8 bytes, sent by HOST): Cut announced by the machine: the board is fed at FeedRate towards the tool and meets the tip circle after Approach of feed; FeedRate 0 ends the cut. The controller predicts the cutting force from it (feed-forward).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HostCut {
-    /// `FeedRate` [m/s]: Board feed velocity v_f. Resolution 10 um/s.
+    /// `FeedRate` (m/s): Board feed velocity v_f. Resolution 10 um/s.
     pub feed_rate: f64,
-    /// `DepthOfCut` [m]: Depth of cut below the board's top surface at the centred tool. Resolution 1 um.
+    /// `DepthOfCut` (m): Depth of cut below the board's top surface at the centred tool. Resolution 1 um.
     pub depth_of_cut: f64,
-    /// `Approach` [m]: Feed still to go before the board's leading edge meets the centred tool's tip circle. Resolution 1 um.
+    /// `Approach` (m): Feed still to go before the board's leading edge meets the centred tool's tip circle. Resolution 1 um.
     pub approach: f64,
 }
 
@@ -541,11 +541,11 @@ impl Message for FdDuty {
 /// `CL_SENS_POS_A` (id 100, 8 bytes, sent by PLANT): Eddy-current displacement probes, classic profile, part A. Coils 1-3 front bearing, 4-6 rear, 7-8 axial.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ClSensPosA {
-    /// `PosFrontY` [m]: Front sensor plane, vertical probe. Resolution 0.1 um.
+    /// `PosFrontY` (m): Front sensor plane, vertical probe. Resolution 0.1 um.
     pub pos_front_y: f64,
-    /// `PosFrontZ` [m]: Front sensor plane, horizontal probe. Resolution 0.1 um.
+    /// `PosFrontZ` (m): Front sensor plane, horizontal probe. Resolution 0.1 um.
     pub pos_front_z: f64,
-    /// `PosRearY` [m]: Rear sensor plane, vertical probe. Resolution 0.1 um.
+    /// `PosRearY` (m): Rear sensor plane, vertical probe. Resolution 0.1 um.
     pub pos_rear_y: f64,
 }
 
@@ -592,11 +592,11 @@ impl Message for ClSensPosA {
 /// `CL_SENS_POS_B` (id 101, 8 bytes, sent by PLANT).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ClSensPosB {
-    /// `PosRearZ` [m]: Rear sensor plane, horizontal probe. Resolution 0.1 um.
+    /// `PosRearZ` (m): Rear sensor plane, horizontal probe. Resolution 0.1 um.
     pub pos_rear_z: f64,
-    /// `PosAxial` [m]: Axial probe. Resolution 0.1 um.
+    /// `PosAxial` (m): Axial probe. Resolution 0.1 um.
     pub pos_axial: f64,
-    /// `EncCount` [counts]: Incremental encoder count modulo 16384.
+    /// `EncCount` (counts): Incremental encoder count modulo 16384.
     pub enc_count: f64,
     /// `EncIndex`: Index pulse seen since the previous sample.
     pub enc_index: bool,
@@ -661,13 +661,13 @@ impl Message for ClSensPosB {
 /// `CL_SENS_CUR_A` (id 102, 8 bytes, sent by PLANT).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ClSensCurA {
-    /// `CoilCur1` [A]: Measured coil current. Resolution 4 mA.
+    /// `CoilCur1` (A): Measured coil current. Resolution 4 mA.
     pub coil_cur1: f64,
-    /// `CoilCur2` [A]
+    /// `CoilCur2` (A)
     pub coil_cur2: f64,
-    /// `CoilCur3` [A]
+    /// `CoilCur3` (A)
     pub coil_cur3: f64,
-    /// `CoilCur4` [A]
+    /// `CoilCur4` (A)
     pub coil_cur4: f64,
 }
 
@@ -721,13 +721,13 @@ impl Message for ClSensCurA {
 /// `CL_SENS_CUR_B` (id 103, 8 bytes, sent by PLANT).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ClSensCurB {
-    /// `CoilCur5` [A]: Measured coil current. Resolution 4 mA.
+    /// `CoilCur5` (A): Measured coil current. Resolution 4 mA.
     pub coil_cur5: f64,
-    /// `CoilCur6` [A]
+    /// `CoilCur6` (A)
     pub coil_cur6: f64,
-    /// `CoilCur7` [A]
+    /// `CoilCur7` (A)
     pub coil_cur7: f64,
-    /// `CoilCur8` [A]
+    /// `CoilCur8` (A)
     pub coil_cur8: f64,
 }
 
@@ -781,37 +781,37 @@ impl Message for ClSensCurB {
 /// `FD_SENS` (id 120, 32 bytes, CAN FD, sent by PLANT): All sensors and coil currents, CAN FD profile (BRS).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FdSens {
-    /// `PosFrontY` [m]: Front sensor plane, vertical probe. Resolution 0.1 um.
+    /// `PosFrontY` (m): Front sensor plane, vertical probe. Resolution 0.1 um.
     pub pos_front_y: f64,
-    /// `PosFrontZ` [m]
+    /// `PosFrontZ` (m)
     pub pos_front_z: f64,
-    /// `PosRearY` [m]
+    /// `PosRearY` (m)
     pub pos_rear_y: f64,
-    /// `PosRearZ` [m]
+    /// `PosRearZ` (m)
     pub pos_rear_z: f64,
-    /// `PosAxial` [m]
+    /// `PosAxial` (m)
     pub pos_axial: f64,
-    /// `EncCount` [counts]
+    /// `EncCount` (counts)
     pub enc_count: f64,
     /// `EncIndex`
     pub enc_index: bool,
     /// `SensValid`
     pub sens_valid: bool,
-    /// `CoilCur1` [A]: Measured coil current. Resolution 0.5 mA.
+    /// `CoilCur1` (A): Measured coil current. Resolution 0.5 mA.
     pub coil_cur1: f64,
-    /// `CoilCur2` [A]
+    /// `CoilCur2` (A)
     pub coil_cur2: f64,
-    /// `CoilCur3` [A]
+    /// `CoilCur3` (A)
     pub coil_cur3: f64,
-    /// `CoilCur4` [A]
+    /// `CoilCur4` (A)
     pub coil_cur4: f64,
-    /// `CoilCur5` [A]
+    /// `CoilCur5` (A)
     pub coil_cur5: f64,
-    /// `CoilCur6` [A]
+    /// `CoilCur6` (A)
     pub coil_cur6: f64,
-    /// `CoilCur7` [A]
+    /// `CoilCur7` (A)
     pub coil_cur7: f64,
-    /// `CoilCur8` [A]
+    /// `CoilCur8` (A)
     pub coil_cur8: f64,
     /// `BridgeEnable`: Bit k-1 set: bridge k enabled.
     pub bridge_enable: f64,
@@ -973,7 +973,7 @@ pub struct DrvStatus {
     pub drive_fault: DriveFault,
     /// `FaultCoilMask`
     pub fault_coil_mask: f64,
-    /// `DcLinkVoltage` [V]: DC-link voltage. Resolution 10 mV.
+    /// `DcLinkVoltage` (V): DC-link voltage. Resolution 10 mV.
     pub dc_link_voltage: f64,
     /// `WatchdogTrips`
     pub watchdog_trips: f64,
@@ -1036,7 +1036,7 @@ impl Message for DrvStatus {
 /// `PLANT_TIMING` (id 181, 8 bytes, sent by PLANT): Plant clock statistics: worst period jitter, overruns, missed commands.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PlantTiming {
-    /// `JitterMax` [s]: Largest period jitter since start. Resolution 0.1 us.
+    /// `JitterMax` (s): Largest period jitter since start. Resolution 0.1 us.
     pub jitter_max: f64,
     /// `Overruns`
     pub overruns: f64,
@@ -1087,41 +1087,41 @@ impl Message for PlantTiming {
 /// `TEL_PLANT` (id 300, 64 bytes, CAN FD, sent by PLANT): Plant truth telemetry, one per control period.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TelPlant {
-    /// `SimTime` [s]
+    /// `SimTime` (s)
     pub sim_time: f64,
-    /// `TrueY` [m]: True centre-of-mass displacement y. Resolution 1 nm.
+    /// `TrueY` (m): True centre-of-mass displacement y. Resolution 1 nm.
     pub true_y: f64,
-    /// `TrueZ` [m]
+    /// `TrueZ` (m)
     pub true_z: f64,
-    /// `TrueX` [m]
+    /// `TrueX` (m)
     pub true_x: f64,
-    /// `TruePsi` [rad]
+    /// `TruePsi` (rad)
     pub true_psi: f64,
-    /// `TrueTheta` [rad]
+    /// `TrueTheta` (rad)
     pub true_theta: f64,
-    /// `SpinAngle` [rad]: True spin angle phi. Resolution 2 pi / 65536.
+    /// `SpinAngle` (rad): True spin angle phi. Resolution 2 pi / 65536.
     pub spin_angle: f64,
-    /// `SpinSpeed` [rad/s]
+    /// `SpinSpeed` (rad/s)
     pub spin_speed: f64,
-    /// `ToolY` [m]: True tool-centre displacement y at the tool plane. Resolution 1 nm.
+    /// `ToolY` (m): True tool-centre displacement y at the tool plane. Resolution 1 nm.
     pub tool_y: f64,
-    /// `ToolZ` [m]
+    /// `ToolZ` (m)
     pub tool_z: f64,
-    /// `CutForceY` [N]
+    /// `CutForceY` (N)
     pub cut_force_y: f64,
-    /// `CutForceZ` [N]
+    /// `CutForceZ` (N)
     pub cut_force_z: f64,
-    /// `BearingForceYF` [N]
+    /// `BearingForceYF` (N)
     pub bearing_force_yf: f64,
-    /// `BearingForceZF` [N]
+    /// `BearingForceZF` (N)
     pub bearing_force_zf: f64,
-    /// `BearingForceYR` [N]
+    /// `BearingForceYR` (N)
     pub bearing_force_yr: f64,
-    /// `BearingForceZR` [N]
+    /// `BearingForceZR` (N)
     pub bearing_force_zr: f64,
-    /// `AxialForce` [N]
+    /// `AxialForce` (N)
     pub axial_force: f64,
-    /// `DcLinkVoltage` [V]
+    /// `DcLinkVoltage` (V)
     pub dc_link_voltage: f64,
     /// `Touchdowns`
     pub touchdowns: f64,
@@ -1291,55 +1291,55 @@ impl Message for TelPlant {
 /// `TEL_CTL` (id 310, 64 bytes, CAN FD, sent by CTL): Controller internals telemetry, one per control period; E2E_Counter is the sensor set's counter.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TelCtl {
-    /// `EstY` [m]
+    /// `EstY` (m)
     pub est_y: f64,
-    /// `EstZ` [m]
+    /// `EstZ` (m)
     pub est_z: f64,
-    /// `EstX` [m]
+    /// `EstX` (m)
     pub est_x: f64,
-    /// `EstPsi` [rad]
+    /// `EstPsi` (rad)
     pub est_psi: f64,
-    /// `EstTheta` [rad]
+    /// `EstTheta` (rad)
     pub est_theta: f64,
-    /// `RefY` [m]: Reference of the flat output y. Resolution 1 nm.
+    /// `RefY` (m): Reference of the flat output y. Resolution 1 nm.
     pub ref_y: f64,
-    /// `RefYAcc` [m/s^2]
+    /// `RefYAcc` (m/s^2)
     pub ref_y_acc: f64,
-    /// `ForceYF` [N]
+    /// `ForceYF` (N)
     pub force_yf: f64,
-    /// `ForceZF` [N]
+    /// `ForceZF` (N)
     pub force_zf: f64,
-    /// `ForceYR` [N]
+    /// `ForceYR` (N)
     pub force_yr: f64,
-    /// `ForceZR` [N]
+    /// `ForceZR` (N)
     pub force_zr: f64,
-    /// `ForceX` [N]
+    /// `ForceX` (N)
     pub force_x: f64,
-    /// `CurRef1` [A]
+    /// `CurRef1` (A)
     pub cur_ref1: f64,
-    /// `CurRef2` [A]
+    /// `CurRef2` (A)
     pub cur_ref2: f64,
-    /// `CurRef3` [A]
+    /// `CurRef3` (A)
     pub cur_ref3: f64,
-    /// `CurRef4` [A]
+    /// `CurRef4` (A)
     pub cur_ref4: f64,
-    /// `CurRef5` [A]
+    /// `CurRef5` (A)
     pub cur_ref5: f64,
-    /// `CurRef6` [A]
+    /// `CurRef6` (A)
     pub cur_ref6: f64,
-    /// `CurRef7` [A]
+    /// `CurRef7` (A)
     pub cur_ref7: f64,
-    /// `CurRef8` [A]
+    /// `CurRef8` (A)
     pub cur_ref8: f64,
     /// `CtlState`
     pub ctl_state: CtlState,
-    /// `ComputeTime` [s]: Controller compute time of this cycle. Resolution 10 ns.
+    /// `ComputeTime` (s): Controller compute time of this cycle. Resolution 10 ns.
     pub compute_time: f64,
-    /// `RefZ` [m]
+    /// `RefZ` (m)
     pub ref_z: f64,
-    /// `CutForceY` [N]: Cutting force on the tool the controller's model predicts for this sample (feed-forward). Resolution 0.1 N.
+    /// `CutForceY` (N): Cutting force on the tool the controller's model predicts for this sample (feed-forward). Resolution 0.1 N.
     pub cut_force_y: f64,
-    /// `CutForceZ` [N]
+    /// `CutForceZ` (N)
     pub cut_force_z: f64,
 }
 
@@ -1544,7 +1544,7 @@ pub struct HbHost {
     pub state: HostState,
     /// `Cause`
     pub cause: f64,
-    /// `Uptime` [s]
+    /// `Uptime` (s)
     pub uptime: f64,
 }
 
@@ -1590,7 +1590,7 @@ pub struct HbPlant {
     pub state: PlantState,
     /// `Cause`
     pub cause: f64,
-    /// `Uptime` [s]
+    /// `Uptime` (s)
     pub uptime: f64,
 }
 
@@ -1636,7 +1636,7 @@ pub struct HbCtl {
     pub state: CtlState,
     /// `Cause`
     pub cause: CtlCause,
-    /// `Uptime` [s]
+    /// `Uptime` (s)
     pub uptime: f64,
 }
 
