@@ -15,6 +15,7 @@ pub mod error;
 pub mod frame;
 pub mod mapping;
 pub mod messages;
+pub mod rt;
 pub mod shell;
 pub mod typed;
 pub mod values;

@@ -95,3 +95,12 @@ pub fn fuzz_cases() -> u32 {
     eprintln!("fuzz: {n} cases per property");
     n
 }
+
+/// A timeout in seconds: finite, positive and no longer than a year (what a `Duration` holds
+/// comfortably).
+pub fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 3.2e7 => Ok(v),
+        _ => Err(format!("'{s}' is not a number of seconds in (0, 3.2e7]")),
+    }
+}

@@ -46,6 +46,16 @@ pub struct ControllerReport {
     pub compute_p99_s: f64,
     /// Maximum, s.
     pub compute_max_s: f64,
+    /// Latency per cycle from the sensor set's last frame in (its kernel receive timestamp on
+    /// SocketCAN, its send time on `local:`) to the duty set out, p50, s.
+    pub latency_p50_s: f64,
+    /// p99, s.
+    pub latency_p99_s: f64,
+    /// Maximum, s.
+    pub latency_max_s: f64,
+    /// Cycles whose latency exceeded the control period (the drive waits for the duty set
+    /// within its period).
+    pub latency_over_period: u64,
     /// State transitions (state, cause) in order.
     pub transitions: Vec<(String, String)>,
     /// Final state.
@@ -138,6 +148,8 @@ struct Node {
     host_rx: E2eReceivers,
     /// Compute time of each answered cycle, s.
     compute: Vec<f64>,
+    /// Sensor set in → duty set out of each answered cycle, s.
+    latency: Vec<f64>,
     started: Instant,
     period: f64,
     dc_nominal: f64,
@@ -179,7 +191,7 @@ pub async fn run(
         };
         last_item = std::time::Instant::now();
         match item {
-            BusItem::Frame(r) => node.frame(r.frame).await?,
+            BusItem::Frame(r) => node.frame(r.frame, r.timestamp_ns).await?,
             BusItem::Event(BusEvent::Missed { sender, frames }) => {
                 tracing::warn!(sender, frames, "missed frames");
             }
@@ -233,6 +245,7 @@ impl Node {
             counters: [0; 3],
             host_rx: E2eReceivers::default(),
             compute: Vec::new(),
+            latency: Vec::new(),
             started: Instant::now(),
             period: cfg.tuning.period,
             dc_nominal: cfg.spindle.drive.dc_link,
@@ -302,7 +315,7 @@ impl Node {
 
     /// One received frame: a sensor frame through the codec (a complete set runs a cycle),
     /// anything else to [`Node::other_frame`].
-    async fn frame(&mut self, frame: CanFrame) -> anyhow::Result<()> {
+    async fn frame(&mut self, frame: CanFrame, rx_ns: u64) -> anyhow::Result<()> {
         let t_in = Instant::now();
         let now = self.started.elapsed().as_secs_f64();
         let r = self.codec.receive(&frame, now);
@@ -321,14 +334,14 @@ impl Node {
             self.propagate();
         }
         if r == Received::Complete {
-            self.cycle(t_in).await?;
+            self.cycle(t_in, rx_ns).await?;
         }
         Ok(())
     }
 
     /// A complete sensor set: one control cycle, its duty set, its telemetry, and every 0.1 s
     /// a heartbeat.
-    async fn cycle(&mut self, t_in: Instant) -> anyhow::Result<()> {
+    async fn cycle(&mut self, t_in: Instant, rx_ns: u64) -> anyhow::Result<()> {
         let out = self.ctl.step(&Input {
             sensors: *self.codec.sensors(),
             fresh: true,
@@ -351,6 +364,8 @@ impl Node {
         }
         let dt = t_in.elapsed().as_secs_f64();
         self.compute.push(dt);
+        self.latency
+            .push(can_protocol::bus::now_ns().saturating_sub(rx_ns) as f64 * 1e-9);
         let tel = telemetry(&out, self.ctl.state(), dt).encode(self.counters[2]);
         self.counters[2] = self.counters[2].wrapping_add(1);
         self.bus.send(&tel).await?;
@@ -453,6 +468,11 @@ impl Node {
     ) -> anyhow::Result<ControllerReport> {
         self.report.lost = self.codec.lost;
         fill_report(&mut self.report, &self.ctl, &mut self.compute);
+        let lat = can_protocol::rt::summarise(self.period, std::mem::take(&mut self.latency));
+        self.report.latency_p50_s = lat.p50;
+        self.report.latency_p99_s = lat.p99;
+        self.report.latency_max_s = lat.max;
+        self.report.latency_over_period = lat.over_period;
         self.report.end = end;
         let last = self.heartbeat();
         let _ = self.bus.send(&last).await;
@@ -500,14 +520,11 @@ fn telemetry(out: &crate::cycle::Output, state: State, dt: f64) -> TelCtl {
 
 /// The report's figures of the control law at the end: compute-time quantiles, state, runout,
 /// learning and the prefilter's identification.
-fn fill_report(report: &mut ControllerReport, ctl: &Controller, compute: &mut [f64]) {
-    compute.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
-    if !compute.is_empty() {
-        let q = |p: f64| compute[((compute.len() as f64 * p) as usize).min(compute.len() - 1)];
-        report.compute_p50_s = q(0.5);
-        report.compute_p99_s = q(0.99);
-        report.compute_max_s = *compute.last().unwrap_or(&0.0);
-    }
+fn fill_report(report: &mut ControllerReport, ctl: &Controller, compute: &mut Vec<f64>) {
+    let c = can_protocol::rt::summarise(0.0, std::mem::take(compute));
+    report.compute_p50_s = c.p50;
+    report.compute_p99_s = c.p99;
+    report.compute_max_s = c.max;
     report.state = ctl.state().to_string();
     report.runout = runout_terms(ctl);
     report.learned_revolutions = ctl.learner.as_ref().map_or(0, |l| l.revolutions);

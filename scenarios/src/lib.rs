@@ -3,6 +3,7 @@
 //! the plant and controller processes on any bus ([`run`]).
 
 pub mod campaign;
+pub mod doctor;
 pub mod evaluate;
 pub mod grid;
 pub mod merge;

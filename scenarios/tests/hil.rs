@@ -34,7 +34,7 @@ fn hil_run(file: &Path, out_dir: &Path) -> Command {
 }
 
 mod common;
-use common::{pids_with, root};
+use common::{hil, pids_with, root};
 
 #[test]
 fn a_run_writes_every_output_and_a_failed_check_fails_the_run() {
@@ -513,4 +513,33 @@ fn a_second_run_on_a_taken_bus_or_into_a_taken_directory_is_refused_and_the_firs
     assert_eq!(m["pass"], true, "{m}");
     assert_eq!(m["end"], "plant finished");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn doctor_measures_each_rate_under_each_policy_and_names_bad_input() {
+    let o = hil(&["doctor", "--seconds", "0.05"], &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8(o.stdout).unwrap();
+    // 0.05 s of wake-ups at 250 µs and at 1 ms: 200 and 50 samples per policy measured.
+    let samples = |rate: &str, policy: &str| -> Option<u64> {
+        let line = text
+            .lines()
+            .find(|l| l.trim_start().starts_with(rate) && l.contains(policy))?;
+        line.split_whitespace().nth(4)?.parse().ok()
+    };
+    assert_eq!(samples("fd (250 µs)", "normal"), Some(200), "{text}");
+    assert_eq!(samples("classic (1000 µs)", "normal"), Some(50), "{text}");
+    for part in [
+        "SCHED_FIFO:",
+        "locked memory: RLIMIT_MEMLOCK",
+        "SocketCAN: raw sockets",
+        "fd        4000 Hz: normal policy",
+        "classic   1000 Hz: normal policy",
+    ] {
+        assert!(text.contains(part), "{part} missing:\n{text}");
+    }
+    let bad = hil(&["doctor", "--seconds", "0"], &[]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("'0' is not a number of seconds"), "{err}");
 }

@@ -105,6 +105,15 @@ fn controller_levitates_the_emulated_spindle_in_lockstep() {
     let c: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&ctl_report).unwrap()).unwrap();
     assert_eq!(c["cycles"], 4000);
+    // Sensor set in → duty set out, from the frame's bus stamp: ordered quantiles, and on the
+    // same clock as the controller's (a stamp of another clock would give years).
+    let f = |k: &str| c[k].as_f64().unwrap_or_else(|| panic!("{k}: {c}"));
+    let (p50, p99, max) = (f("latency_p50_s"), f("latency_p99_s"), f("latency_max_s"));
+    assert!(
+        0.0 < p50 && p50 <= p99 && p99 <= max && max < 10.0,
+        "{p50} {p99} {max}"
+    );
+    assert!(c["latency_over_period"].as_u64().unwrap() <= 4000);
 }
 
 fn unsafe_kill(pid: u32) {

@@ -35,7 +35,7 @@ enum Cmd {
         #[arg(short = 'n', long)]
         count: Option<u64>,
         /// Stop after this many seconds without a frame.
-        #[arg(long, value_parser = positive_seconds)]
+        #[arg(long, value_parser = can_protocol::shell::positive_seconds)]
         idle_timeout: Option<f64>,
         /// Create this file once joined (lets scripts wait until the dump listens).
         #[arg(long)]
@@ -120,15 +120,6 @@ enum Cmd {
         #[arg(long, default_value_t = 5e6, value_parser = bitrate)]
         data: f64,
     },
-}
-
-/// A timeout in seconds: finite, positive and no longer than a year (what a `Duration` holds
-/// comfortably).
-fn positive_seconds(s: &str) -> std::result::Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 && v <= 3.2e7 => Ok(v),
-        _ => Err(format!("'{s}' is not a number of seconds in (0, 3.2e7]")),
-    }
 }
 
 /// A bitrate in bit/s: finite and positive (CAN's are 10 kbit/s to 8 Mbit/s and beyond).

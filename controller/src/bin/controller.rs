@@ -37,6 +37,9 @@ struct Cli {
     /// runs, where it comes within the plant's compute time); 0 sleeps at once.
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=1_000_000))]
     bus_spin_us: u32,
+    /// Real time: SCHED_FIFO, a fixed core and locked memory for the control loop.
+    #[command(flatten)]
+    rt: can_protocol::rt::RtArgs,
 }
 
 fn main() -> std::process::ExitCode {
@@ -57,6 +60,8 @@ fn try_main() -> anyhow::Result<()> {
     if let Some(s) = &cli.spindle {
         cfg.spindle = spindle::Spindle::from_file(s)?;
     }
+    // The control loop runs on this thread.
+    cli.rt.apply()?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -64,7 +69,8 @@ fn try_main() -> anyhow::Result<()> {
     let r = rt.block_on(process::run(cfg, cli.report))?;
     eprintln!(
         "controller: {} cycles, {} bad sets ({} bad CRC, {} repeated, {} malformed, {} lost), \
-         compute p50 {:.1} µs p99 {:.1} µs max {:.1} µs, final state {}, end: {}",
+         compute p50 {:.1} µs p99 {:.1} µs max {:.1} µs, sensors in → duties out p50 {:.1} µs \
+         p99 {:.1} µs max {:.1} µs ({} over the period), final state {}, end: {}",
         r.cycles,
         r.bad_sets,
         r.bad_crc,
@@ -74,6 +80,10 @@ fn try_main() -> anyhow::Result<()> {
         r.compute_p50_s * 1e6,
         r.compute_p99_s * 1e6,
         r.compute_max_s * 1e6,
+        r.latency_p50_s * 1e6,
+        r.latency_p99_s * 1e6,
+        r.latency_max_s * 1e6,
+        r.latency_over_period,
         r.state,
         r.end
     );

@@ -91,34 +91,9 @@ struct Cli {
     /// Write the run report (JSON) at the end.
     #[arg(long)]
     report: Option<PathBuf>,
-    /// Real time: run the period thread SCHED_FIFO at this priority (1-99) with memory
-    /// locked (needs CAP_SYS_NICE; what cyclictest -p uses).
-    #[arg(long)]
-    rt_priority: Option<i32>,
-}
-
-/// Make the calling thread SCHED_FIFO at `prio` and lock memory.
-fn realtime_thread(prio: i32) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        (1..=99).contains(&prio),
-        "--rt-priority must be 1..=99, got {prio}"
-    );
-    // SAFETY: plain syscalls on the calling thread with a valid parameter struct.
-    unsafe {
-        let param = libc::sched_param {
-            sched_priority: prio,
-        };
-        if libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) != 0 {
-            anyhow::bail!(
-                "--rt-priority {prio}: sched_setscheduler: {}",
-                std::io::Error::last_os_error()
-            );
-        }
-        if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
-            tracing::warn!("mlockall: {}", std::io::Error::last_os_error());
-        }
-    }
-    Ok(())
+    /// Real time: SCHED_FIFO, a fixed core, locked memory for the period thread.
+    #[command(flatten)]
+    rt: can_protocol::rt::RtArgs,
 }
 
 fn main() -> std::process::ExitCode {
@@ -190,19 +165,17 @@ fn try_main() -> anyhow::Result<()> {
     cfg.surface_out = cli.surface_out;
     cfg.report = cli.report;
     let clock = cfg.clock;
-    let rt_priority = cli.rt_priority;
+    let rt = cli.rt;
     anyhow::ensure!(
-        rt_priority.is_none() || clock == Clock::Realtime,
-        "--rt-priority needs --clock realtime"
+        !rt.any() || clock == Clock::Realtime,
+        "--rt-priority and --cpu need --clock realtime"
     );
     let report = match clock {
         // The real-time loop gets a dedicated thread with its own single-threaded runtime.
         Clock::Realtime => std::thread::Builder::new()
             .name("plant-rt".into())
             .spawn(move || {
-                if let Some(p) = rt_priority {
-                    realtime_thread(p)?;
-                }
+                rt.apply()?;
                 tokio::runtime::Builder::new_current_thread()
                     .enable_all()
                     .build()

@@ -144,6 +144,10 @@ pub struct PlantConfig {
     pub report: Option<PathBuf>,
 }
 
+/// The drive's watchdog by default: periods without a valid duty set before the bridges are
+/// latched off (1 ms at the FD profile's 4 kHz).
+pub const DEFAULT_WATCHDOG_PERIODS: u32 = 4;
+
 impl PlantConfig {
     /// Defaults for a bus and spindle.
     pub fn new(bus: BusSpec, spindle: Spindle) -> PlantConfig {
@@ -154,7 +158,7 @@ impl PlantConfig {
             seed: 1,
             spindle,
             duration: None,
-            watchdog_periods: 4,
+            watchdog_periods: DEFAULT_WATCHDOG_PERIODS,
             compute_time: 20e-6,
             telemetry_every: 1,
             lockstep_timeout: Duration::from_millis(200),

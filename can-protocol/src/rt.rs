@@ -1,0 +1,314 @@
+//! Real-time setup of a process's period thread, shared by the plant, the controller and
+//! `hil doctor`: `SCHED_FIFO` (what `cyclictest -p` uses), locked memory, a fixed core; and a
+//! cyclictest-style measurement of this machine's wake-up latency at a period.
+
+use std::time::Duration;
+
+use thiserror::Error;
+
+/// Why a real-time setting could not be made.
+#[derive(Debug, Error)]
+pub enum RtError {
+    /// A priority outside 1..=99.
+    #[error("real-time priority must be 1..=99, got {0}")]
+    Priority(i32),
+    /// `sched_setscheduler` refused (no CAP_SYS_NICE, or RLIMIT_RTPRIO below the priority).
+    #[error(
+        "SCHED_FIFO {prio}: {err} (needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least {prio})"
+    )]
+    Fifo {
+        /// The priority asked for.
+        prio: i32,
+        /// The system's answer.
+        err: std::io::Error,
+    },
+    /// `sched_setaffinity` refused (a core this process may not use, or none such).
+    #[error("core {cpu}: {err}")]
+    Affinity {
+        /// The core asked for.
+        cpu: usize,
+        /// The system's answer.
+        err: std::io::Error,
+    },
+    /// `mlockall` refused (RLIMIT_MEMLOCK too small and no CAP_IPC_LOCK).
+    #[error("locking memory: {0} (raise RLIMIT_MEMLOCK, e.g. ulimit -l unlimited)")]
+    Memlock(std::io::Error),
+}
+
+/// The real-time options of a process's command line (plant, controller), flattened into its
+/// `clap` parser; [`RtArgs::apply`] makes them on the period thread.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct RtArgs {
+    /// Run the period thread SCHED_FIFO at this priority (1-99) with memory locked (needs
+    /// CAP_SYS_NICE or an RLIMIT_RTPRIO that high; what cyclictest -p uses).
+    #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub rt_priority: Option<i32>,
+    /// Run the period thread on this core only (what cyclictest -a uses; isolate it with
+    /// isolcpus= for the best figures).
+    #[arg(long)]
+    pub cpu: Option<usize>,
+}
+
+impl RtArgs {
+    /// Whether any option is set.
+    pub fn any(&self) -> bool {
+        self.rt_priority.is_some() || self.cpu.is_some()
+    }
+
+    /// Make the settings on the calling thread: the core first, then `SCHED_FIFO` and locked
+    /// memory (a failure to lock memory is an error too: a real-time loop that page-faults is
+    /// not one).
+    pub fn apply(&self) -> Result<(), RtError> {
+        if let Some(c) = self.cpu {
+            pin(c)?;
+        }
+        if let Some(p) = self.rt_priority {
+            fifo(p)?;
+            lock_memory()?;
+        }
+        Ok(())
+    }
+}
+
+/// Make the calling thread `SCHED_FIFO` at `prio` (1..=99).
+pub fn fifo(prio: i32) -> Result<(), RtError> {
+    if !(1..=99).contains(&prio) {
+        return Err(RtError::Priority(prio));
+    }
+    let param = libc::sched_param {
+        sched_priority: prio,
+    };
+    // SAFETY: a plain syscall on the calling thread with a valid parameter struct.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+        return Err(RtError::Fifo {
+            prio,
+            err: std::io::Error::last_os_error(),
+        });
+    }
+    Ok(())
+}
+
+/// Back to the normal time-sharing policy (after a trial of [`fifo`]).
+pub fn normal() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: as in `fifo`; SCHED_OTHER with priority 0 is always permitted.
+    unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+    }
+}
+
+/// Lock the process's memory, now and future (no page fault in the period loop).
+pub fn lock_memory() -> Result<(), RtError> {
+    // SAFETY: a plain syscall with valid flags.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+        return Err(RtError::Memlock(std::io::Error::last_os_error()));
+    }
+    Ok(())
+}
+
+/// Undo [`lock_memory`].
+pub fn unlock_memory() {
+    // SAFETY: a plain syscall.
+    unsafe {
+        libc::munlockall();
+    }
+}
+
+/// Run the calling thread on core `cpu` only.
+pub fn pin(cpu: usize) -> Result<(), RtError> {
+    let bad = |err| RtError::Affinity { cpu, err };
+    if cpu >= libc::CPU_SETSIZE as usize {
+        return Err(bad(std::io::Error::from_raw_os_error(libc::EINVAL)));
+    }
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes inside it (cpu checked).
+    let ok = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if ok != 0 {
+        return Err(bad(std::io::Error::last_os_error()));
+    }
+    Ok(())
+}
+
+/// The highest `SCHED_FIFO` priority this process may take without privileges
+/// (`RLIMIT_RTPRIO`), or `None` when the limit is unlimited.
+pub fn rtprio_limit() -> Option<u64> {
+    limit(libc::RLIMIT_RTPRIO)
+}
+
+/// How many bytes this process may lock (`RLIMIT_MEMLOCK`), or `None` when unlimited.
+pub fn memlock_limit() -> Option<u64> {
+    limit(libc::RLIMIT_MEMLOCK)
+}
+
+fn limit(resource: libc::__rlimit_resource_t) -> Option<u64> {
+    let mut r = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit into a valid struct.
+    if unsafe { libc::getrlimit(resource, &mut r) } != 0 || r.rlim_cur == libc::RLIM_INFINITY {
+        return None;
+    }
+    Some(r.rlim_cur)
+}
+
+/// Wake-up latencies measured at one period: how late each absolute-time sleep ended.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Latency {
+    /// The period slept to, s.
+    pub period: f64,
+    /// Wake-ups measured.
+    pub samples: usize,
+    /// Median lateness, s.
+    pub p50: f64,
+    /// 99th-percentile lateness, s.
+    pub p99: f64,
+    /// Largest lateness, s.
+    pub max: f64,
+    /// Samples later than a whole period.
+    pub over_period: u64,
+}
+
+/// Measure wake-up latency as `cyclictest -i` does: sleep to `start + k·period` with
+/// `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` for `total`, and take how late each
+/// wake-up was. The calling thread's policy (set with [`fifo`] or not) is what is measured.
+pub fn wakeup_latency(period: Duration, total: Duration) -> Latency {
+    let n = (total.as_secs_f64() / period.as_secs_f64()).ceil().max(1.0) as usize;
+    let now = || {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: clock_gettime into a valid struct.
+        unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+        ts.tv_sec as i128 * 1_000_000_000 + ts.tv_nsec as i128
+    };
+    let step = period.as_nanos() as i128;
+    let mut next = now() + step;
+    let mut late = Vec::with_capacity(n);
+    for _ in 0..n {
+        let ts = libc::timespec {
+            tv_sec: (next / 1_000_000_000) as libc::time_t,
+            tv_nsec: (next % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: an absolute sleep on a valid timespec; an interruption only shortens it,
+        // and the lateness below is then ≤ 0, taken as 0.
+        unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        late.push(((now() - next).max(0)) as f64 * 1e-9);
+        next += step;
+    }
+    summarise(period.as_secs_f64(), late)
+}
+
+/// The figures of a set of latenesses or durations (nearest-rank quantiles) against `period`.
+pub fn summarise(period: f64, mut late: Vec<f64>) -> Latency {
+    late.sort_by(f64::total_cmp);
+    let q = |p: f64| {
+        if late.is_empty() {
+            return 0.0;
+        }
+        let k = ((p * late.len() as f64).ceil() as usize).clamp(1, late.len());
+        late[k - 1]
+    };
+    Latency {
+        period,
+        samples: late.len(),
+        p50: q(0.5),
+        p99: q(0.99),
+        max: late.last().copied().unwrap_or(0.0),
+        over_period: late.iter().filter(|&&l| l > period).count() as u64,
+    }
+}
+
+/// Whether a loop at `lat.period` holds on this machine, and why not: the wake-up must come
+/// within half a period 99 % of the time (the plant's period starts there and the controller's
+/// answer must fit the rest), and never so late that the drive's watchdog, which trips after
+/// `watchdog_periods` periods without a duty set, sees one period missing beyond the normal
+/// one (max < (watchdog − 1) periods).
+pub fn holds(lat: &Latency, watchdog_periods: u32) -> Result<(), String> {
+    let budget = f64::from(watchdog_periods.saturating_sub(1)) * lat.period;
+    if lat.p99 > lat.period / 2.0 {
+        return Err(format!(
+            "p99 wake-up {:.0} µs > half the period ({:.0} µs)",
+            lat.p99 * 1e6,
+            lat.period / 2.0 * 1e6
+        ));
+    }
+    if lat.max >= budget {
+        return Err(format!(
+            "max wake-up {:.0} µs ≥ {} periods ({:.0} µs) before the drive watchdog ({watchdog_periods} periods) trips",
+            lat.max * 1e6,
+            watchdog_periods.saturating_sub(1),
+            budget * 1e6
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_rank_quantiles() {
+        // 1..=100 µs: p50 is the 50th value, p99 the 99th, max the 100th.
+        let l = summarise(250e-6, (1..=100).rev().map(|k| k as f64 * 1e-6).collect());
+        assert_eq!(l.samples, 100);
+        assert!((l.p50 - 50e-6).abs() < 1e-15);
+        assert!((l.p99 - 99e-6).abs() < 1e-15);
+        assert!((l.max - 100e-6).abs() < 1e-15);
+        let over = summarise(95.5e-6, (1..=100).map(|k| k as f64 * 1e-6).collect());
+        assert_eq!(over.over_period, 5, "96..=100 µs are over a 95.5 µs period");
+        let one = summarise(1e-3, vec![7e-6]);
+        assert_eq!((one.p50, one.p99, one.max), (7e-6, 7e-6, 7e-6));
+        assert_eq!(summarise(1e-3, vec![]).samples, 0);
+    }
+
+    #[test]
+    fn a_rate_holds_within_half_a_period_and_short_of_the_watchdog() {
+        let lat = |p99: f64, max: f64| Latency {
+            period: 250e-6,
+            samples: 1000,
+            p50: 0.0,
+            p99,
+            max,
+            over_period: 0,
+        };
+        // 4-period watchdog at 250 µs: max must stay below 3 periods = 750 µs.
+        assert!(holds(&lat(100e-6, 700e-6), 4).is_ok());
+        assert!(holds(&lat(125e-6, 749e-6), 4).is_ok());
+        let e = holds(&lat(126e-6, 300e-6), 4).unwrap_err();
+        assert!(
+            e.contains("p99 wake-up 126 µs > half the period (125 µs)"),
+            "{e}"
+        );
+        let e = holds(&lat(100e-6, 750e-6), 4).unwrap_err();
+        assert!(e.contains("≥ 3 periods (750 µs)"), "{e}");
+    }
+
+    #[test]
+    fn measures_the_asked_number_of_wakeups() {
+        // The figures themselves depend on the machine; their count and order do not.
+        let l = wakeup_latency(Duration::from_millis(1), Duration::from_millis(20));
+        assert_eq!(l.samples, 20);
+        assert!(0.0 <= l.p50 && l.p50 <= l.p99 && l.p99 <= l.max);
+    }
+
+    #[test]
+    fn bad_settings_are_named() {
+        assert!(matches!(fifo(0), Err(RtError::Priority(0))));
+        assert!(matches!(fifo(100), Err(RtError::Priority(100))));
+        let e = pin(1 << 20).unwrap_err().to_string();
+        assert!(e.starts_with("core 1048576:"), "{e}");
+    }
+}

@@ -1,0 +1,218 @@
+//! `hil doctor`: what this machine can do for the bench — its wake-up latency at each
+//! profile's control period (measured as `cyclictest -i` does), whether SocketCAN, SCHED_FIFO
+//! and locked memory are there, and which control rates the real-time clock can hold here.
+
+use std::fmt::Write;
+use std::time::Duration;
+
+use can_protocol::rt::{self, Latency};
+use can_protocol::Profile;
+use plant_emulator::process::DEFAULT_WATCHDOG_PERIODS;
+
+/// The SCHED_FIFO priority `hil doctor` tries (cyclictest's usual `-p 80`).
+pub const TRIAL_PRIORITY: i32 = 80;
+
+/// The wake-up latency of one profile's period, under the normal policy and (where permitted)
+/// under SCHED_FIFO.
+#[derive(Clone, Debug)]
+pub struct RateCheck {
+    /// The profile whose period was measured.
+    pub profile: Profile,
+    /// Normal (time-sharing) policy.
+    pub normal: Latency,
+    /// SCHED_FIFO at [`TRIAL_PRIORITY`], or why it could not be taken.
+    pub fifo: Result<Latency, String>,
+}
+
+impl RateCheck {
+    /// Whether the real-time clock holds this rate here under the normal policy — what `hil
+    /// run --clock realtime` runs its plant and controller with (see [`rt::holds`]).
+    pub fn verdict(&self) -> Result<(), String> {
+        rt::holds(&self.normal, DEFAULT_WATCHDOG_PERIODS)
+    }
+
+    /// The same under SCHED_FIFO (the processes' `--rt-priority`), if it could be measured.
+    pub fn fifo_verdict(&self) -> Result<(), String> {
+        let l = self
+            .fifo
+            .as_ref()
+            .map_err(|e| format!("not measured: {e}"))?;
+        rt::holds(l, DEFAULT_WATCHDOG_PERIODS)
+    }
+}
+
+/// Measure one profile's period for `each` under both policies. The measurement runs on its
+/// own thread, so the caller's policy is never changed.
+pub fn check_rate(profile: Profile, each: Duration) -> RateCheck {
+    let period = Duration::from_secs_f64(profile.period());
+    let normal = std::thread::spawn(move || rt::wakeup_latency(period, each))
+        .join()
+        .expect("latency thread");
+    let fifo = std::thread::spawn(move || {
+        rt::fifo(TRIAL_PRIORITY).map_err(|e| e.to_string())?;
+        let l = rt::wakeup_latency(period, each);
+        rt::normal();
+        Ok(l)
+    })
+    .join()
+    .expect("latency thread");
+    RateCheck {
+        profile,
+        normal,
+        fifo,
+    }
+}
+
+/// The CAN network interfaces of this machine (`/sys/class/net/*/type` = 280, ARPHRD_CAN) and
+/// whether each is up.
+pub fn can_interfaces() -> Vec<(String, bool)> {
+    let Ok(rd) = std::fs::read_dir("/sys/class/net") else {
+        return Vec::new();
+    };
+    let mut v: Vec<(String, bool)> = rd
+        .filter_map(|e| e.ok())
+        .filter(|e| std::fs::read_to_string(e.path().join("type")).is_ok_and(|t| t.trim() == "280"))
+        .map(|e| {
+            let up = std::fs::read_to_string(e.path().join("flags"))
+                .ok()
+                .and_then(|f| u32::from_str_radix(f.trim().trim_start_matches("0x"), 16).ok())
+                .is_some_and(|f| f & 1 != 0);
+            (e.file_name().to_string_lossy().into_owned(), up)
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// Whether this kernel opens raw CAN sockets (the `can` and `can-raw` modules).
+pub fn can_sockets() -> Result<(), String> {
+    // SAFETY: socket(2) with constant arguments; the descriptor is closed at once.
+    let fd = unsafe { libc::socket(libc::PF_CAN, libc::SOCK_RAW, libc::CAN_RAW) };
+    if fd < 0 {
+        return Err(std::io::Error::last_os_error().to_string());
+    }
+    // SAFETY: closing the descriptor just opened.
+    unsafe { libc::close(fd) };
+    Ok(())
+}
+
+fn us(s: f64) -> String {
+    if s >= 1e-3 {
+        format!("{:.2} ms", s * 1e3)
+    } else {
+        format!("{:.0} µs", s * 1e6)
+    }
+}
+
+fn limit(v: Option<u64>) -> String {
+    v.map_or("unlimited".into(), |b| b.to_string())
+}
+
+/// The whole check, as text: `each` of measurement per profile and policy.
+pub fn report(each: Duration) -> String {
+    let mut o = String::new();
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let preempt_rt = std::fs::read_to_string("/sys/kernel/realtime").is_ok_and(|s| s.trim() == "1");
+    let _ = writeln!(
+        o,
+        "machine: {cores} cores, Linux {}{}",
+        kernel.trim(),
+        if preempt_rt { " (PREEMPT_RT)" } else { "" }
+    );
+    let _ = writeln!(
+        o,
+        "\nwake-up latency (clock_nanosleep to each period, {:.1} s per line, as cyclictest -i):",
+        each.as_secs_f64()
+    );
+    let _ = writeln!(
+        o,
+        "  {:<22} {:<16} {:>8} {:>9} {:>9} {:>9}",
+        "rate", "policy", "samples", "p50", "p99", "max"
+    );
+    let checks: Vec<RateCheck> = [Profile::Fd, Profile::Classic]
+        .into_iter()
+        .map(|p| check_rate(p, each))
+        .collect();
+    for c in &checks {
+        let rate = format!("{} ({:.0} µs)", c.profile.name(), c.profile.period() * 1e6);
+        let line = |o: &mut String, policy: &str, l: &Latency| {
+            let _ = writeln!(
+                o,
+                "  {rate:<22} {policy:<16} {:>8} {:>9} {:>9} {:>9}",
+                l.samples,
+                us(l.p50),
+                us(l.p99),
+                us(l.max)
+            );
+        };
+        line(&mut o, "normal", &c.normal);
+        match &c.fifo {
+            Ok(l) => line(&mut o, &format!("SCHED_FIFO {TRIAL_PRIORITY}"), l),
+            Err(e) => {
+                let _ = writeln!(
+                    o,
+                    "  {rate:<22} SCHED_FIFO {TRIAL_PRIORITY:<5} not permitted: {e}"
+                );
+            }
+        }
+    }
+    let _ = writeln!(o, "\npermissions:");
+    let _ = writeln!(
+        o,
+        "  SCHED_FIFO: {} (RLIMIT_RTPRIO {})",
+        match &checks[0].fifo {
+            Ok(_) => format!("permitted (priority {TRIAL_PRIORITY} taken)"),
+            Err(_) => "not permitted: --rt-priority will fail (needs CAP_SYS_NICE)".into(),
+        },
+        limit(rt::rtprio_limit())
+    );
+    let _ = writeln!(
+        o,
+        "  locked memory: RLIMIT_MEMLOCK {}{}",
+        limit(rt::memlock_limit()),
+        // SAFETY: geteuid cannot fail.
+        if unsafe { libc::geteuid() } == 0 {
+            " (root: not limited)"
+        } else {
+            ""
+        }
+    );
+    let ifaces = can_interfaces();
+    let _ = writeln!(
+        o,
+        "  SocketCAN: raw sockets {}; interfaces: {}",
+        match can_sockets() {
+            Ok(()) => "available".to_string(),
+            Err(e) => format!("not available ({e}: modprobe can-raw)"),
+        },
+        if ifaces.is_empty() {
+            "none (modprobe vcan; ip link add dev vcan0 type vcan; ip link set up vcan0)".into()
+        } else {
+            ifaces
+                .iter()
+                .map(|(n, up)| format!("{n} ({})", if *up { "up" } else { "down" }))
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    );
+    let _ = writeln!(
+        o,
+        "\nthe real-time clock here (p99 within half a period, max short of the {DEFAULT_WATCHDOG_PERIODS}-period drive watchdog):"
+    );
+    let say = |v: Result<(), String>| match v {
+        Ok(()) => "holds".to_string(),
+        Err(why) => format!("cannot hold: {why}"),
+    };
+    for c in &checks {
+        let _ = writeln!(
+            o,
+            "  {:<8} {:>5.0} Hz: normal policy (hil run --clock realtime) {}; SCHED_FIFO {TRIAL_PRIORITY} (--rt-priority) {}",
+            c.profile.name(),
+            c.profile.rate_hz(),
+            say(c.verdict()),
+            say(c.fifo_verdict())
+        );
+    }
+    o
+}
