@@ -106,38 +106,49 @@ fn case(
         "{target:?}-{}-{moment:?}",
         if sig == libc::SIGKILL { "KILL" } else { "INT" }
     );
-    let out = dir.join(&name);
     let mut bad = Vec::new();
-    let mut hil = hil_run(file, &out);
-    let run_dir = out.to_str().unwrap().to_string();
-    // Both children up: their command lines name files in the run's directory.
-    let up = Instant::now() + Duration::from_secs(60);
-    let (plant, controller) = loop {
-        let p = pids_with("plant-emulator --bus").into_iter().find(|&p| {
-            std::fs::read(format!("/proc/{p}/cmdline"))
-                .is_ok_and(|c| String::from_utf8_lossy(&c).contains(&run_dir))
-        });
-        let c = pids_with(&format!("{run_dir}/controller.json"))
-            .first()
-            .copied();
-        if let (Some(p), Some(c)) = (p, c) {
-            break (p, c);
+    // The moments are placed by an earlier run's wall time; a run that comes out faster on a
+    // noisy machine may end before a late kill. That case is then run again, killed sooner
+    // (the kill is what is tested; a run that ended first tests nothing).
+    let mut attempt = 0;
+    let (mut hil, out, plant, controller) = loop {
+        let out = dir.join(format!("{name}-{attempt}"));
+        let mut hil = hil_run(file, &out);
+        let run_dir = out.to_str().unwrap().to_string();
+        // Both children up: their command lines name files in the run's directory.
+        let up = Instant::now() + Duration::from_secs(60);
+        let (plant, controller) = loop {
+            let p = pids_with("plant-emulator --bus").into_iter().find(|&p| {
+                std::fs::read(format!("/proc/{p}/cmdline"))
+                    .is_ok_and(|c| String::from_utf8_lossy(&c).contains(&run_dir))
+            });
+            let c = pids_with(&format!("{run_dir}/controller.json"))
+                .first()
+                .copied();
+            if let (Some(p), Some(c)) = (p, c) {
+                break (p, c);
+            }
+            assert!(Instant::now() < up, "{name}: the children never came up");
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        let delay = match moment {
+            Moment::Startup => Duration::ZERO,
+            Moment::Mid => w.mul_f64(0.4),
+            Moment::Late => w.mul_f64(0.75),
+        };
+        std::thread::sleep(delay.mul_f64(0.6f64.powi(attempt)));
+        if hil.try_wait().unwrap().is_none() {
+            break (hil, out, plant, controller);
         }
-        assert!(Instant::now() < up, "{name}: the children never came up");
-        std::thread::sleep(Duration::from_millis(5));
+        attempt += 1;
+        if attempt == 4 {
+            bad.push(format!(
+                "{name}: the run ended before the kill in 4 tries (moment too late)"
+            ));
+            return bad;
+        }
     };
-    let delay = match moment {
-        Moment::Startup => Duration::ZERO,
-        Moment::Mid => w.mul_f64(0.4),
-        Moment::Late => w.mul_f64(0.75),
-    };
-    std::thread::sleep(delay);
-    if hil.try_wait().unwrap().is_some() {
-        bad.push(format!(
-            "{name}: the run ended before the kill (moment too late)"
-        ));
-        return bad;
-    }
+    let run_dir = out.to_str().unwrap().to_string();
     let pid = match target {
         Target::Hil => hil.id() as i32,
         Target::Plant => plant,
