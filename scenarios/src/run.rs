@@ -20,7 +20,7 @@ use anyhow::Context;
 use can_protocol::messages::{HbCtl, HbPlant, TelPlant};
 use can_protocol::values::PlantState;
 use can_protocol::{AnyMessage, Bus, BusItem, BusOptions, BusSpec, Message};
-use capture::{edge_path, traces, Capture};
+use capture::{edge_path, traces, Capture, LogClock};
 use children::{exited, Children};
 use pace::Pacer;
 use plant_emulator::process::Clock;
@@ -279,7 +279,14 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     };
     let mut rec = Recording::new(&sc.name, sink)?;
     rec.as_points("error/in_window")?;
-    let mut cap = Capture::new(sc, bus.iface_name().to_string(), out, rec)?;
+    // In lockstep bus.log is stamped in simulated time and names the scenario as its
+    // interface (what two runs of it have in common); in real time, the transport's stamps
+    // and the bus's name.
+    let log_clock = match clock {
+        Clock::Lockstep => LogClock::Simulated(sc.name.clone()),
+        Clock::Realtime => LogClock::Transport(bus.iface_name().to_string()),
+    };
+    let mut cap = Capture::new(sc, log_clock, out, rec)?;
 
     let mut kids = Children::for_run(sc, &bus, out, clock);
     kids.spawn(Process::Controller)?;

@@ -75,6 +75,37 @@ fn a_run_writes_every_output_and_a_failed_check_fails_the_run() {
     )
     .unwrap();
     assert_eq!(recs.len() as u64, m["frames"].as_u64().unwrap());
+    // In lockstep it is stamped in simulated time on an interface named after the scenario:
+    // each TEL_PLANT at the SimTime it carries (the plant's own clock, decoded here), every
+    // frame at most one period off the last telemetry before it.
+    let mut last_tel = None;
+    let mut tels = 0;
+    for r in &recs {
+        assert_eq!(r.iface, "liftoff");
+        let KernelFrame::Data(f) = r.frame else {
+            continue;
+        };
+        let t = r.timestamp_us as f64 * 1e-6;
+        if let Some(Ok((m, v))) = can_protocol::bench::decode_named(Catalog::amb(), &f) {
+            if m.name == "TEL_PLANT" {
+                let sim = v[m.signal_index("SimTime").unwrap()];
+                assert!(
+                    (t - sim).abs() <= 0.5e-6,
+                    "TEL_PLANT of {sim} s logged at {t} s"
+                );
+                last_tel = Some(sim);
+                tels += 1;
+                continue;
+            }
+        }
+        if let Some(sim) = last_tel {
+            assert!(
+                (t - sim).abs() <= 250e-6 + 1e-6,
+                "a frame at {t} s after telemetry of {sim} s"
+            );
+        }
+    }
+    assert_eq!(tels, 4000, "one telemetry per period of 1 s at 4 kHz");
     let junit = std::fs::read_to_string(dir.join("junit.xml")).unwrap();
     assert!(
         junit.contains("<testsuite name=\"liftoff\"") && junit.matches("<testcase").count() == 6,
@@ -175,7 +206,8 @@ fn observe_records_a_bus_it_did_not_start() {
 }
 
 /// The part of a lockstep run's `bus.log` that is the same every run by design: per message,
-/// its payloads in the order sent. Left out: the timestamps (the recorder's wall clock), the
+/// its payloads in the order sent. Left out: the timestamps (simulated time, but a frame on a
+/// period boundary may be filed in either period), the
 /// interleaving of plant and controller frames (two connections the recorder merges),
 /// heartbeats (also sent on wall-clock intervals while the processes wait for each other),
 /// and TEL_CTL's ComputeTime (a wall-time measurement), zeroed with the E2E_CRC over it.

@@ -13,7 +13,9 @@ use can_protocol::candump::LogWriter;
 use can_protocol::messages::{FdSens, HbCtl, TelCtl, TelPlant};
 use can_protocol::values::CtlState;
 use can_protocol::Message as _;
-use can_protocol::{wire, Bus, BusEvent, BusItem, Catalog, MessageDef, ProfileCodec, Received};
+use can_protocol::{
+    wire, Bus, BusEvent, BusItem, CanFrame, Catalog, MessageDef, ProfileCodec, Received,
+};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::Path;
@@ -38,7 +40,7 @@ pub(super) struct Capture {
     pub(super) rec: Recording,
     stamps: SimStamps,
     log: LogWriter<BufWriter<std::fs::File>>,
-    iface: String,
+    log_clock: LogClock,
     rates: can_protocol::wire::Bitrates,
     codec: ProfileCodec,
     /// Send time of the last sensor set not yet answered, ns.
@@ -55,11 +57,23 @@ pub(super) struct Capture {
 /// SIGKILL of the runner can lose at most.
 const DISK_SYNC: std::time::Duration = std::time::Duration::from_millis(500);
 
+/// How `bus.log` stamps and names its frames.
+#[derive(Clone, Debug)]
+pub(super) enum LogClock {
+    /// Lockstep: each frame at the simulated time the recorder files it under (the plant's
+    /// latest telemetry before it, as in the tables), on an interface named after the
+    /// scenario.
+    Simulated(String),
+    /// Real time: the transport's receive stamps, on the bus's interface name.
+    Transport(String),
+}
+
 impl Capture {
-    /// A capture of scenario `sc` on `iface` into `out` (`bus.log`) and `rec`.
+    /// A capture of scenario `sc` into `out` (`bus.log`, stamped as `log_clock` says) and
+    /// `rec`.
     pub(super) fn new(
         sc: &Scenario,
-        iface: String,
+        log_clock: LogClock,
         out: &Path,
         rec: Recording,
     ) -> anyhow::Result<Capture> {
@@ -77,7 +91,7 @@ impl Capture {
             rec,
             stamps: SimStamps::default(),
             log,
-            iface,
+            log_clock,
             rates: sc.profile.bitrates(),
             codec: ProfileCodec::new(Catalog::amb(), sc.profile)?,
             last_sensor_ns: 0,
@@ -86,6 +100,18 @@ impl Capture {
             last_sync: std::time::Instant::now(),
             last_state: None,
         })
+    }
+
+    /// One frame into `bus.log`: at its transport time or at `sim`, the simulated time it is
+    /// recorded at (see [`LogClock`]).
+    fn log_frame(&mut self, ts_ns: u64, sim: f64, f: &CanFrame) -> std::io::Result<()> {
+        match &self.log_clock {
+            LogClock::Simulated(name) => {
+                let ns = (sim * 1e9).round().max(0.0) as u64;
+                self.log.write_frame(ns, name, f)
+            }
+            LogClock::Transport(iface) => self.log.write_frame(ts_ns, iface, f),
+        }
     }
 
     /// An event in the log at the current simulated time.
@@ -117,9 +143,6 @@ impl Capture {
     ) -> anyhow::Result<Option<(&'static MessageDef, Vec<f64>)>> {
         self.frames += 1;
         let f = r.frame;
-        if let Err(e) = self.log.write_frame(r.timestamp_ns, &self.iface, &f) {
-            bail!("writing bus.log: {e}");
-        }
         let decoded = decode_named(Catalog::amb(), &f);
         if let Some(Ok((m, v))) = &decoded {
             if m.name == TelPlant::NAME {
@@ -129,6 +152,9 @@ impl Capture {
             }
         }
         let stamp = self.stamps.at(r.timestamp_ns);
+        if let Err(e) = self.log_frame(r.timestamp_ns, stamp, &f) {
+            bail!("writing bus.log: {e}");
+        }
         if self.codec.message_of(&f).is_some() {
             self.control_frames
                 .push((stamp, wire::frame_bits(&f).duration(self.rates)));
@@ -216,7 +242,8 @@ impl Capture {
     ) -> anyhow::Result<()> {
         while let Ok(Some(BusItem::Frame(r))) = host.try_recv() {
             self.frames += 1;
-            let _ = self.log.write_frame(r.timestamp_ns, &self.iface, &r.frame);
+            let stamp = self.stamps.at(r.timestamp_ns);
+            let _ = self.log_frame(r.timestamp_ns, stamp, &r.frame);
         }
         self.log.flush().context("bus.log")?;
         self.missed += host.stats().rx_missed;
