@@ -54,15 +54,12 @@ impl Profile {
 }
 
 impl std::str::FromStr for Profile {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "classic" => Ok(Profile::Classic),
-            "fd" => Ok(Profile::Fd),
-            _ => Err(format!(
-                "unknown bus profile '{s}' (expected 'classic' or 'fd')"
-            )),
-        }
+    type Err = crate::error::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        [Profile::Classic, Profile::Fd]
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| crate::error::UnknownName::new("bus profile", s, ["classic", "fd"]))
     }
 }
 
@@ -476,6 +473,17 @@ pub fn decode_named<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_unknown_profile_is_named_with_the_choices() {
+        let e = "fdx".parse::<Profile>().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "unknown bus profile 'fdx' (one of: classic, fd)"
+        );
+        assert_eq!("fd".parse::<Profile>(), Ok(Profile::Fd));
+        assert_eq!("classic".parse::<Profile>(), Ok(Profile::Classic));
+    }
 
     fn sample() -> SensorSet {
         SensorSet {

@@ -39,6 +39,34 @@ pub struct DbcLoadError {
     pub message: String,
 }
 
+/// A name that is none of the names a choice has (a profile, a metric, a fault class, a
+/// search): what was being chosen, what came, and every name there is.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("unknown {what} '{got}' (one of: {})", .choices.join(", "))]
+pub struct UnknownName {
+    /// What the name names (`bus profile`, `metric`, …).
+    pub what: &'static str,
+    /// The name given.
+    pub got: String,
+    /// The names there are.
+    pub choices: Vec<String>,
+}
+
+impl UnknownName {
+    /// `got` is none of `choices` for `what`.
+    pub fn new<S: Into<String>>(
+        what: &'static str,
+        got: &str,
+        choices: impl IntoIterator<Item = S>,
+    ) -> Self {
+        UnknownName {
+            what,
+            got: got.to_string(),
+            choices: choices.into_iter().map(Into::into).collect(),
+        }
+    }
+}
+
 /// Errors encoding or decoding messages of a catalog.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum CodecError {

@@ -328,7 +328,7 @@ impl ControllerConfig {
                 .bus
                 .profile
                 .parse()
-                .map_err(|e: String| bad("bus.profile", e))?,
+                .map_err(|e: can_protocol::error::UnknownName| bad("bus.profile", e.to_string()))?,
         };
         let tf = match profile {
             Profile::Fd => (&f.tuning.fd, "tuning.fd"),

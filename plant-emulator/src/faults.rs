@@ -178,20 +178,17 @@ impl fmt::Display for FaultClass {
 }
 
 impl FromStr for FaultClass {
-    type Err = String;
+    type Err = can_protocol::error::UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         ALL_CLASSES
             .iter()
             .copied()
             .find(|c| c.snake_name() == s || c.name() == s)
             .ok_or_else(|| {
-                format!(
-                    "unknown fault class '{s}' (expected one of: {})",
-                    ALL_CLASSES
-                        .iter()
-                        .map(|c| c.snake_name())
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                can_protocol::error::UnknownName::new(
+                    "fault class",
+                    s,
+                    ALL_CLASSES.iter().map(|c| c.snake_name()),
                 )
             })
     }
@@ -286,7 +283,11 @@ impl FromStr for Fault {
             format!("fault '{s}': expected CLASS[:TARGET[:PARAM]]@START[+DURATION]")
         })?;
         let mut parts = what.split(':');
-        let class: FaultClass = parts.next().unwrap_or("").parse()?;
+        let class: FaultClass = parts
+            .next()
+            .unwrap_or("")
+            .parse()
+            .map_err(|e: can_protocol::error::UnknownName| e.to_string())?;
         let target = match parts.next() {
             None | Some("") => 0,
             Some(t) => parse_target(class, t)?,

@@ -147,14 +147,18 @@ impl Method {
 }
 
 impl std::str::FromStr for Method {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Method, String> {
+    type Err = can_protocol::error::UnknownName;
+    fn from_str(s: &str) -> Result<Method, Self::Err> {
         Method::ALL
             .iter()
             .copied()
             .find(|m| m.name() == s)
             .ok_or_else(|| {
-                format!("unknown method '{s}' (conventional, paper, model, prefilter, learning)")
+                can_protocol::error::UnknownName::new(
+                    "method",
+                    s,
+                    Method::ALL.iter().map(|m| m.name()),
+                )
             })
     }
 }

@@ -107,15 +107,18 @@ impl std::fmt::Display for Metric {
 }
 
 impl std::str::FromStr for Metric {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Metric, String> {
+    type Err = can_protocol::error::UnknownName;
+    fn from_str(s: &str) -> Result<Metric, Self::Err> {
         Metric::ALL
             .iter()
             .copied()
             .find(|m| m.name() == s)
             .ok_or_else(|| {
-                let names: Vec<&str> = Metric::ALL.iter().map(|m| m.name()).collect();
-                format!("unknown metric '{s}' (one of: {})", names.join(", "))
+                can_protocol::error::UnknownName::new(
+                    "metric",
+                    s,
+                    Metric::ALL.iter().map(|m| m.name()),
+                )
             })
     }
 }

@@ -21,10 +21,8 @@ fn controller_trajectory(
     file: Option<&Path>,
     profile: can_protocol::Profile,
     settings: &[spindle::file::Setting],
-) -> Result<controller::trajectory::Trajectory, String> {
-    controller::config::ControllerConfig::load(file, Some(profile), settings)
-        .map(|c| c.trajectory)
-        .map_err(|e| e.to_string())
+) -> Result<controller::trajectory::Trajectory, controller::config::ConfigError> {
+    controller::config::ControllerConfig::load(file, Some(profile), settings).map(|c| c.trajectory)
 }
 
 /// A process the runner starts.
@@ -224,7 +222,10 @@ impl Scenario {
         };
         let dir = path.parent().unwrap_or(Path::new("."));
         let rel = |p: &Option<PathBuf>| p.as_ref().map(|p| dir.join(p));
-        let profile = f.profile.parse().map_err(|e: String| bad("profile", e))?;
+        let profile = f
+            .profile
+            .parse()
+            .map_err(|e: can_protocol::error::UnknownName| bad("profile", e.to_string()))?;
         let clock = f.clock.parse().map_err(|e: String| bad("clock", e))?;
         if !(f.duration_s.is_finite() && f.duration_s > 0.0 && f.duration_s <= 3600.0) {
             return Err(bad(
@@ -239,7 +240,7 @@ impl Scenario {
         let controller_file = rel(&f.controller);
         let trajectory =
             controller_trajectory(controller_file.as_deref(), profile, &controller_settings)
-                .map_err(|e| bad("controller_settings", e))?;
+                .map_err(|e| bad("controller_settings", e.to_string()))?;
         let sensitivity = f
             .sensitivity
             .as_ref()
@@ -306,10 +307,10 @@ impl Scenario {
             sc.profile,
             &sc.controller_settings,
         )
-        .map_err(|message| ScenarioError::Invalid {
+        .map_err(|e| ScenarioError::Invalid {
             file: self.path.display().to_string(),
             key: "controller_settings".into(),
-            message,
+            message: e.to_string(),
         })?;
         Ok(sc)
     }

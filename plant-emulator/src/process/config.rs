@@ -239,7 +239,10 @@ pub struct FaultFile {
 impl FaultFile {
     /// The fault this entry describes; errors say what is wrong.
     pub fn to_fault(&self) -> Result<Fault, String> {
-        let class: FaultClass = self.class.parse()?;
+        let class: FaultClass = self
+            .class
+            .parse()
+            .map_err(|e: can_protocol::error::UnknownName| e.to_string())?;
         let target = match &self.target {
             None => 0,
             Some(toml::Value::String(s)) => crate::faults::parse_target(class, s)?,
@@ -286,7 +289,9 @@ pub fn parse_plant_file(text: &str, path: &Path, bus: BusSpec) -> anyhow::Result
     let mut cfg = PlantConfig::new(f.bus.clone().unwrap_or(bus), spindle);
     let at = |key: &str, msg: String| anyhow::anyhow!("{}: key `{key}`: {msg}", path.display());
     if let Some(p) = &f.profile {
-        cfg.profile = p.parse().map_err(|e: String| at("profile", e))?;
+        cfg.profile = p
+            .parse()
+            .map_err(|e: can_protocol::error::UnknownName| at("profile", e.to_string()))?;
     }
     if let Some(c) = &f.clock {
         cfg.clock = c.parse().map_err(|e: String| at("clock", e))?;

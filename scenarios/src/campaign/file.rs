@@ -4,6 +4,7 @@
 use super::*;
 use crate::metrics::Metric;
 use crate::scenario::{Scenario, ScenarioError};
+use can_protocol::error::UnknownName;
 use plant_emulator::faults::{parse_target, FaultClass, ALL_CLASSES};
 use std::path::Path;
 
@@ -81,7 +82,9 @@ impl Campaign {
             .iter()
             .enumerate()
             .map(|(k, m)| {
-                let metric: Metric = m.parse().map_err(|e| bad(&format!("record[{k}]"), e))?;
+                let metric: Metric = m
+                    .parse()
+                    .map_err(|e: UnknownName| bad(&format!("record[{k}]"), e.to_string()))?;
                 if metric.needs_probe() {
                     return Err(bad(
                         &format!("record[{k}]"),
@@ -131,7 +134,7 @@ fn profiles(profile: &Option<toml::Value>, bad: &Bad) -> Result<Vec<String>, Sce
     };
     for p in &profiles {
         p.parse::<can_protocol::Profile>()
-            .map_err(|e: String| bad("profile", e))?;
+            .map_err(|e| bad("profile", e.to_string()))?;
     }
     Ok(profiles)
 }
@@ -237,7 +240,7 @@ pub(super) fn classes_of(
             .map(|c| {
                 c.as_str()
                     .ok_or_else(|| format!("expected a class name, got {c}"))
-                    .and_then(str::parse::<FaultClass>)
+                    .and_then(|s| s.parse::<FaultClass>().map_err(|e| e.to_string()))
                     .map_err(|m| bad(key, m))
             })
             .collect(),
@@ -299,7 +302,9 @@ pub(super) fn fault_spec(
     let mut params: Vec<Option<Dist>> = ALL_CLASSES.iter().map(|c| default_param(*c)).collect();
     for (name, v) in &ff.param {
         let key = format!("fault.param.{name}");
-        let class: FaultClass = name.parse().map_err(|m| bad(&key, m))?;
+        let class: FaultClass = name
+            .parse()
+            .map_err(|m: UnknownName| bad(&key, m.to_string()))?;
         if default_param(class).is_none() {
             return Err(bad(&key, format!("{class} takes no parameter")));
         }
@@ -316,7 +321,9 @@ pub(super) fn fault_spec(
         .collect();
     for (name, v) in &ff.target {
         let key = format!("fault.target.{name}");
-        let class: FaultClass = name.parse().map_err(|m| bad(&key, m))?;
+        let class: FaultClass = name
+            .parse()
+            .map_err(|m: UnknownName| bad(&key, m.to_string()))?;
         let list = v
             .as_array()
             .filter(|a| !a.is_empty())

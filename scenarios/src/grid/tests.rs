@@ -99,7 +99,7 @@ fn every_generated_scenario_loads_and_the_catalog_holds_the_generators_output() 
 #[test]
 fn methods_parse_and_bad_points_are_refused() {
     assert_eq!("prefilter".parse::<Method>(), Ok(Method::Prefilter));
-    assert!("magic".parse::<Method>().unwrap_err().contains("magic"));
+    assert_eq!("magic".parse::<Method>().unwrap_err().got, "magic");
     assert!(Point::new(100.0, 3, 62.5, 50).geometry().is_err());
     assert!(Point::new(100.0, 2, -1.0, 50).geometry().is_err());
 }

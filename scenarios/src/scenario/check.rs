@@ -4,6 +4,7 @@
 use super::event::Bad;
 use super::*;
 use crate::metrics::Metric;
+use can_protocol::error::UnknownName;
 
 /// `check[n]`, checked, in a scenario of `duration` s.
 pub(super) fn check(
@@ -13,7 +14,10 @@ pub(super) fn check(
     bad: &Bad,
 ) -> Result<Check, ScenarioError> {
     let key = |k: &str| format!("check[{n}].{k}");
-    let metric: Metric = c.metric.parse().map_err(|e| bad(&key("metric"), e))?;
+    let metric: Metric = c
+        .metric
+        .parse()
+        .map_err(|e: UnknownName| bad(&key("metric"), e.to_string()))?;
     let probe = match (&c.probe, metric.needs_probe()) {
         (Some(p), true) => Some(
             spindle::file::PROBE_NAMES
@@ -86,7 +90,9 @@ fn reference(
 ) -> Result<Reference, ScenarioError> {
     let rkey = |k: &str| key(&format!("reference.{k}"));
     let rm = match &r.metric {
-        Some(m) => m.parse().map_err(|e| bad(&rkey("metric"), e))?,
+        Some(m) => m
+            .parse()
+            .map_err(|e: UnknownName| bad(&rkey("metric"), e.to_string()))?,
         None => metric,
     };
     if rm.needs_probe() != metric.needs_probe() {

@@ -186,7 +186,7 @@ fn fault(e: &EventFile, key: &dyn Fn(&str) -> String, bad: &Bad) -> Result<Actio
         .as_deref()
         .ok_or_else(|| bad(&key("class"), "a fault needs a class".into()))?
         .parse()
-        .map_err(|m: String| bad(&key("class"), m))?;
+        .map_err(|m: can_protocol::error::UnknownName| bad(&key("class"), m.to_string()))?;
     let target = match &e.target {
         None => 0,
         Some(toml::Value::String(s)) => {

@@ -13,6 +13,7 @@
 use super::*;
 use crate::shard::{self, Shard};
 use anyhow::bail;
+use can_protocol::error::UnknownName;
 use serde::{Deserialize, Serialize};
 
 /// How `hil tune` searches.
@@ -25,12 +26,12 @@ pub enum TuneSearch {
 }
 
 impl std::str::FromStr for TuneSearch {
-    type Err = String;
-    fn from_str(s: &str) -> Result<TuneSearch, String> {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<TuneSearch, UnknownName> {
         match s {
             "coordinate" => Ok(TuneSearch::Coordinate),
             "grid" => Ok(TuneSearch::Grid),
-            _ => Err(format!("search '{s}': expected coordinate or grid")),
+            _ => Err(UnknownName::new("search", s, ["coordinate", "grid"])),
         }
     }
 }
@@ -45,12 +46,12 @@ pub enum CeilingSearch {
 }
 
 impl std::str::FromStr for CeilingSearch {
-    type Err = String;
-    fn from_str(s: &str) -> Result<CeilingSearch, String> {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<CeilingSearch, UnknownName> {
         match s {
             "bisect" => Ok(CeilingSearch::Bisect),
             "scan" => Ok(CeilingSearch::Scan),
-            _ => Err(format!("search '{s}': expected bisect or scan")),
+            _ => Err(UnknownName::new("search", s, ["bisect", "scan"])),
         }
     }
 }
