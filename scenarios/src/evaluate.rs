@@ -363,6 +363,15 @@ impl RunData<'_> {
             Metric::RejectedRepeated => rejected("repeated"),
             Metric::FramesLost => rejected("lost"),
             Metric::SensorTimeouts => self.controller["sensor_timeouts"].as_f64().unwrap_or(nan),
+            Metric::ControllerLatencyP99Us => {
+                self.controller["latency_p99_s"].as_f64().unwrap_or(nan) * 1e6
+            }
+            Metric::ControllerLatencyMaxUs => {
+                self.controller["latency_max_s"].as_f64().unwrap_or(nan) * 1e6
+            }
+            Metric::ControllerCyclesOverPeriod => self.controller["latency_over_period"]
+                .as_f64()
+                .unwrap_or(nan),
         }
     }
 }

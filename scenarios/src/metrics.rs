@@ -84,6 +84,9 @@ metrics! {
     RejectedRepeated = "rejected_repeated": "frames both receivers rejected for a repeated E2E counter during the run",
     FramesLost = "frames_lost": "frames both receivers counted as lost (E2E counter gaps) during the run",
     SensorTimeouts = "sensor_timeouts": "expiries of the controller's sensor watchdog during the run (wall clock: in lockstep the count follows the machine's load)",
+    ControllerLatencyP99Us = "controller_latency_p99_us": "the controller's latency from a sensor set's last frame in (its bus stamp) to the duty set out, p99 over the run, µs (wall clock: a real-time figure)",
+    ControllerLatencyMaxUs = "controller_latency_max_us": "the same, largest, µs",
+    ControllerCyclesOverPeriod = "controller_cycles_over_period": "cycles whose sensor-in to duty-out latency exceeded one control period",
 }
 
 impl Metric {

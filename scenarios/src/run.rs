@@ -264,6 +264,25 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     sweep_killed_runs();
     let bus = run_bus(sc, opts)?;
     let clock = opts.clock.unwrap_or(sc.clock);
+    // A scenario that needs the real-time clock is measured against this machine first; where
+    // the machine cannot hold its rate, its checks are report rows that say why.
+    let unheld;
+    let sc = match (sc.needs_realtime, clock) {
+        (true, Clock::Realtime) => {
+            let c = crate::doctor::check_rate(sc.profile, Duration::from_millis(500));
+            match c.verdict() {
+                Ok(()) => sc,
+                Err(why) => {
+                    unheld = sc.as_report_rows(&format!(
+                        "skipped: this machine cannot hold {:.0} Hz in real time: {why} (hil doctor)",
+                        sc.profile.rate_hz()
+                    ));
+                    &unheld
+                }
+            }
+        }
+        _ => sc,
+    };
     let plant_spindle = sc.plant_spindle()?;
     let mut host = Bus::open(&bus, BusOptions::default())
         .await

@@ -169,6 +169,10 @@ pub struct Scenario {
     pub profile: can_protocol::Profile,
     /// Clock ("lockstep" or "realtime").
     pub clock: plant_emulator::process::Clock,
+    /// A real-time scenario whose checks count only on a machine that holds its control rate
+    /// (`hil doctor`'s verdict, measured before the run); elsewhere they are report rows that
+    /// give the measured reason.
+    pub needs_realtime: bool,
     /// Seed.
     pub seed: u64,
     /// Simulated duration, s.
@@ -227,6 +231,12 @@ impl Scenario {
             .parse()
             .map_err(|e: can_protocol::error::UnknownName| bad("profile", e.to_string()))?;
         let clock = f.clock.parse().map_err(|e: String| bad("clock", e))?;
+        if f.needs_realtime && clock != plant_emulator::process::Clock::Realtime {
+            return Err(bad(
+                "needs_realtime",
+                "only a scenario with clock = \"realtime\" can need the real-time clock".into(),
+            ));
+        }
         if !(f.duration_s.is_finite() && f.duration_s > 0.0 && f.duration_s <= 3600.0) {
             return Err(bad(
                 "duration_s",
@@ -270,6 +280,7 @@ impl Scenario {
             description: f.description,
             profile,
             clock,
+            needs_realtime: f.needs_realtime,
             seed: f.seed,
             duration: f.duration_s,
             spindle: rel(&f.spindle),
@@ -292,6 +303,16 @@ impl Scenario {
     /// scenario's spindle settings.
     pub fn plant_spindle(&self) -> Result<spindle::Spindle, ScenarioError> {
         spindle::Spindle::load(self.spindle.as_deref(), &self.spindle_settings)
+    }
+
+    /// The same scenario with every check a report row (those that are one keep their
+    /// reason): evaluated and shown with `why`, failing nothing.
+    pub fn as_report_rows(&self, why: &str) -> Scenario {
+        let mut sc = self.clone();
+        for c in &mut sc.checks {
+            c.report_only.get_or_insert_with(|| why.to_string());
+        }
+        sc
     }
 
     /// This scenario with more controller settings on top of its own (later ones win); the

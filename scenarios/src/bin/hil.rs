@@ -652,7 +652,8 @@ fn grid_cmd(args: GridArgs) -> anyhow::Result<()> {
 fn warn_if_realtime_cannot_hold(scenarios: &[Scenario], clock: Option<Clock>) {
     let mut profiles: Vec<can_protocol::Profile> = scenarios
         .iter()
-        .filter(|s| clock.unwrap_or(s.clock) == Clock::Realtime)
+        // (a scenario that needs the real-time clock measures the machine itself)
+        .filter(|s| clock.unwrap_or(s.clock) == Clock::Realtime && !s.needs_realtime)
         .map(|s| s.profile)
         .collect();
     profiles.sort_by_key(|p| p.name());

@@ -84,5 +84,16 @@ pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
             c.bound
         )?;
     }
+    // Checks not counted because the machine could not run the scenario as asked: why, once.
+    let mut skipped: Vec<&str> = o
+        .checks
+        .iter()
+        .filter_map(|c| c.report_only.as_deref())
+        .filter(|r| r.starts_with("skipped:"))
+        .collect();
+    skipped.dedup();
+    for why in skipped {
+        writeln!(w, "  (not counted, {why})")?;
+    }
     writeln!(w, "  => {}", if o.pass { "PASS" } else { "FAIL" })
 }

@@ -12,6 +12,8 @@ pub(super) struct File {
     pub(super) profile: String,
     #[serde(default = "lockstep")]
     pub(super) clock: String,
+    #[serde(default)]
+    pub(super) needs_realtime: bool,
     #[serde(default = "one")]
     pub(super) seed: u64,
     pub(super) duration_s: f64,

@@ -221,3 +221,38 @@ mod speed_tests {
             .contains("no speed event"));
     }
 }
+
+mod realtime {
+    use super::super::*;
+
+    #[test]
+    fn needs_realtime_only_with_the_realtime_clock_and_its_checks_can_become_rows() {
+        let text = |clock: &str| {
+            format!(
+                "description = \"x\"\nclock = \"{clock}\"\nneeds_realtime = true\nduration_s = 0.1\n\
+                 [[check]]\nmetric = \"touchdowns\"\nequals = 0\n\
+                 [[check]]\nmetric = \"watchdog_trips\"\nequals = 0\nreport_only = \"known\"\n"
+            )
+        };
+        let e = Scenario::from_toml_str(&text("lockstep"), Path::new("rt.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rt.toml") && e.contains("needs_realtime"), "{e}");
+        let sc = Scenario::from_toml_str(&text("realtime"), Path::new("rt.toml")).unwrap();
+        assert!(sc.needs_realtime);
+        let rows = sc.as_report_rows("skipped: slow machine");
+        assert_eq!(
+            rows.checks[0].report_only.as_deref(),
+            Some("skipped: slow machine")
+        );
+        assert_eq!(
+            rows.checks[1].report_only.as_deref(),
+            Some("known"),
+            "its own reason kept"
+        );
+        assert_eq!(
+            sc.checks[0].report_only, None,
+            "the scenario itself unchanged"
+        );
+    }
+}
