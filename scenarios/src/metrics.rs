@@ -90,6 +90,18 @@ metrics! {
 }
 
 impl Metric {
+    /// Whether the metric is a wall-clock figure by definition (the processes' real-time
+    /// latencies): it differs between two runs of the same lockstep scenario, and a
+    /// comparison of runs leaves it out.
+    pub fn wall_clock(self) -> bool {
+        matches!(
+            self,
+            Metric::ControllerLatencyP99Us
+                | Metric::ControllerLatencyMaxUs
+                | Metric::ControllerCyclesOverPeriod
+        )
+    }
+
     /// Whether the metric is about one probe (a check must then name it: `probe = "front_y"`).
     pub fn needs_probe(self) -> bool {
         matches!(

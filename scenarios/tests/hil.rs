@@ -326,6 +326,12 @@ min = 0
     let keys: Vec<_> = ma.as_object().unwrap().keys().collect();
     assert_eq!(keys, mb.as_object().unwrap().keys().collect::<Vec<_>>());
     for k in keys {
+        // Wall time by definition (README, "Repeatability"): not compared.
+        if k.parse::<scenarios::metrics::Metric>()
+            .is_ok_and(|m| m.wall_clock())
+        {
+            continue;
+        }
         let (a, b) = (ma[k].as_f64(), mb[k].as_f64());
         let same = match (a, b) {
             (Some(a), Some(b)) => a == b || (a - b).abs() <= 1e-9 * a.abs().max(b.abs()),
