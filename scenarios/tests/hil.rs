@@ -77,35 +77,41 @@ fn a_run_writes_every_output_and_a_failed_check_fails_the_run() {
     assert_eq!(recs.len() as u64, m["frames"].as_u64().unwrap());
     // In lockstep it is stamped in simulated time on an interface named after the scenario:
     // each TEL_PLANT at the SimTime it carries (the plant's own clock, decoded here), every
-    // frame at most one period off the last telemetry before it.
-    let mut last_tel = None;
-    let mut tels = 0;
+    // other frame at the time of one of them (the period it is filed under) or at 0 (before
+    // the first). The log is in arrival order: a frame filed under an earlier period may
+    // follow later telemetry (the recorder reads the senders' rings in batches).
+    let mut tel_times = std::collections::BTreeSet::new();
+    let mut others = Vec::new();
     for r in &recs {
         assert_eq!(r.iface, "liftoff");
         let KernelFrame::Data(f) = r.frame else {
             continue;
         };
-        let t = r.timestamp_us as f64 * 1e-6;
         if let Some(Ok((m, v))) = can_protocol::bench::decode_named(Catalog::amb(), &f) {
             if m.name == "TEL_PLANT" {
                 let sim = v[m.signal_index("SimTime").unwrap()];
+                let t = r.timestamp_us as f64 * 1e-6;
                 assert!(
                     (t - sim).abs() <= 0.5e-6,
                     "TEL_PLANT of {sim} s logged at {t} s"
                 );
-                last_tel = Some(sim);
-                tels += 1;
+                tel_times.insert(r.timestamp_us);
                 continue;
             }
         }
-        if let Some(sim) = last_tel {
-            assert!(
-                (t - sim).abs() <= 250e-6 + 1e-6,
-                "a frame at {t} s after telemetry of {sim} s"
-            );
-        }
+        others.push(r.timestamp_us);
     }
-    assert_eq!(tels, 4000, "one telemetry per period of 1 s at 4 kHz");
+    assert_eq!(
+        tel_times.len(),
+        4000,
+        "one telemetry per period of 1 s at 4 kHz"
+    );
+    for t in others {
+        assert!(
+            t == 0 || tel_times.contains(&t),
+            "a frame at {t} µs, no period's time"
+        );
+    }
     let junit = std::fs::read_to_string(dir.join("junit.xml")).unwrap();
     assert!(
         junit.contains("<testsuite name=\"liftoff\"") && junit.matches("<testcase").count() == 6,
