@@ -108,8 +108,19 @@ fn round_trip_on(c: &mut Criterion, scheme: &str, spin_us: u32) {
             q(1.0)
         );
     }
+    // A clean stop (SIGTERM): the echo removes its node files, and this process, the last
+    // node, then the bus directory (a SIGKILLed echo left one per bench run).
+    // SAFETY: kill(2) on the pid of our own child.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+    }
+    let end = Instant::now() + Duration::from_secs(5);
+    while child.try_wait().ok().flatten().is_none() && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let _ = child.kill();
     let _ = child.wait();
+    drop(bus);
 }
 
 fn round_trip(c: &mut Criterion) {

@@ -534,3 +534,59 @@ fn shm_frames_cross_processes_in_order_and_dead_nodes_are_removed() {
     assert_dump_got(child, n);
     let _ = std::fs::remove_dir_all(&xdg);
 }
+
+/// Bind a Unix seqpacket socket at `path` and close it: a file a connection is refused at,
+/// as a killed node leaves it.
+fn dead_socket(path: &Path) {
+    let l = std::os::unix::net::UnixListener::bind(path).unwrap();
+    drop(l);
+}
+
+/// Set a file's modification time `secs` into the past.
+fn age(path: &Path, secs: i64) {
+    let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).unwrap();
+    let mut now = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime into a valid struct; utimensat on a valid path with two timespecs.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_REALTIME, &mut now);
+        now.tv_sec -= secs;
+        let times = [now, now];
+        assert_eq!(
+            libc::utimensat(libc::AT_FDCWD, c.as_ptr(), times.as_ptr(), 0),
+            0
+        );
+    }
+}
+
+#[test]
+fn the_sweep_takes_a_node_killed_while_it_joined_but_not_one_joining_now() {
+    let base = tmp_base("sweep");
+    let mk = |name: &str, binding_age: i64| {
+        let d = base.join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("00001000.ring"), b"ring").unwrap();
+        let b = d.join("00001000.binding");
+        dead_socket(&b);
+        age(&b, binding_age);
+        d
+    };
+    // Killed between bind and link a minute ago: swept. Binding this instant: left.
+    let killed = mk("hil-1-1-killed", 60);
+    let joining = mk("hil-1-2-joining", 0);
+    // A dead node's bell beside its ring: swept (as before).
+    let dead = base.join("hil-1-3-dead");
+    std::fs::create_dir_all(&dead).unwrap();
+    dead_socket(&dead.join("00002000.bell"));
+    std::fs::write(dead.join("00002000.ring"), b"ring").unwrap();
+    let removed = can_protocol::bus::local::sweep_dead_buses(&base, |n| n.starts_with("hil-1-"));
+    assert_eq!(removed, 2);
+    assert!(!killed.exists() && !dead.exists());
+    assert!(
+        joining.join("00001000.binding").exists(),
+        "a node joining now is left alone"
+    );
+    let _ = std::fs::remove_dir_all(&base);
+}

@@ -421,5 +421,18 @@ fn try_main() -> Result<()> {
         .enable_all()
         .build()
         .context("cannot start runtime")?;
-    rt.block_on(run(cli))
+    rt.block_on(async {
+        use tokio::signal::unix::{signal, SignalKind};
+        let (mut int, mut term) = (
+            signal(SignalKind::interrupt()).context("SIGINT handler")?,
+            signal(SignalKind::terminate()).context("SIGTERM handler")?,
+        );
+        // Ctrl-C or SIGTERM ends a command as candump ends: at once, exit status 0, and the
+        // bus node left cleanly (its files removed when the command's future is dropped).
+        tokio::select! {
+            r = run(cli) => r,
+            _ = int.recv() => Ok(()),
+            _ = term.recv() => Ok(()),
+        }
+    })
 }

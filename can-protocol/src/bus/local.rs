@@ -177,13 +177,17 @@ pub(crate) fn listen_at(path: &Path) -> io::Result<OwnedFd> {
     }
 }
 
+/// How old a `.binding` socket must be to be taken for a node killed while it joined.
+const STALE_BINDING: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// Remove the bus directories under `base` whose name `candidate` accepts and whose every node
 /// is dead: what a SIGKILLed run leaves (its nodes died at once, none could remove its
 /// files). Only candidates are probed (a probe is a connection a live node would see, so a
 /// caller passes the names it knows to be dead owners'). A directory counts as dead
-/// when it holds only node files (`.sock`, `.bell`, `.ring`) and every socket among them
-/// refuses a connection; one with a node binding right now (`.binding`), a live socket or
-/// any other file is left alone. Returns the number of directories removed. A node that
+/// when it holds only node files (`.sock`, `.bell`, `.ring`, `.binding`) and every socket
+/// among them refuses a connection, a `.binding` one only when it is older than a second (a
+/// node killed while it joined; one binding right now is left alone, as is a live socket or
+/// any other file). Returns the number of directories removed. A node that
 /// joins a swept bus at this moment finds its directory gone when it binds and creates it
 /// again (`open_in`), as when the last node leaves.
 pub fn sweep_dead_buses(base: &Path, candidate: impl Fn(&str) -> bool) -> usize {
@@ -210,13 +214,20 @@ pub fn sweep_dead_buses(base: &Path, candidate: impl Fn(&str) -> bool) -> usize 
         };
         let node_files = files
             .iter()
-            .all(|p| matches!(ext(p).as_str(), "sock" | "bell" | "ring"));
-        let all_dead = files
-            .iter()
-            .filter(|p| matches!(ext(p).as_str(), "sock" | "bell"))
-            .all(
-                |p| matches!(connect_to(p), Err(e) if e.kind() == io::ErrorKind::ConnectionRefused),
-            );
+            .all(|p| matches!(ext(p).as_str(), "sock" | "bell" | "ring" | "binding"));
+        let refused = |p: &Path| matches!(connect_to(p), Err(e) if e.kind() == io::ErrorKind::ConnectionRefused);
+        // A node binds, listens and links in microseconds: a `.binding` that refuses and is
+        // older than a second is one killed in between, not one binding right now.
+        let stale = |p: &Path| {
+            std::fs::metadata(p)
+                .and_then(|m| m.modified())
+                .is_ok_and(|t| t.elapsed().is_ok_and(|age| age > STALE_BINDING))
+        };
+        let all_dead = files.iter().all(|p| match ext(p).as_str() {
+            "sock" | "bell" => refused(p),
+            "binding" => refused(p) && stale(p),
+            _ => true,
+        });
         if node_files && all_dead {
             for f in &files {
                 let _ = std::fs::remove_file(f);
