@@ -199,7 +199,7 @@ pub fn generate(cat: &Catalog) -> String {
     out.push_str("}\n\nimpl AnyMessage {\n");
     out.push_str(
         "    /// The message at `index` of the catalog from its decoded values (DBC order).\n\
-         \x20   pub(crate) fn from_values(index: usize, v: &[f64]) -> Result<AnyMessage, CodecError> {\n\
+         \x20   pub fn from_values(index: usize, v: &[f64]) -> Result<AnyMessage, CodecError> {\n\
          \x20       Ok(match index {\n",
     );
     for (i, m) in cat.messages().iter().enumerate() {

@@ -1729,7 +1729,7 @@ pub enum AnyMessage {
 
 impl AnyMessage {
     /// The message at `index` of the catalog from its decoded values (DBC order).
-    pub(crate) fn from_values(index: usize, v: &[f64]) -> Result<AnyMessage, CodecError> {
+    pub fn from_values(index: usize, v: &[f64]) -> Result<AnyMessage, CodecError> {
         Ok(match index {
             0 => AnyMessage::HostMode(HostMode::from_values(v)?),
             1 => AnyMessage::HostSpeed(HostSpeed::from_values(v)?),

@@ -23,7 +23,7 @@ pub enum RtError {
         err: std::io::Error,
     },
     /// `sched_setaffinity` refused (a core this process may not use, or none such).
-    #[error("core {cpu}: {err}")]
+    #[error("--cpu {cpu}: {err} (this process may use cores {})", allowed_cores())]
     Affinity {
         /// The core asked for.
         cpu: usize,
@@ -55,16 +55,19 @@ impl RtArgs {
         self.rt_priority.is_some() || self.cpu.is_some()
     }
 
-    /// Make the settings on the calling thread: the core first, then `SCHED_FIFO` and locked
-    /// memory (a failure to lock memory is an error too: a real-time loop that page-faults is
-    /// not one).
+    /// Make the settings on the calling thread: the core first, then `SCHED_FIFO`, then
+    /// locked memory. A core or priority that cannot be had is an error; memory that cannot
+    /// be locked (RLIMIT_MEMLOCK) is a warning, as it always was for the plant: the loop runs,
+    /// and may page-fault.
     pub fn apply(&self) -> Result<(), RtError> {
         if let Some(c) = self.cpu {
             pin(c)?;
         }
         if let Some(p) = self.rt_priority {
             fifo(p)?;
-            lock_memory()?;
+            if let Err(e) = lock_memory() {
+                tracing::warn!("{e}");
+            }
         }
         Ok(())
     }
@@ -132,6 +135,29 @@ pub fn pin(cpu: usize) -> Result<(), RtError> {
     Ok(())
 }
 
+/// The cores this process may run on (`sched_getaffinity`), as `0-1` / `0,2,3`.
+pub fn allowed_cores() -> String {
+    // SAFETY: a zeroed cpu_set_t filled by sched_getaffinity; CPU_ISSET reads inside it.
+    let cores: Vec<usize> = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return "unknown".into();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    };
+    let contiguous = cores.windows(2).all(|w| w[1] == w[0] + 1);
+    match (cores.first(), cores.last()) {
+        (Some(a), Some(b)) if contiguous && a != b => format!("{a}-{b}"),
+        _ => cores
+            .iter()
+            .map(|c| c.to_string())
+            .collect::<Vec<_>>()
+            .join(","),
+    }
+}
+
 /// The highest `SCHED_FIFO` priority this process may take without privileges
 /// (`RLIMIT_RTPRIO`), or `None` when the limit is unlimited.
 pub fn rtprio_limit() -> Option<u64> {
@@ -174,7 +200,8 @@ pub struct Latency {
 
 /// Measure wake-up latency as `cyclictest -i` does: sleep to `start + k·period` with
 /// `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` for `total`, and take how late each
-/// wake-up was. The calling thread's policy (set with [`fifo`] or not) is what is measured.
+/// wake-up was. The calling thread's policy (set with [`fifo`] or not) is what is measured. A
+/// stop request ([`crate::shell::stop_requested`]) ends it early.
 pub fn wakeup_latency(period: Duration, total: Duration) -> Latency {
     let n = (total.as_secs_f64() / period.as_secs_f64()).ceil().max(1.0) as usize;
     let now = || {
@@ -188,8 +215,12 @@ pub fn wakeup_latency(period: Duration, total: Duration) -> Latency {
     };
     let step = period.as_nanos() as i128;
     let mut next = now() + step;
-    let mut late = Vec::with_capacity(n);
+    let mut late = Vec::with_capacity(n.min(1 << 20));
     for _ in 0..n {
+        // A stop (Ctrl-C) ends the measurement with what it has.
+        if crate::shell::stop_requested() {
+            break;
+        }
         let ts = libc::timespec {
             tv_sec: (next / 1_000_000_000) as libc::time_t,
             tv_nsec: (next % 1_000_000_000) as libc::c_long,
@@ -309,6 +340,7 @@ mod tests {
         assert!(matches!(fifo(0), Err(RtError::Priority(0))));
         assert!(matches!(fifo(100), Err(RtError::Priority(100))));
         let e = pin(1 << 20).unwrap_err().to_string();
-        assert!(e.starts_with("core 1048576:"), "{e}");
+        assert!(e.starts_with("--cpu 1048576:"), "{e}");
+        assert!(e.contains("this process may use cores"), "{e}");
     }
 }

@@ -246,8 +246,11 @@ mod tests {
                 used.insert(e);
             }
         }
-        for (name, _) in all_tables() {
+        for (name, t) in all_tables() {
             assert!(used.contains(name), "{name} mirrors no table of amb.dbc");
+            // Matched by content: no two enums may have the same table.
+            let same = all_tables().iter().filter(|(_, u)| *u == t).count();
+            assert_eq!(same, 1, "{name}'s table is another enum's too");
         }
     }
 

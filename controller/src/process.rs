@@ -7,9 +7,8 @@ use crate::config::ControllerConfig;
 use crate::cycle::{Command, Controller, Input, State};
 use crate::trajectory::LagCompensation;
 use anyhow::Context;
-use can_protocol::bench::Rejection;
+use can_protocol::bench::{decode_named, Rejection};
 use can_protocol::e2e::{E2eReceivers, E2eStatus};
-use can_protocol::error::CodecError;
 use can_protocol::mapping::{MappedCodec, Received};
 use can_protocol::messages::{
     HbCtl, HbPlant, HostComp, HostCut, HostMode, HostSpeed, HostTraj, TelCtl,
@@ -386,24 +385,36 @@ impl Node {
         if !self.wanted.contains(&frame.id()) {
             return Ok(());
         }
-        let Some(res) = AnyMessage::decode(frame) else {
+        let cat = Catalog::amb();
+        let (Some(index), Some(res)) = (cat.index_of_id(frame.id()), decode_named(cat, frame))
+        else {
             return Ok(());
         };
-        let msg = match res {
-            Ok((msg, _)) => msg,
+        let (m, v) = match res {
+            Ok(x) => x,
             Err(Rejection::BadCrc) => {
                 self.report.bad_crc += 1;
                 return Ok(());
             }
-            // A code outside its value table: an unusable command (a heartbeat's is ignored).
-            Err(Rejection::Malformed(CodecError::UnknownCode { .. })) => {
-                if frame.id() != HbPlant::def().id {
-                    self.report.bad_commands += 1;
-                }
-                return Ok(());
-            }
             Err(_) => {
                 self.report.malformed += 1;
+                return Ok(());
+            }
+        };
+        // A host command: E2E first (a repeated frame is one whatever it carries), then the
+        // value tables; a heartbeat with a code this controller does not know is ignored.
+        let host = frame.id() != HbPlant::def().id;
+        if host && self.host_rx.classify(m, frame, now) == E2eStatus::Repeated {
+            self.report.repeated += 1;
+            return Ok(());
+        }
+        let msg = match AnyMessage::from_values(index, &v) {
+            Ok(msg) => msg,
+            Err(e) => {
+                if host {
+                    self.report.bad_commands += 1;
+                    tracing::warn!(message = %m.name, "unusable host command: {e}");
+                }
                 return Ok(());
             }
         };
@@ -422,40 +433,27 @@ impl Node {
                 let f = self.heartbeat();
                 self.bus.send(&f).await?;
             }
-            AnyMessage::HostMode(_)
-            | AnyMessage::HostTraj(_)
-            | AnyMessage::HostComp(_)
-            | AnyMessage::HostCut(_)
-            | AnyMessage::HostSpeed(_) => {
-                let Some(m) = Catalog::amb().by_id(frame.id()) else {
-                    return Ok(());
-                };
-                if self.host_rx.classify(m, frame, now) == E2eStatus::Repeated {
-                    self.report.repeated += 1;
-                    return Ok(());
+            AnyMessage::HbPlant(_) => {}
+            _ => match host_command(&msg) {
+                Some(cmd) => {
+                    tracing::info!(?cmd, "host command");
+                    self.ctl.command(cmd);
+                    self.announce().await?;
                 }
-                match host_command(&msg) {
-                    Some(cmd) => {
-                        tracing::info!(?cmd, "host command");
-                        self.ctl.command(cmd);
-                        self.announce().await?;
-                    }
-                    None => {
-                        let nop = matches!(
-                            msg,
-                            AnyMessage::HostMode(HostMode {
-                                command: HostCommand::Nop,
-                                ..
-                            })
-                        );
-                        if !nop {
-                            self.report.bad_commands += 1;
-                            tracing::warn!(message = %m.name, "unusable host command");
-                        }
+                None => {
+                    let nop = matches!(
+                        msg,
+                        AnyMessage::HostMode(HostMode {
+                            command: HostCommand::Nop,
+                            ..
+                        })
+                    );
+                    if !nop {
+                        self.report.bad_commands += 1;
+                        tracing::warn!(message = %m.name, "unusable host command");
                     }
                 }
-            }
-            _ => {}
+            },
         }
         Ok(())
     }

@@ -11,15 +11,14 @@
 use crate::faults::{FaultClass, FaultState};
 use crate::plant::Plant;
 use anyhow::Context;
-use can_protocol::bench::{Part, Rejection, SensorSet};
+use can_protocol::bench::{decode_named, Part, Rejection, SensorSet};
 use can_protocol::candump::LogWriter;
 use can_protocol::e2e::{E2eReceiver, E2eReceivers, E2eStatus};
-use can_protocol::error::CodecError;
 use can_protocol::messages::{DrvStatus, HbCtl, HbHost, HbPlant, PlantTiming, TelPlant};
 use can_protocol::values::{DriveFault, FaultAction, HostCommand, HostState, PlantState};
 use can_protocol::wire;
 use can_protocol::{
-    decode_as, AnyMessage, Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, Message,
+    AnyMessage, Bus, BusEvent, BusItem, BusOptions, CanFrame, Catalog, DutySet, Message,
     ProfileCodec,
 };
 use spindle::COILS;
@@ -323,12 +322,16 @@ impl Node {
                 self.host_frame(&frame);
             }
             _ if id == HbHost::def().id => {
-                if let Some(Ok((hb, _))) = decode_as::<HbHost>(&frame) {
+                // Read by index, not as a typed HB_HOST: a host whose State this plant does not
+                // know (a newer host) still paces it by its Uptime.
+                if let Some(Ok((_, v))) = decode_named(Catalog::amb(), &frame) {
                     // Stopping: the host no longer paces.
-                    self.host_ack = if hb.state == HostState::Stopping {
+                    self.host_ack = if HostState::from_value(v[HbHost::STATE.index])
+                        == Some(HostState::Stopping)
+                    {
                         f64::INFINITY
                     } else {
-                        self.host_ack.max(hb.uptime)
+                        self.host_ack.max(v[HbHost::UPTIME.index])
                     };
                 }
             }
@@ -391,18 +394,15 @@ impl Node {
     }
 
     fn host_frame(&mut self, frame: &CanFrame) {
-        let Some(res) = AnyMessage::decode(frame) else {
+        let cat = Catalog::amb();
+        let (Some(index), Some(res)) = (cat.index_of_id(frame.id()), decode_named(cat, frame))
+        else {
             return;
         };
-        let msg = match res {
-            Ok((msg, _)) => msg,
+        let (m, v) = match res {
+            Ok(x) => x,
             Err(Rejection::BadCrc) => {
                 self.report.rejected.bad_crc += 1;
-                return;
-            }
-            // A code outside its value table (command, fault action).
-            Err(Rejection::Malformed(CodecError::UnknownCode { .. })) => {
-                self.report.rejected.bad_command += 1;
                 return;
             }
             Err(_) => {
@@ -410,13 +410,20 @@ impl Node {
                 return;
             }
         };
-        let Some(m) = Catalog::amb().by_id(frame.id()) else {
-            return;
-        };
+        // E2E first (a repeated frame is one whatever it carries), then the value tables.
         if self.host_rx.classify(m, frame, self.plant.t) == E2eStatus::Repeated {
             self.report.rejected.repeated += 1;
             return;
         }
+        let msg = match AnyMessage::from_values(index, &v) {
+            Ok(msg) => msg,
+            // A code outside its value table (command, fault action).
+            Err(e) => {
+                tracing::warn!("unusable host command: {e}");
+                self.report.rejected.bad_command += 1;
+                return;
+            }
+        };
         let t = self.plant.t;
         match msg {
             AnyMessage::HostMode(m) => match m.command {

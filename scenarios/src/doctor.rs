@@ -7,7 +7,9 @@ use std::time::Duration;
 
 use can_protocol::rt::{self, Latency};
 use can_protocol::Profile;
-use plant_emulator::process::DEFAULT_WATCHDOG_PERIODS;
+use plant_emulator::process::{Clock, DEFAULT_WATCHDOG_PERIODS};
+
+use crate::scenario::Scenario;
 
 /// The SCHED_FIFO priority `hil doctor` tries (cyclictest's usual `-p 80`).
 pub const TRIAL_PRIORITY: i32 = 80;
@@ -26,18 +28,32 @@ pub struct RateCheck {
 
 impl RateCheck {
     /// Whether the real-time clock holds this rate here under the normal policy — what `hil
-    /// run --clock realtime` runs its plant and controller with (see [`rt::holds`]).
-    pub fn verdict(&self) -> Result<(), String> {
-        rt::holds(&self.normal, DEFAULT_WATCHDOG_PERIODS)
+    /// run --clock realtime` runs its plant and controller with — for a drive watchdog of
+    /// `watchdog_periods` (see [`rt::holds`]).
+    pub fn verdict(&self, watchdog_periods: u32) -> Result<(), String> {
+        rt::holds(&self.normal, watchdog_periods)
     }
 
-    /// The same under SCHED_FIFO (the processes' `--rt-priority`), if it could be measured.
-    pub fn fifo_verdict(&self) -> Result<(), String> {
-        let l = self
-            .fifo
+    /// The same under SCHED_FIFO (the processes' `--rt-priority`); `None` when it could not
+    /// be measured.
+    pub fn fifo_verdict(&self, watchdog_periods: u32) -> Option<Result<(), String>> {
+        self.fifo
             .as_ref()
-            .map_err(|e| format!("not measured: {e}"))?;
-        rt::holds(l, DEFAULT_WATCHDOG_PERIODS)
+            .ok()
+            .map(|l| rt::holds(l, watchdog_periods))
+    }
+}
+
+/// Measure one profile's period for `each` under the normal policy only (what a real-time
+/// `hil run` uses: the check before such a run).
+pub fn check_rate_normal(profile: Profile, each: Duration) -> RateCheck {
+    let period = Duration::from_secs_f64(profile.period());
+    RateCheck {
+        profile,
+        normal: std::thread::spawn(move || rt::wakeup_latency(period, each))
+            .join()
+            .expect("latency thread"),
+        fifo: Err("not measured".into()),
     }
 }
 
@@ -163,19 +179,23 @@ pub fn report(each: Duration) -> String {
         "  SCHED_FIFO: {} (RLIMIT_RTPRIO {})",
         match &checks[0].fifo {
             Ok(_) => format!("permitted (priority {TRIAL_PRIORITY} taken)"),
-            Err(_) => "not permitted: --rt-priority will fail (needs CAP_SYS_NICE)".into(),
+            Err(_) => format!(
+                "priority {TRIAL_PRIORITY} not permitted (CAP_SYS_NICE, or an RLIMIT_RTPRIO that \
+                 high; --rt-priority up to RLIMIT_RTPRIO still works)"
+            ),
         },
         limit(rt::rtprio_limit())
     );
+    // Tried, not inferred: the limit, the capability and the process's size all decide it.
+    let locked = rt::lock_memory();
+    rt::unlock_memory();
     let _ = writeln!(
         o,
-        "  locked memory: RLIMIT_MEMLOCK {}{}",
+        "  locked memory: RLIMIT_MEMLOCK {}; mlockall of this process: {}",
         limit(rt::memlock_limit()),
-        // SAFETY: geteuid cannot fail.
-        if unsafe { libc::geteuid() } == 0 {
-            " (root: not limited)"
-        } else {
-            ""
+        match locked {
+            Ok(()) => "permitted".to_string(),
+            Err(e) => format!("refused ({e}): --rt-priority then runs unlocked, with a warning"),
         }
     );
     let ifaces = can_interfaces();
@@ -198,11 +218,12 @@ pub fn report(each: Duration) -> String {
     );
     let _ = writeln!(
         o,
-        "\nthe real-time clock here (p99 within half a period, max short of the {DEFAULT_WATCHDOG_PERIODS}-period drive watchdog):"
+        "\nthe real-time clock here (p99 within half a period, max short of the default {DEFAULT_WATCHDOG_PERIODS}-period drive watchdog):"
     );
-    let say = |v: Result<(), String>| match v {
-        Ok(()) => "holds".to_string(),
-        Err(why) => format!("cannot hold: {why}"),
+    let say = |v: Option<Result<(), String>>| match v {
+        Some(Ok(())) => "holds".to_string(),
+        Some(Err(why)) => format!("cannot hold: {why}"),
+        None => "unknown (not permitted here)".to_string(),
     };
     for c in &checks {
         let _ = writeln!(
@@ -210,9 +231,46 @@ pub fn report(each: Duration) -> String {
             "  {:<8} {:>5.0} Hz: normal policy (hil run --clock realtime) {}; SCHED_FIFO {TRIAL_PRIORITY} (--rt-priority) {}",
             c.profile.name(),
             c.profile.rate_hz(),
-            say(c.verdict()),
-            say(c.fifo_verdict())
+            say(Some(c.verdict(DEFAULT_WATCHDOG_PERIODS))),
+            say(c.fifo_verdict(DEFAULT_WATCHDOG_PERIODS))
         );
     }
     o
+}
+
+/// `hil doctor --seconds`: long enough for a p99 of a few hundred wake-ups, short enough to
+/// be a check (at most 10 min).
+pub fn parse_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.05..=600.0).contains(&v) => Ok(v),
+        _ => Err(format!("'{s}' is not a number of seconds in [0.05, 600]")),
+    }
+}
+
+/// Before real-time runs: half a second of `hil doctor`'s measurement at each profile's
+/// period they use, and a warning for a rate this machine cannot hold (the run still starts:
+/// its jitter figures are what the user asked for).
+pub fn warn_if_cannot_hold(scenarios: &[Scenario], clock: Option<Clock>) {
+    // Each profile with the tightest drive watchdog among its runs.
+    let mut need: std::collections::BTreeMap<&str, (can_protocol::Profile, u32)> =
+        std::collections::BTreeMap::new();
+    for s in scenarios {
+        // (a scenario that needs the real-time clock measures the machine itself)
+        if clock.unwrap_or(s.clock) == Clock::Realtime && !s.needs_realtime {
+            let w = s.watchdog_periods.unwrap_or(DEFAULT_WATCHDOG_PERIODS);
+            let e = need.entry(s.profile.name()).or_insert((s.profile, w));
+            e.1 = e.1.min(w);
+        }
+    }
+    for (p, watchdog) in need.into_values() {
+        let c = check_rate_normal(p, std::time::Duration::from_millis(500));
+        if let Err(why) = c.verdict(watchdog) {
+            eprintln!(
+                "warning: this machine cannot hold the {} profile's {:.0} Hz in real time: {why} \
+                 (expect drive watchdog trips; `hil doctor` for the whole check)",
+                p.name(),
+                p.rate_hz()
+            );
+        }
+    }
 }

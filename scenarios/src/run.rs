@@ -19,7 +19,7 @@ use crate::scenario::{Process, Scenario};
 use anyhow::Context;
 use can_protocol::messages::{HbCtl, HbPlant, TelPlant};
 use can_protocol::values::PlantState;
-use can_protocol::{AnyMessage, Bus, BusItem, BusOptions, BusSpec, Message};
+use can_protocol::{Bus, BusItem, BusOptions, BusSpec, Message};
 use capture::{edge_path, traces, Capture, LogClock};
 use children::{exited, Children};
 use pace::Pacer;
@@ -164,16 +164,25 @@ pub struct RunOutcome {
 fn run_bus_name(scenario: &str, pid: u32, run: u32, max: usize) -> String {
     let mut name = format!("hil-{pid}-{run}-");
     let keep = max.max(name.len());
-    name.extend(scenario.chars().map(|c| {
-        if c.is_ascii() && can_protocol::bus::name_byte_ok(c as u8) {
-            c
-        } else {
-            '-'
-        }
-    }));
+    name.push_str(&safe_name(scenario));
     // Only ASCII left: a byte length is a char boundary.
     name.truncate(keep);
     name
+}
+
+/// A scenario's name with every character a bus name (and a candump interface field) cannot
+/// hold replaced by `-`: "my lift:off" → "my-lift-off".
+fn safe_name(scenario: &str) -> String {
+    scenario
+        .chars()
+        .map(|c| {
+            if c.is_ascii() && can_protocol::bus::name_byte_ok(c as u8) {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect()
 }
 
 /// Remove the buses of runner processes that no longer exist (`hil-<pid>-…` with no process
@@ -212,7 +221,11 @@ async fn refuse_another_run(host: &mut Bus, bus: &BusSpec) -> anyhow::Result<()>
                 } else {
                     None
                 };
-                if let (Some((who, name)), Some(Ok(_))) = (who, AnyMessage::decode(&r.frame)) {
+                // Any E2E-valid heartbeat counts, whatever its codes (another run's newer ones).
+                let valid =
+                    can_protocol::bench::decode_named(can_protocol::Catalog::amb(), &r.frame)
+                        .is_some_and(|d| d.is_ok());
+                if let (Some((who, name)), true) = (who, valid) {
                     anyhow::bail!(
                         "{bus}: another run's {who} is on this bus ({name} heard); give another \
                          --bus or none (each run then gets a private one)"
@@ -269,8 +282,11 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let unheld;
     let sc = match (sc.needs_realtime, clock) {
         (true, Clock::Realtime) => {
-            let c = crate::doctor::check_rate(sc.profile, Duration::from_millis(500));
-            match c.verdict() {
+            let c = crate::doctor::check_rate_normal(sc.profile, Duration::from_millis(500));
+            let watchdog = sc
+                .watchdog_periods
+                .unwrap_or(plant_emulator::process::DEFAULT_WATCHDOG_PERIODS);
+            match c.verdict(watchdog) {
                 Ok(()) => sc,
                 Err(why) => {
                     unheld = sc.as_report_rows(&format!(
@@ -302,7 +318,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     // interface (what two runs of it have in common); in real time, the transport's stamps
     // and the bus's name.
     let log_clock = match clock {
-        Clock::Lockstep => LogClock::Simulated(sc.name.clone()),
+        Clock::Lockstep => LogClock::Simulated(safe_name(&sc.name)),
         Clock::Realtime => LogClock::Transport(bus.iface_name().to_string()),
     };
     let mut cap = Capture::new(sc, log_clock, out, rec)?;

@@ -230,7 +230,10 @@ impl Scenario {
             .profile
             .parse()
             .map_err(|e: can_protocol::error::UnknownName| bad("profile", e.to_string()))?;
-        let clock = f.clock.parse().map_err(|e: String| bad("clock", e))?;
+        let clock = f
+            .clock
+            .parse()
+            .map_err(|e: can_protocol::error::UnknownName| bad("clock", e.to_string()))?;
         if f.needs_realtime && clock != plant_emulator::process::Clock::Realtime {
             return Err(bad(
                 "needs_realtime",

@@ -560,6 +560,31 @@ fn a_second_run_on_a_taken_bus_or_into_a_taken_directory_is_refused_and_the_firs
 }
 
 #[test]
+fn a_scenario_name_with_a_space_gives_a_bus_log_that_reads_back() {
+    let dir = out("space");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("lift off.toml");
+    std::fs::copy(root().join("scenarios/catalog/liftoff.toml"), &file).unwrap();
+    let o = hil(
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            dir.join("run").to_str().unwrap(),
+        ],
+        &[],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let recs = read_log(
+        std::io::BufReader::new(std::fs::File::open(dir.join("run/bus.log")).unwrap()),
+        "bus.log",
+    )
+    .unwrap();
+    assert!(recs.len() > 4000 && recs.iter().all(|r| r.iface == "lift-off"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn doctor_measures_each_rate_under_each_policy_and_names_bad_input() {
     let o = hil(&["doctor", "--seconds", "0.05"], &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -585,5 +610,8 @@ fn doctor_measures_each_rate_under_each_policy_and_names_bad_input() {
     let bad = hil(&["doctor", "--seconds", "0"], &[]);
     assert!(!bad.status.success());
     let err = String::from_utf8_lossy(&bad.stderr);
-    assert!(err.contains("'0' is not a number of seconds"), "{err}");
+    assert!(
+        err.contains("'0' is not a number of seconds in [0.05, 600]"),
+        "{err}"
+    );
 }

@@ -185,6 +185,9 @@ impl ShmBus {
             slot_buf: [0; SLOT_WORDS * 8],
             rbuf: [0; 64],
         };
+        // Every node but a player reads, from its join on (a dump stopped before its first
+        // receive must still hold a player): a node that never reads holds a player until it
+        // leaves, and the player says which one it waits for.
         if !bus.pace {
             bus.ring.header().reader.store(1, Ordering::Release);
         }
@@ -385,7 +388,11 @@ impl ShmBus {
                                         entry,
                                     });
                                 }
-                                None => self.rx.stats.rx_malformed += 1,
+                                None => {
+                                    self.rx.stats.rx_malformed += 1;
+                                    // Not read: say so, or a player would wait for us.
+                                    let _ = self.publish_new(id, u64::MAX);
+                                }
                             }
                         }
                     }
@@ -498,6 +505,8 @@ impl ShmBus {
             return Ok(());
         }
         let mut spins = 0u32;
+        let since = Instant::now();
+        let mut said = false;
         loop {
             if self.last_socket_poll.elapsed() >= SOCKET_POLL {
                 self.poll_sockets()?;
@@ -510,6 +519,22 @@ impl ShmBus {
                 .any(|c| seq.saturating_sub(c) >= RING_SLOTS)
             {
                 return Ok(());
+            }
+            if !said && since.elapsed() > Duration::from_secs(1) {
+                said = true;
+                let slow: Vec<String> = self
+                    .peers
+                    .iter()
+                    .filter(|p| {
+                        self.read_by(p)
+                            .is_some_and(|c| seq.saturating_sub(c) >= RING_SLOTS)
+                    })
+                    .map(|p| format!("{:08x}", p.id))
+                    .collect();
+                tracing::warn!(
+                    "waiting for node {} to read (stopped or slow)",
+                    slow.join(", ")
+                );
             }
             // A reader that keeps up frees room within microseconds; one that is stopped may
             // take any time: yield first, then sleep.

@@ -168,7 +168,12 @@ fn try_main() -> anyhow::Result<()> {
     let rt = cli.rt;
     anyhow::ensure!(
         !rt.any() || clock == Clock::Realtime,
-        "--rt-priority and --cpu need --clock realtime"
+        "{} needs --clock realtime",
+        if rt.rt_priority.is_some() {
+            "--rt-priority"
+        } else {
+            "--cpu"
+        }
     );
     let report = match clock {
         // The real-time loop gets a dedicated thread with its own single-threaded runtime.

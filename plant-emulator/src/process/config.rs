@@ -21,13 +21,15 @@ pub enum Clock {
 }
 
 impl std::str::FromStr for Clock {
-    type Err = String;
+    type Err = can_protocol::error::UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "lockstep" => Ok(Clock::Lockstep),
             "realtime" => Ok(Clock::Realtime),
-            _ => Err(format!(
-                "unknown clock '{s}' (expected 'lockstep' or 'realtime')"
+            _ => Err(can_protocol::error::UnknownName::new(
+                "clock",
+                s,
+                ["lockstep", "realtime"],
             )),
         }
     }
@@ -294,7 +296,9 @@ pub fn parse_plant_file(text: &str, path: &Path, bus: BusSpec) -> anyhow::Result
             .map_err(|e: can_protocol::error::UnknownName| at("profile", e.to_string()))?;
     }
     if let Some(c) = &f.clock {
-        cfg.clock = c.parse().map_err(|e: String| at("clock", e))?;
+        cfg.clock = c
+            .parse()
+            .map_err(|e: can_protocol::error::UnknownName| at("clock", e.to_string()))?;
     }
     if let Some(s) = f.seed {
         cfg.seed = s;

@@ -41,8 +41,8 @@ enum Cmd {
     /// cyclictest), SocketCAN, SCHED_FIFO and locked-memory permissions, and which control
     /// rates the real-time clock can hold here.
     Doctor {
-        /// Measurement per rate and policy, s.
-        #[arg(long, default_value_t = 2.0, value_parser = can_protocol::shell::positive_seconds)]
+        /// Measurement per rate and policy, s (0.05 to 600).
+        #[arg(long, default_value_t = 2.0, value_parser = scenarios::doctor::parse_seconds)]
         seconds: f64,
     },
     /// Run the validation scenarios and studies, draw the figures and write the report
@@ -646,31 +646,6 @@ fn grid_cmd(args: GridArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Before real-time runs: half a second of `hil doctor`'s measurement at each profile's
-/// period they use, and a warning for a rate this machine cannot hold (the run still starts:
-/// its jitter figures are what the user asked for).
-fn warn_if_realtime_cannot_hold(scenarios: &[Scenario], clock: Option<Clock>) {
-    let mut profiles: Vec<can_protocol::Profile> = scenarios
-        .iter()
-        // (a scenario that needs the real-time clock measures the machine itself)
-        .filter(|s| clock.unwrap_or(s.clock) == Clock::Realtime && !s.needs_realtime)
-        .map(|s| s.profile)
-        .collect();
-    profiles.sort_by_key(|p| p.name());
-    profiles.dedup();
-    for p in profiles {
-        let c = scenarios::doctor::check_rate(p, std::time::Duration::from_millis(500));
-        if let Err(why) = c.verdict() {
-            eprintln!(
-                "warning: this machine cannot hold the {} profile's {:.0} Hz in real time: {why} \
-                 (expect drive watchdog trips; `hil doctor` for the whole check)",
-                p.name(),
-                p.rate_hz()
-            );
-        }
-    }
-}
-
 /// `hil run`.
 fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
     let RunArgs {
@@ -721,7 +696,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         None if shared => 1,
         None => scenarios::shard::default_jobs(),
     };
-    warn_if_realtime_cannot_hold(&scenarios, clock);
+    scenarios::doctor::warn_if_cannot_hold(&scenarios, clock);
     let n = scenarios.len();
     if shard != scenarios::shard::Shard::ALL {
         println!("shard {shard}: {n} of {n_all} scenarios");

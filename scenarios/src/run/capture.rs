@@ -378,9 +378,18 @@ pub(super) fn feed_recording(
                 t,
                 col(TelCtl::COMPUTE_TIME.name)[k] * 1e6,
             );
-            for j in 1..=8 {
-                let n = format!("CurRef{j}");
-                rec.push(&format!("currents/ref/coil{j}"), t, col(&n)[k]);
+            let refs = [
+                TelCtl::CUR_REF1,
+                TelCtl::CUR_REF2,
+                TelCtl::CUR_REF3,
+                TelCtl::CUR_REF4,
+                TelCtl::CUR_REF5,
+                TelCtl::CUR_REF6,
+                TelCtl::CUR_REF7,
+                TelCtl::CUR_REF8,
+            ];
+            for (j, s) in refs.iter().enumerate() {
+                rec.push(&format!("currents/ref/coil{}", j + 1), t, col(s.name)[k]);
             }
         }
     }

@@ -74,7 +74,12 @@ pub async fn observe(
         if m.name == HbCtl::NAME {
             events.push(LogEvent {
                 t: sim,
-                text: format!("HB_CTL state {} cause {}", v[2], v[3]),
+                text: format!(
+                    "{} state {} cause {}",
+                    HbCtl::NAME,
+                    v[HbCtl::STATE.index],
+                    v[HbCtl::CAUSE.index]
+                ),
                 level: "INFO",
             });
         }
