@@ -156,11 +156,8 @@ impl Node {
         let mut k: u64 = 0;
         loop {
             if let Some(why) = self.done(k) {
-                let mut j = jitters;
-                j.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
-                if !j.is_empty() {
-                    self.report.jitter_p99_s = j[(j.len() * 99 / 100).min(j.len() - 1)];
-                }
+                // The same quantiles as the controller's latencies and `hil doctor`.
+                self.report.jitter_p99_s = can_protocol::rt::summarise(period, jitters).p99;
                 return Ok(why);
             }
             let ideal = start + period_d * (k as u32);
