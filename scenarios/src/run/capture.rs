@@ -393,6 +393,13 @@ pub(super) fn feed_recording(
             }
         }
     }
+    feed_control_frames(rec, tables, from, to);
+}
+
+/// The control frames' series of [from, to] into the recording: the vertical probes as the
+/// controller receives them, the duties and the measured coil currents (named by the profile
+/// codec's convention, the same in both profiles' messages).
+fn feed_control_frames(rec: &mut Recording, tables: &BTreeMap<String, Table>, from: f64, to: f64) {
     // Measured: the vertical probes as the controller receives them.
     for msg in SENSOR_POSITION_MSGS[..2].iter().copied() {
         if let Some(s) = tables.get(msg) {
