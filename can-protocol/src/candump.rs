@@ -31,14 +31,15 @@ pub struct LogRecord {
 #[derive(Debug, Error)]
 pub enum CandumpError {
     /// A malformed line.
-    #[error("{source_name}:{line}: {message}")]
+    #[error("{source_name}:{line}: {error}")]
     Parse {
         /// File name or label.
         source_name: String,
         /// 1-based line number.
         line: usize,
         /// What is wrong.
-        message: String,
+        #[source]
+        error: LineError,
     },
     /// An I/O error.
     #[error("{source_name}: {err}")]
@@ -48,6 +49,56 @@ pub enum CandumpError {
         /// The I/O error.
         err: std::io::Error,
     },
+}
+
+/// What is wrong with a candump line (or with a frame in `cansend` syntax).
+#[derive(Clone, Debug, Error, PartialEq)]
+pub enum LineError {
+    /// Longer than [`MAX_LINE`] (e.g. `/dev/zero`).
+    #[error("line longer than {MAX_LINE} bytes: not a candump log")]
+    TooLong,
+    /// Bytes that are not UTF-8.
+    #[error("not UTF-8 text: not a candump log")]
+    NotText,
+    /// No `(` at the start.
+    #[error("line does not start with '(timestamp)'")]
+    NoTimestamp,
+    /// No `)` closing the timestamp.
+    #[error("no ')' after the timestamp")]
+    UnclosedTimestamp,
+    /// A timestamp that is not `SECONDS.MICROSECONDS` with six digits after the point.
+    #[error("timestamp '{0}': {1}")]
+    BadTimestamp(String, &'static str),
+    /// Nothing after the timestamp.
+    #[error("no interface name")]
+    NoInterface,
+    /// Nothing after the interface.
+    #[error("no frame")]
+    NoFrame,
+    /// A frame without `#` between id and data.
+    #[error("no '#' in frame '{0}'")]
+    NoHash(String),
+    /// An id that is not hexadecimal.
+    #[error("bad CAN id '{0}'")]
+    BadId(String),
+    /// An id of neither 3 nor 8 hex digits.
+    #[error("CAN id '{0}' has {1} digits (3 for 11-bit, 8 for 29-bit)")]
+    IdDigits(String, usize),
+    /// An error frame whose data is not 8 bytes.
+    #[error("error frame with {0} data bytes (expected 8)")]
+    ErrorFrameLength(usize),
+    /// A CAN FD frame whose flags nibble is missing, not hexadecimal or unknown.
+    #[error("bad CAN FD flags nibble in '{0}'")]
+    FdFlags(String),
+    /// Data that are not pairs of hex digits.
+    #[error("bad data '{0}': {1}")]
+    BadData(String, &'static str),
+    /// A remote frame's DLC that is not hexadecimal.
+    #[error("bad remote DLC '{0}'")]
+    BadDlc(String),
+    /// An id, length or DLC the frame cannot have.
+    #[error(transparent)]
+    Frame(#[from] crate::error::FrameError),
 }
 
 fn hex_upper(out: &mut String, bytes: &[u8]) {
@@ -109,38 +160,35 @@ pub fn format_record(rec: &LogRecord) -> String {
     )
 }
 
-fn parse_hex_bytes(s: &str) -> Result<Vec<u8>, String> {
+fn parse_hex_bytes(s: &str) -> Result<Vec<u8>, LineError> {
     // can-utils accepts '.' separators between bytes in cansend syntax; logs have none.
     let digits: Vec<u8> = s.bytes().filter(|&c| c != b'.').collect();
     if !digits.len().is_multiple_of(2) {
-        return Err(format!("odd number of hex digits in data '{s}'"));
+        return Err(LineError::BadData(s.into(), "an odd number of hex digits"));
     }
     digits
         .chunks(2)
         .map(|p| {
-            let t = std::str::from_utf8(p).map_err(|_| "bad data".to_string())?;
-            u8::from_str_radix(t, 16).map_err(|_| format!("bad hex byte '{t}'"))
+            std::str::from_utf8(p)
+                .ok()
+                .and_then(|t| u8::from_str_radix(t, 16).ok())
+                .ok_or_else(|| LineError::BadData(s.into(), "not hexadecimal"))
         })
         .collect()
 }
 
 /// Parse the frame part of a log line (also the `cansend` syntax).
-pub fn parse_frame(s: &str) -> Result<KernelFrame, String> {
-    let hash = s
-        .find('#')
-        .ok_or_else(|| format!("no '#' in frame '{s}'"))?;
+pub fn parse_frame(s: &str) -> Result<KernelFrame, LineError> {
+    let hash = s.find('#').ok_or_else(|| LineError::NoHash(s.into()))?;
     let (id_s, rest) = (&s[..hash], &s[hash + 1..]);
-    let id_v = u32::from_str_radix(id_s, 16).map_err(|_| format!("bad CAN id '{id_s}'"))?;
+    let id_v = u32::from_str_radix(id_s, 16).map_err(|_| LineError::BadId(id_s.into()))?;
     let id = match id_s.len() {
-        3 => CanId::standard(id_v as u16).map_err(|e| e.to_string())?,
+        3 => CanId::standard(id_v as u16)?,
         8 => {
             if id_v & CAN_ERR_FLAG != 0 {
                 let data = parse_hex_bytes(rest)?;
                 if data.len() != 8 {
-                    return Err(format!(
-                        "error frame with {} data bytes (expected 8)",
-                        data.len()
-                    ));
+                    return Err(LineError::ErrorFrameLength(data.len()));
                 }
                 let mut d = [0u8; 8];
                 d.copy_from_slice(&data);
@@ -149,26 +197,20 @@ pub fn parse_frame(s: &str) -> Result<KernelFrame, String> {
                     data: d,
                 });
             }
-            CanId::extended(id_v).map_err(|e| e.to_string())?
+            CanId::extended(id_v)?
         }
-        n => {
-            return Err(format!(
-                "CAN id '{id_s}' has {n} digits (3 for 11-bit, 8 for 29-bit)"
-            ))
-        }
+        n => return Err(LineError::IdDigits(id_s.into(), n)),
     };
     if let Some(fd) = rest.strip_prefix('#') {
         let mut chars = fd.chars();
-        let flag_c = chars.next().ok_or("CAN FD frame without flags nibble")?;
-        let flags = flag_c
-            .to_digit(16)
-            .ok_or_else(|| format!("bad CAN FD flags nibble '{flag_c}'"))?
-            as u8;
-        if flags & !(CANFD_BRS | CANFD_ESI | CANFD_FDF) != 0 {
-            return Err(format!("unknown CAN FD flags 0x{flags:X}"));
-        }
+        let flags = chars
+            .next()
+            .and_then(|c| c.to_digit(16))
+            .map(|d| d as u8)
+            .filter(|f| f & !(CANFD_BRS | CANFD_ESI | CANFD_FDF) == 0)
+            .ok_or_else(|| LineError::FdFlags(s.into()))?;
         let data = parse_hex_bytes(chars.as_str())?;
-        let mut f = CanFrame::fd(id, &data, flags & CANFD_BRS != 0).map_err(|e| e.to_string())?;
+        let mut f = CanFrame::fd(id, &data, flags & CANFD_BRS != 0)?;
         f.set_esi(flags & CANFD_ESI != 0);
         return Ok(KernelFrame::Data(f));
     }
@@ -176,45 +218,32 @@ pub fn parse_frame(s: &str) -> Result<KernelFrame, String> {
         let dlc = if r.is_empty() {
             0
         } else {
-            u8::from_str_radix(r, 16).map_err(|_| format!("bad remote DLC '{r}'"))?
+            u8::from_str_radix(r, 16).map_err(|_| LineError::BadDlc(r.into()))?
         };
-        return Ok(KernelFrame::Data(
-            CanFrame::remote(id, dlc).map_err(|e| e.to_string())?,
-        ));
+        return Ok(KernelFrame::Data(CanFrame::remote(id, dlc)?));
     }
     // Classic data; an optional "_<dlc>" suffix (len8_dlc) is accepted and ignored.
     let data_s = rest.split('_').next().unwrap_or("");
     let data = parse_hex_bytes(data_s)?;
-    Ok(KernelFrame::Data(
-        CanFrame::classic(id, &data).map_err(|e| e.to_string())?,
-    ))
+    Ok(KernelFrame::Data(CanFrame::classic(id, &data)?))
 }
 
 /// Parse one log line.
-pub fn parse_line(line: &str) -> Result<LogRecord, String> {
+pub fn parse_line(line: &str) -> Result<LogRecord, LineError> {
     let line = line.trim();
-    let rest = line
-        .strip_prefix('(')
-        .ok_or("line does not start with '(timestamp)'")?;
-    let close = rest.find(')').ok_or("no ')' after the timestamp")?;
+    let rest = line.strip_prefix('(').ok_or(LineError::NoTimestamp)?;
+    let close = rest.find(')').ok_or(LineError::UnclosedTimestamp)?;
     let ts = &rest[..close];
-    let (sec, usec) = ts
-        .split_once('.')
-        .ok_or_else(|| format!("timestamp '{ts}' has no '.'"))?;
+    let bad = |why| LineError::BadTimestamp(ts.into(), why);
+    let (sec, usec) = ts.split_once('.').ok_or(bad("no '.'"))?;
     if usec.len() != 6 {
-        return Err(format!(
-            "timestamp '{ts}' must have 6 digits after the point"
-        ));
+        return Err(bad("must have 6 digits after the point"));
     }
-    let sec: u64 = sec
-        .parse()
-        .map_err(|_| format!("bad seconds in timestamp '{ts}'"))?;
-    let usec: u64 = usec
-        .parse()
-        .map_err(|_| format!("bad microseconds in timestamp '{ts}'"))?;
+    let sec: u64 = sec.parse().map_err(|_| bad("bad seconds"))?;
+    let usec: u64 = usec.parse().map_err(|_| bad("bad microseconds"))?;
     let mut fields = rest[close + 1..].split_whitespace();
-    let iface = fields.next().ok_or("no interface name")?.to_string();
-    let frame_s = fields.next().ok_or("no frame")?;
+    let iface = fields.next().ok_or(LineError::NoInterface)?.to_string();
+    let frame_s = fields.next().ok_or(LineError::NoFrame)?;
     // Anything after the frame (e.g. " T"/" R" direction marks) is ignored.
     let frame = parse_frame(frame_s)?;
     Ok(LogRecord {
@@ -250,12 +279,12 @@ impl<R: BufRead> LogReader<R> {
         }
     }
 
-    fn fail(&mut self, message: String) -> Option<Result<LogRecord, CandumpError>> {
+    fn fail(&mut self, error: LineError) -> Option<Result<LogRecord, CandumpError>> {
         self.done = true;
         Some(Err(CandumpError::Parse {
             source_name: self.source_name.clone(),
             line: self.line,
-            message,
+            error,
         }))
     }
 }
@@ -287,12 +316,10 @@ impl<R: BufRead> Iterator for LogReader<R> {
                 return None;
             }
             if self.buf.len() > MAX_LINE && self.buf.last() != Some(&b'\n') {
-                return self.fail(format!(
-                    "line longer than {MAX_LINE} bytes: not a candump log"
-                ));
+                return self.fail(LineError::TooLong);
             }
             let Ok(text) = std::str::from_utf8(&self.buf) else {
-                return self.fail("not UTF-8 text: not a candump log".into());
+                return self.fail(LineError::NotText);
             };
             let text = text.trim();
             // Empty lines and comments (`# …`, which canplayer skips too, and `amb-can dump`
@@ -302,7 +329,7 @@ impl<R: BufRead> Iterator for LogReader<R> {
             }
             return Some(match parse_line(text) {
                 Ok(rec) => Ok(rec),
-                Err(message) => return self.fail(message),
+                Err(e) => return self.fail(e),
             });
         }
         None

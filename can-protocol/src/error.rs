@@ -39,6 +39,30 @@ pub struct DbcLoadError {
     pub message: String,
 }
 
+/// A value given as text — a command-line argument, an environment variable — that does not
+/// read: what it was for, what came, and what is wrong with it.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("{what} '{given}': {why}")]
+pub struct BadValue {
+    /// What the value is for (`shard`, `objective`, `seconds`, an option or variable name).
+    pub what: &'static str,
+    /// The text given.
+    pub given: String,
+    /// What is wrong, or what was expected.
+    pub why: String,
+}
+
+impl BadValue {
+    /// `given` for `what` does not read, because of `why`.
+    pub fn new(what: &'static str, given: &str, why: impl Into<String>) -> BadValue {
+        BadValue {
+            what,
+            given: given.to_string(),
+            why: why.into(),
+        }
+    }
+}
+
 /// A name that is none of the names a choice has (a profile, a metric, a fault class, a
 /// search): what was being chosen, what came, and every name there is.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]

@@ -261,29 +261,126 @@ pub fn summarise(period: f64, mut late: Vec<f64>) -> Latency {
     }
 }
 
+/// Durations or latenesses counted in logarithmic bins 1 % wide (100 ns to 100 s), for runs of
+/// any length in constant memory (a controller at 4 kHz answers 14 million sets an hour): the
+/// quantiles are the upper edge of the bin of the nearest-rank sample, so at most 1 % above
+/// [`summarise`]'s, and the maximum and the count over the period are exact.
+#[derive(Clone, Debug)]
+pub struct Histogram {
+    period: f64,
+    counts: Vec<u64>,
+    n: u64,
+    max: f64,
+    over: u64,
+}
+
+const HIST_LO: f64 = 1e-7;
+const HIST_RATIO: f64 = 1.01;
+/// Bins from 100 ns to 100 s at 1 % (and one below 100 ns).
+const HIST_BINS: usize = 2084;
+
+impl Histogram {
+    /// Empty, against `period` (for the count over it).
+    pub fn new(period: f64) -> Histogram {
+        Histogram {
+            period,
+            counts: vec![0; HIST_BINS],
+            n: 0,
+            max: 0.0,
+            over: 0,
+        }
+    }
+
+    /// Count one value, s (negative and NaN count as 0).
+    pub fn add(&mut self, x: f64) {
+        let x = if x > 0.0 { x } else { 0.0 };
+        self.n += 1;
+        self.max = self.max.max(x);
+        self.over += u64::from(x > self.period);
+        let b = if x <= HIST_LO {
+            0
+        } else {
+            (((x / HIST_LO).ln() / HIST_RATIO.ln()).floor() as usize + 1).min(HIST_BINS - 1)
+        };
+        self.counts[b] += 1;
+    }
+
+    /// The figures so far.
+    pub fn latency(&self) -> Latency {
+        let q = |p: f64| {
+            if self.n == 0 {
+                return 0.0;
+            }
+            let rank = ((p * self.n as f64).ceil() as u64).clamp(1, self.n);
+            let mut seen = 0;
+            for (b, &c) in self.counts.iter().enumerate() {
+                seen += c;
+                if seen >= rank {
+                    // The bin's upper edge, never above the largest value seen.
+                    return (HIST_LO * HIST_RATIO.powi(b as i32)).min(self.max);
+                }
+            }
+            self.max
+        };
+        Latency {
+            period: self.period,
+            samples: self.n as usize,
+            p50: q(0.5),
+            p99: q(0.99),
+            max: self.max,
+            over_period: self.over,
+        }
+    }
+}
+
 /// Whether a loop at `lat.period` holds on this machine, and why not: the wake-up must come
 /// within half a period 99 % of the time (the plant's period starts there and the controller's
 /// answer must fit the rest), and never so late that the drive's watchdog, which trips after
 /// `watchdog_periods` periods without a duty set, sees one period missing beyond the normal
 /// one (max < (watchdog − 1) periods).
-pub fn holds(lat: &Latency, watchdog_periods: u32) -> Result<(), String> {
+pub fn holds(lat: &Latency, watchdog_periods: u32) -> Result<(), CannotHold> {
     let budget = f64::from(watchdog_periods.saturating_sub(1)) * lat.period;
     if lat.p99 > lat.period / 2.0 {
-        return Err(format!(
-            "p99 wake-up {:.0} µs > half the period ({:.0} µs)",
-            lat.p99 * 1e6,
-            lat.period / 2.0 * 1e6
-        ));
+        return Err(CannotHold::P99 {
+            p99: lat.p99,
+            period: lat.period,
+        });
     }
     if lat.max >= budget {
-        return Err(format!(
-            "max wake-up {:.0} µs ≥ {} periods ({:.0} µs) before the drive watchdog ({watchdog_periods} periods) trips",
-            lat.max * 1e6,
-            watchdog_periods.saturating_sub(1),
-            budget * 1e6
-        ));
+        return Err(CannotHold::Max {
+            max: lat.max,
+            budget,
+            watchdog_periods,
+        });
     }
     Ok(())
+}
+
+/// Why a control rate does not hold on this machine (see [`holds`]); figures in s.
+#[derive(Clone, Copy, Debug, Error, PartialEq)]
+pub enum CannotHold {
+    /// The wake-up's 99th percentile is beyond half the period.
+    #[error("p99 wake-up {:.0} µs > half the period ({:.0} µs)", .p99 * 1e6, .period / 2.0 * 1e6)]
+    P99 {
+        /// The 99th percentile of the wake-up latency, s.
+        p99: f64,
+        /// The control period, s.
+        period: f64,
+    },
+    /// The latest wake-up reaches the periods that the drive watchdog allows beyond the
+    /// normal one.
+    #[error(
+        "max wake-up {:.0} µs ≥ {} periods ({:.0} µs) before the drive watchdog ({watchdog_periods} periods) trips",
+        .max * 1e6, .watchdog_periods.saturating_sub(1), .budget * 1e6
+    )]
+    Max {
+        /// The latest wake-up, s.
+        max: f64,
+        /// (watchdog − 1) periods, s.
+        budget: f64,
+        /// Periods without a duty set before the drive's watchdog trips.
+        watchdog_periods: u32,
+    },
 }
 
 #[cfg(test)]
@@ -306,6 +403,30 @@ mod tests {
     }
 
     #[test]
+    fn the_histogram_is_within_a_percent_of_the_exact_quantiles() {
+        // 10 000 values spread over four decades, and the exact figures of the same sample.
+        let xs: Vec<f64> = (0..10_000)
+            .map(|k| 1e-6 * 10f64.powf(4.0 * ((k * 7919) % 10_000) as f64 / 10_000.0))
+            .collect();
+        let mut h = Histogram::new(250e-6);
+        for &x in &xs {
+            h.add(x);
+        }
+        let (got, exact) = (h.latency(), summarise(250e-6, xs));
+        assert_eq!(got.samples, exact.samples);
+        assert_eq!(got.max, exact.max);
+        assert_eq!(got.over_period, exact.over_period);
+        for (g, e) in [(got.p50, exact.p50), (got.p99, exact.p99)] {
+            assert!(g >= e && g <= e * 1.01 + 1e-12, "{g} against {e}");
+        }
+        let mut one = Histogram::new(1.0);
+        one.add(-1.0);
+        one.add(f64::NAN);
+        assert_eq!(one.latency().max, 0.0);
+        assert_eq!(Histogram::new(1.0).latency().samples, 0);
+    }
+
+    #[test]
     fn a_rate_holds_within_half_a_period_and_short_of_the_watchdog() {
         let lat = |p99: f64, max: f64| Latency {
             period: 250e-6,
@@ -318,12 +439,12 @@ mod tests {
         // 4-period watchdog at 250 µs: max must stay below 3 periods = 750 µs.
         assert!(holds(&lat(100e-6, 700e-6), 4).is_ok());
         assert!(holds(&lat(125e-6, 749e-6), 4).is_ok());
-        let e = holds(&lat(126e-6, 300e-6), 4).unwrap_err();
+        let e = holds(&lat(126e-6, 300e-6), 4).unwrap_err().to_string();
         assert!(
             e.contains("p99 wake-up 126 µs > half the period (125 µs)"),
             "{e}"
         );
-        let e = holds(&lat(100e-6, 750e-6), 4).unwrap_err();
+        let e = holds(&lat(100e-6, 750e-6), 4).unwrap_err().to_string();
         assert!(e.contains("≥ 3 periods (750 µs)"), "{e}");
     }
 

@@ -98,9 +98,26 @@ pub fn fuzz_cases() -> u32 {
 
 /// A timeout in seconds: finite, positive and no longer than a year (what a `Duration` holds
 /// comfortably).
-pub fn positive_seconds(s: &str) -> Result<f64, String> {
+pub fn positive_seconds(s: &str) -> Result<f64, crate::error::BadValue> {
+    seconds_in(s, 0.0, false, 3.2e7)
+}
+
+/// A number of seconds in `(lo, hi]` (`lo_closed`: `[lo, hi]`).
+pub fn seconds_in(
+    s: &str,
+    lo: f64,
+    lo_closed: bool,
+    hi: f64,
+) -> Result<f64, crate::error::BadValue> {
     match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 && v <= 3.2e7 => Ok(v),
-        _ => Err(format!("'{s}' is not a number of seconds in (0, 3.2e7]")),
+        Ok(v) if v.is_finite() && (v > lo || (lo_closed && v == lo)) && v <= hi => Ok(v),
+        _ => Err(crate::error::BadValue::new(
+            "seconds",
+            s,
+            format!(
+                "not a number in {}{lo}, {hi}]",
+                if lo_closed { "[" } else { "(" }
+            ),
+        )),
     }
 }

@@ -511,11 +511,15 @@ fn shm_frames_cross_processes_in_order_and_dead_nodes_are_removed() {
             })
             .count()
     };
-    assert_eq!(
-        bells(&base.join("p")),
-        2,
-        "the live dump's and the dead one's"
-    );
+    // The live dump saw the dead one's connection close and its bell refuse: it removed its
+    // files. A node killed with nobody on the bus leaves them until the next node joins: a
+    // bell nobody listens at stands for one.
+    let t0 = std::time::Instant::now();
+    while bells(&base.join("p")) > 1 && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(bells(&base.join("p")), 1, "the live dump's");
+    dead_socket(&base.join("p").join("0000dead.bell"));
     rt().block_on(async {
         let mut tx = ShmBus::open_in(&base, "p", BusOptions::default()).unwrap();
         assert_eq!(tx.stats().peers_removed, 1, "the dead node's bell refused");
@@ -532,6 +536,42 @@ fn shm_frames_cross_processes_in_order_and_dead_nodes_are_removed() {
         }
     });
     assert_dump_got(child, n);
+    let _ = std::fs::remove_dir_all(&xdg);
+}
+
+#[test]
+fn shm_a_reader_killed_mid_run_is_swept_by_the_node_that_stays() {
+    // A node on the bus, a dump that joins it and is SIGKILLed: the node's next polls see the
+    // connection close and the bell refuse, and remove the dump's bell and ring, with nobody
+    // joining or leaving afterwards.
+    let xdg = tmp_base("killed-reader");
+    std::fs::create_dir_all(&xdg).unwrap();
+    let base = xdg.join("amb-hil");
+    let dir = base.join("k");
+    let files = || std::fs::read_dir(&dir).unwrap().count();
+    rt().block_on(async {
+        let mut tx = ShmBus::open_in(&base, "k", BusOptions::default()).unwrap();
+        let ready = xdg.join("ready");
+        let mut dump = spawn_dump(&xdg, "local:k", 1_000_000, &ready);
+        wait_for(&ready);
+        while tx.peer_count() < 1 {
+            tx.try_recv().unwrap();
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        tx.send(&frame(0)).unwrap();
+        assert_eq!(files(), 4, "two bells, two rings");
+        dump.kill().unwrap();
+        dump.wait().unwrap();
+        let t0 = std::time::Instant::now();
+        while files() > 2 && t0.elapsed() < Duration::from_secs(5) {
+            tx.try_recv().unwrap();
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        assert_eq!(files(), 2, "only our bell and ring are left");
+        assert_eq!(tx.stats().peers_removed, 1);
+        assert_eq!(tx.peer_count(), 0);
+        tx.send(&frame(1)).unwrap();
+    });
     let _ = std::fs::remove_dir_all(&xdg);
 }
 

@@ -35,25 +35,42 @@ pub struct CutPlan {
 impl CutPlan {
     /// Check the announced values against the tool: finite, feed and depth ≥ 0, depth below
     /// the tool radius, approach ≥ 0.
-    pub fn validate(&self, tool_radius: f64) -> Result<(), String> {
+    pub fn validate(&self, tool_radius: f64) -> Result<(), CutPlanError> {
         let CutPlan {
             feed,
             depth,
             approach,
         } = *self;
         if !(feed.is_finite() && feed >= 0.0) {
-            return Err(format!("feed must be ≥ 0 m/s, got {feed}"));
+            return Err(CutPlanError::Feed(feed));
         }
         if !(depth.is_finite() && depth > 0.0 && depth < tool_radius) {
-            return Err(format!(
-                "depth of cut must be in (0, {tool_radius}) m, got {depth}"
-            ));
+            return Err(CutPlanError::Depth { depth, tool_radius });
         }
         if !(approach.is_finite() && approach >= 0.0) {
-            return Err(format!("approach must be ≥ 0 m, got {approach}"));
+            return Err(CutPlanError::Approach(approach));
         }
         Ok(())
     }
+}
+
+/// An announced cut the controller cannot plan for (values in m and m/s).
+#[derive(Clone, Copy, Debug, thiserror::Error, PartialEq)]
+pub enum CutPlanError {
+    /// A feed below 0 or not finite, m/s.
+    #[error("feed must be ≥ 0 m/s, got {0}")]
+    Feed(f64),
+    /// A depth of cut not inside the tool's radius, m.
+    #[error("depth of cut must be in (0, {tool_radius}) m, got {depth}")]
+    Depth {
+        /// The announced depth, m.
+        depth: f64,
+        /// The tool's radius, m.
+        tool_radius: f64,
+    },
+    /// An approach below 0 or not finite, m.
+    #[error("approach must be ≥ 0 m, got {0}")]
+    Approach(f64),
 }
 
 /// The controller's board and its force prediction.

@@ -145,10 +145,10 @@ struct Node {
     /// E2E counters: duty sets (without a sensor counter to echo), HB_CTL, TEL_CTL.
     counters: [u8; 3],
     host_rx: E2eReceivers,
-    /// Compute time of each answered cycle, s.
-    compute: Vec<f64>,
-    /// Sensor set in → duty set out of each answered cycle, s.
-    latency: Vec<f64>,
+    /// Compute time of the answered cycles, s (constant memory however long the run).
+    compute: can_protocol::rt::Histogram,
+    /// Sensor set in → duty set out of the answered cycles, s.
+    latency: can_protocol::rt::Histogram,
     started: Instant,
     period: f64,
     dc_nominal: f64,
@@ -243,8 +243,8 @@ impl Node {
             report: ControllerReport::default(),
             counters: [0; 3],
             host_rx: E2eReceivers::default(),
-            compute: Vec::new(),
-            latency: Vec::new(),
+            compute: can_protocol::rt::Histogram::new(cfg.tuning.period),
+            latency: can_protocol::rt::Histogram::new(cfg.tuning.period),
             started: Instant::now(),
             period: cfg.tuning.period,
             dc_nominal: cfg.spindle.drive.dc_link,
@@ -270,17 +270,24 @@ impl Node {
     /// Send a heartbeat if the state changed since the last one (the transitions are logged
     /// and reported).
     async fn announce(&mut self) -> anyhow::Result<()> {
+        if let Some(f) = self.take_transitions() {
+            self.bus.send(&f).await?;
+        }
+        Ok(())
+    }
+
+    /// The transitions since the last heartbeat, logged and reported, and the heartbeat that
+    /// announces them (none without a transition).
+    fn take_transitions(&mut self) -> Option<CanFrame> {
         if self.ctl.transitions.is_empty() {
-            return Ok(());
+            return None;
         }
         let list: Vec<_> = self.ctl.transitions.drain(..).collect();
         for (s, c) in list {
             tracing::info!(state = ?s, cause = ?c, "transition");
             self.report.transitions.push((s.to_string(), c.to_string()));
         }
-        let f = self.heartbeat();
-        self.bus.send(&f).await?;
-        Ok(())
+        Some(self.heartbeat())
     }
 
     /// No sensor set within the timeout. After the plant announced its end the silence is
@@ -347,35 +354,36 @@ impl Node {
             dc_link: self.codec.dc_link().unwrap_or(self.dc_nominal),
         });
         self.report.cycles += 1;
-        let mut frames = Vec::with_capacity(2);
+        let mut frames = Vec::with_capacity(5);
+        // A state change of this cycle is announced before the duty set (the transitions are
+        // logged and reported).
+        if let Some(hb) = self.take_transitions() {
+            frames.push(hb);
+        }
         // The duty set echoes the sensor set's counter where it has one.
         let counter = self.codec.last_counter().unwrap_or(self.counters[0]);
         self.codec
             .encode_duties(&DutySet { duties: out.duties }, counter, &mut frames);
         self.counters[0] = self.counters[0].wrapping_add(1);
-        // A state change of this cycle is announced before the duty set: the plant starts its
-        // next period on the duty set, so a heartbeat after it would race that period's
-        // telemetry, and the recorder would stamp the change one period late in some runs
-        // (fault_sensor_stuck's detection time: 9.75 or 10 ms).
-        self.announce().await?;
-        for f in &frames {
-            self.bus.send(f).await?;
-        }
+        // The cycle's frames go out as one batch: the duty set, then its telemetry and every
+        // 0.1 s a heartbeat. The plant starts its next period on the duty set, so a frame sent
+        // after it would race that period's telemetry, and the recorder would file it one
+        // period late in some runs (fault_sensor_stuck's detection time: 9.75 or 10 ms). The
+        // compute time is the cycle's up to the batch; the latency ends when it is out.
         let dt = t_in.elapsed().as_secs_f64();
-        self.compute.push(dt);
-        self.latency
-            .push(can_protocol::bus::now_ns().saturating_sub(rx_ns) as f64 * 1e-9);
-        let tel = telemetry(&out, self.ctl.state(), dt).encode(self.counters[2]);
+        frames.push(telemetry(&out, self.ctl.state(), dt).encode(self.counters[2]));
         self.counters[2] = self.counters[2].wrapping_add(1);
-        self.bus.send(&tel).await?;
         if self
             .report
             .cycles
             .is_multiple_of(((0.1 / self.period).round() as u64).max(1))
         {
-            let f = self.heartbeat();
-            self.bus.send(&f).await?;
+            frames.push(self.heartbeat());
         }
+        self.bus.send_all(&frames).await?;
+        self.compute.add(dt);
+        self.latency
+            .add(can_protocol::bus::now_ns().saturating_sub(rx_ns) as f64 * 1e-9);
         Ok(())
     }
 
@@ -465,8 +473,8 @@ impl Node {
         report_path: Option<std::path::PathBuf>,
     ) -> anyhow::Result<ControllerReport> {
         self.report.lost = self.codec.lost;
-        fill_report(&mut self.report, &self.ctl, &mut self.compute);
-        let lat = can_protocol::rt::summarise(self.period, std::mem::take(&mut self.latency));
+        fill_report(&mut self.report, &self.ctl, &self.compute);
+        let lat = self.latency.latency();
         self.report.latency_p50_s = lat.p50;
         self.report.latency_p99_s = lat.p99;
         self.report.latency_max_s = lat.max;
@@ -518,8 +526,12 @@ fn telemetry(out: &crate::cycle::Output, state: State, dt: f64) -> TelCtl {
 
 /// The report's figures of the control law at the end: compute-time quantiles, state, runout,
 /// learning and the prefilter's identification.
-fn fill_report(report: &mut ControllerReport, ctl: &Controller, compute: &mut Vec<f64>) {
-    let c = can_protocol::rt::summarise(0.0, std::mem::take(compute));
+fn fill_report(
+    report: &mut ControllerReport,
+    ctl: &Controller,
+    compute: &can_protocol::rt::Histogram,
+) {
+    let c = compute.latency();
     report.compute_p50_s = c.p50;
     report.compute_p99_s = c.p99;
     report.compute_max_s = c.max;

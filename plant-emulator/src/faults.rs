@@ -141,7 +141,7 @@ impl FaultClass {
     }
 
     /// Check a parameter's range; the error says what is expected.
-    pub fn check_param(self, p: f64) -> Result<(), String> {
+    pub fn check_param(self, p: f64) -> Result<(), FaultError> {
         use FaultClass::*;
         let ok = p.is_finite()
             && match self {
@@ -156,17 +156,18 @@ impl FaultClass {
         if ok {
             Ok(())
         } else {
-            Err(format!(
-                "parameter {p} out of range for {} ({})",
-                self.snake_name(),
-                match self {
-                    LossRandom | CorruptCrc | Duplicate | EncoderMissingCounts =>
-                        "a probability in [0, 1]",
+            Err(FaultError::ParamRange {
+                class: self,
+                param: p,
+                expected: match self {
+                    LossRandom | CorruptCrc | Duplicate | EncoderMissingCounts => {
+                        "a probability in [0, 1]"
+                    }
                     DcLinkSag => "the remaining fraction of U_dc, in [0, 1]",
                     ExtraLatency | LatencyJitter => "seconds in [0, 1]",
                     _ => "a finite, non-negative number",
-                }
-            ))
+                },
+            })
         }
     }
 }
@@ -194,8 +195,63 @@ impl FromStr for FaultClass {
     }
 }
 
+/// A fault that cannot be: its class, target, parameter or times.
+#[derive(Clone, Debug, thiserror::Error, PartialEq)]
+pub enum FaultError {
+    /// No such fault class.
+    #[error(transparent)]
+    Class(#[from] can_protocol::error::UnknownName),
+    /// A target that is neither one of the class's names nor a number.
+    #[error("bad fault target '{target}' for {class}")]
+    Target {
+        /// The fault's class.
+        class: FaultClass,
+        /// The target as given.
+        target: String,
+    },
+    /// A target number beyond the class's targets.
+    #[error("target {target} out of range for {class} (0..={})", .class.max_target())]
+    TargetRange {
+        /// The fault's class.
+        class: FaultClass,
+        /// The target number.
+        target: u8,
+    },
+    /// A parameter outside the class's range.
+    #[error("parameter {param} out of range for {class} ({expected})")]
+    ParamRange {
+        /// The fault's class.
+        class: FaultClass,
+        /// The parameter as given (SI units).
+        param: f64,
+        /// What the class expects.
+        expected: &'static str,
+    },
+    /// A fault in the command-line syntax that does not read.
+    #[error("fault '{fault}': {why}")]
+    Syntax {
+        /// The fault as given.
+        fault: String,
+        /// What does not read.
+        why: String,
+    },
+    /// A start before 0 or a duration not above 0, s.
+    #[error("{what} must be {bound}, got {value}")]
+    Time {
+        /// `at_s`, `duration_s`, or the part of the fault syntax.
+        what: &'static str,
+        /// "≥ 0" or "> 0".
+        bound: &'static str,
+        /// The value given, s.
+        value: f64,
+    },
+    /// A TOML target that is neither a string nor an integer.
+    #[error("target must be a name or a number, got {0}")]
+    TargetType(String),
+}
+
 /// Parse a target given by name or number for a class.
-pub fn parse_target(class: FaultClass, s: &str) -> Result<u8, String> {
+pub fn parse_target(class: FaultClass, s: &str) -> Result<u8, FaultError> {
     use FaultClass::*;
     // Names belong to the classes they make sense for.
     let named = match class {
@@ -218,20 +274,15 @@ pub fn parse_target(class: FaultClass, s: &str) -> Result<u8, String> {
             .map(|n| n - 1),
         _ => None,
     };
-    if named.is_none() && s.parse::<u8>().is_err() {
-        return Err(format!("bad fault target '{s}' for {class}"));
-    }
     let t = match named {
         Some(t) => t,
-        None => s
-            .parse::<u8>()
-            .map_err(|_| format!("bad fault target '{s}' for {class}"))?,
+        None => s.parse::<u8>().map_err(|_| FaultError::Target {
+            class,
+            target: s.into(),
+        })?,
     };
     if t > class.max_target() {
-        return Err(format!(
-            "target {t} out of range for {class} (0..={})",
-            class.max_target()
-        ));
+        return Err(FaultError::TargetRange { class, target: t });
     }
     Ok(t)
 }
@@ -275,19 +326,19 @@ impl fmt::Display for Fault {
 }
 
 impl FromStr for Fault {
-    type Err = String;
+    type Err = FaultError;
     /// `CLASS[:TARGET[:PARAM]]@START[+DURATION]`, e.g. `sensor_stuck:front_y@0.5+0.1`,
     /// `loss_random:to_plant:0.05@1.0+0.5`, `dc_link_sag::0.6@0.8`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let (what, when) = s.split_once('@').ok_or_else(|| {
-            format!("fault '{s}': expected CLASS[:TARGET[:PARAM]]@START[+DURATION]")
-        })?;
+        let syntax = |why: String| FaultError::Syntax {
+            fault: s.into(),
+            why,
+        };
+        let (what, when) = s
+            .split_once('@')
+            .ok_or_else(|| syntax("expected CLASS[:TARGET[:PARAM]]@START[+DURATION]".into()))?;
         let mut parts = what.split(':');
-        let class: FaultClass = parts
-            .next()
-            .unwrap_or("")
-            .parse()
-            .map_err(|e: can_protocol::error::UnknownName| e.to_string())?;
+        let class: FaultClass = parts.next().unwrap_or("").parse()?;
         let target = match parts.next() {
             None | Some("") => 0,
             Some(t) => parse_target(class, t)?,
@@ -296,14 +347,14 @@ impl FromStr for Fault {
             None | Some("") => 0.0,
             Some(p) => p
                 .parse::<f64>()
-                .map_err(|_| format!("fault '{s}': bad parameter '{p}'"))?,
+                .map_err(|_| syntax(format!("bad parameter '{p}'")))?,
         };
         if parts.next().is_some() {
-            return Err(format!("fault '{s}': too many ':' fields"));
+            return Err(syntax("too many ':' fields".into()));
         }
         class
             .check_param(param)
-            .map_err(|e| format!("fault '{s}': {e}"))?;
+            .map_err(|e| syntax(e.to_string()))?;
         let (start, duration) = match when.split_once('+') {
             Some((a, d)) => (a, Some(d)),
             None => (when, None),
@@ -312,14 +363,14 @@ impl FromStr for Fault {
             .parse()
             .ok()
             .filter(|v: &f64| v.is_finite() && *v >= 0.0)
-            .ok_or_else(|| format!("fault '{s}': bad start time '{start}'"))?;
+            .ok_or_else(|| syntax(format!("bad start time '{start}'")))?;
         let duration = match duration {
             None => None,
             Some(d) => Some(
                 d.parse::<f64>()
                     .ok()
                     .filter(|v| v.is_finite() && *v > 0.0)
-                    .ok_or_else(|| format!("fault '{s}': bad duration '{d}'"))?,
+                    .ok_or_else(|| syntax(format!("bad duration '{d}'")))?,
             ),
         };
         Ok(Fault {
@@ -662,17 +713,25 @@ mod tests {
         assert_eq!((f.target, f.duration), (2, None));
         let f: Fault = "sensor_stuck:rear_z@0".parse().unwrap();
         assert_eq!(f.target, 3);
-        for bad in [
-            "nope@1",
-            "loss_random:to_plant:2@1",
-            "sensor_dead:coil9@1",
-            "coil_open:coil9@1",
-            "dc_link_sag::0.5",
-            "dc_link_sag::0.5@-1",
-            "dc_link_sag::0.5@1+0",
+        // Each mistake is named for what it is.
+        for (bad, want) in [
+            ("nope@1", "unknown fault class 'nope'"),
+            (
+                "loss_random:to_plant:2@1",
+                "fault 'loss_random:to_plant:2@1': parameter 2 out of range for loss_random (a probability in [0, 1])",
+            ),
+            ("sensor_dead:coil9@1", "bad fault target 'coil9' for sensor_dead"),
+            ("coil_open:coil9@1", "bad fault target 'coil9' for coil_open"),
+            ("coil_open:9@1", "target 9 out of range for coil_open (0..=7)"),
+            (
+                "dc_link_sag::0.5",
+                "fault 'dc_link_sag::0.5': expected CLASS[:TARGET[:PARAM]]@START[+DURATION]",
+            ),
+            ("dc_link_sag::0.5@-1", "fault 'dc_link_sag::0.5@-1': bad start time '-1'"),
+            ("dc_link_sag::0.5@1+0", "fault 'dc_link_sag::0.5@1+0': bad duration '0'"),
         ] {
-            let e = bad.parse::<Fault>().unwrap_err();
-            assert!(!e.is_empty(), "{bad}");
+            let e = bad.parse::<Fault>().unwrap_err().to_string();
+            assert!(e.starts_with(want), "{bad}: {e}");
         }
     }
 

@@ -44,31 +44,26 @@ pub struct Step {
 impl SweepSpec {
     /// Check the ranges against the sampling period (the highest frequency must stay below
     /// the Nyquist frequency).
-    pub fn validate(&self, period: f64) -> Result<(), String> {
+    pub fn validate(&self, period: f64) -> Result<(), SweepError> {
         if self.probes.is_empty() || self.probes.iter().any(|&p| p > 4) {
-            return Err("sweep: give one or more probes".into());
+            return Err(SweepError::Probes);
         }
         if !(self.amplitude.is_finite() && self.amplitude > 0.0) {
-            return Err(format!(
-                "sweep: amplitude must be > 0, got {}",
-                self.amplitude
-            ));
+            return Err(SweepError::Amplitude(self.amplitude));
         }
         let nyquist = 0.5 / period;
         if !(self.f_min > 0.0 && self.f_min < self.f_max && self.f_max < nyquist) {
-            return Err(format!(
-                "sweep: need 0 < f_min < f_max < {nyquist} Hz (Nyquist), got {} .. {} Hz",
-                self.f_min, self.f_max
-            ));
+            return Err(SweepError::Frequencies {
+                f_min: self.f_min,
+                f_max: self.f_max,
+                nyquist,
+            });
         }
         if self.points < 2 || self.points > 1000 {
-            return Err(format!(
-                "sweep: points must be in 2..=1000, got {}",
-                self.points
-            ));
+            return Err(SweepError::Points(self.points));
         }
         if !(self.start.is_finite() && self.start >= 0.0) {
-            return Err(format!("sweep: start must be ≥ 0, got {}", self.start));
+            return Err(SweepError::Start(self.start));
         }
         Ok(())
     }
@@ -172,18 +167,65 @@ impl std::fmt::Display for SweepSpec {
     }
 }
 
+/// A sweep that does not read or cannot be run (figures in SI units, amplitude in m).
+#[derive(Clone, Debug, thiserror::Error, PartialEq)]
+pub enum SweepError {
+    /// Not `PROBE[+PROBE…]:AMPLITUDE_UM:F_MIN_HZ:F_MAX_HZ:POINTS@START_S`.
+    #[error("sweep '{0}': expected PROBE[+PROBE…]:AMPLITUDE_UM:F_MIN_HZ:F_MAX_HZ:POINTS@START_S")]
+    Syntax(String),
+    /// A probe name that is none of the spindle's probes.
+    #[error("sweep '{spec}': unknown probe '{probe}' (one of {})", spindle::file::PROBE_NAMES.join(", "))]
+    UnknownProbe {
+        /// The sweep as given.
+        spec: String,
+        /// The name that is no probe.
+        probe: String,
+    },
+    /// A field that is not a number (or, for the points, not a count).
+    #[error("sweep '{spec}': '{value}' is not a {what}")]
+    NotANumber {
+        /// The sweep as given.
+        spec: String,
+        /// The field as given.
+        value: String,
+        /// "number" or "count".
+        what: &'static str,
+    },
+    /// No probe, or a probe index beyond the five.
+    #[error("sweep: give one or more probes")]
+    Probes,
+    /// An amplitude that is not above 0, m.
+    #[error("sweep: amplitude must be > 0, got {0}")]
+    Amplitude(f64),
+    /// Frequencies not in 0 < f_min < f_max < Nyquist, Hz.
+    #[error("sweep: need 0 < f_min < f_max < {nyquist} Hz (Nyquist), got {f_min} .. {f_max} Hz")]
+    Frequencies {
+        /// Lowest frequency, Hz.
+        f_min: f64,
+        /// Highest frequency, Hz.
+        f_max: f64,
+        /// Half the sampling rate, Hz.
+        nyquist: f64,
+    },
+    /// A number of points outside 2..=1000.
+    #[error("sweep: points must be in 2..=1000, got {0}")]
+    Points(u32),
+    /// A start before 0, s.
+    #[error("sweep: start must be ≥ 0, got {0}")]
+    Start(f64),
+}
+
 impl std::str::FromStr for SweepSpec {
-    type Err = String;
+    type Err = SweepError;
     /// `PROBE[+PROBE…]:AMPLITUDE_UM:F_MIN_HZ:F_MAX_HZ:POINTS@START_S`, e.g.
     /// `front_y+rear_y:2:10:1500:24@0.5`.
-    fn from_str(s: &str) -> Result<SweepSpec, String> {
-        let usage = "expected PROBE[+PROBE…]:AMPLITUDE_UM:F_MIN_HZ:F_MAX_HZ:POINTS@START_S";
+    fn from_str(s: &str) -> Result<SweepSpec, SweepError> {
         let (body, start) = s
             .split_once('@')
-            .ok_or_else(|| format!("sweep '{s}': {usage}"))?;
+            .ok_or_else(|| SweepError::Syntax(s.into()))?;
         let parts: Vec<&str> = body.split(':').collect();
         if parts.len() != 5 {
-            return Err(format!("sweep '{s}': {usage}"));
+            return Err(SweepError::Syntax(s.into()));
         }
         let probes = parts[0]
             .split('+')
@@ -191,19 +233,18 @@ impl std::str::FromStr for SweepSpec {
                 spindle::file::PROBE_NAMES
                     .iter()
                     .position(|p| *p == n.trim())
-                    .ok_or_else(|| {
-                        format!(
-                            "sweep '{s}': unknown probe '{n}' (one of {})",
-                            spindle::file::PROBE_NAMES.join(", ")
-                        )
+                    .ok_or_else(|| SweepError::UnknownProbe {
+                        spec: s.into(),
+                        probe: n.into(),
                     })
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let num = |v: &str| {
-            v.trim()
-                .parse::<f64>()
-                .map_err(|_| format!("sweep '{s}': '{v}' is not a number"))
+        let not = |v: &str, what| SweepError::NotANumber {
+            spec: s.into(),
+            value: v.into(),
+            what,
         };
+        let num = |v: &str| v.trim().parse::<f64>().map_err(|_| not(v, "number"));
         Ok(SweepSpec {
             probes,
             amplitude: num(parts[1])? * 1e-6,
@@ -212,7 +253,7 @@ impl std::str::FromStr for SweepSpec {
             points: parts[4]
                 .trim()
                 .parse()
-                .map_err(|_| format!("sweep '{s}': points '{}' is not a count", parts[4]))?,
+                .map_err(|_| not(parts[4], "count"))?,
             start: num(start)?,
         })
     }
@@ -229,7 +270,11 @@ mod tests {
         assert!((s.amplitude - 2e-6).abs() < 1e-18);
         assert_eq!(s.to_string().parse::<SweepSpec>().unwrap(), s);
         assert!(s.validate(250e-6).is_ok());
-        assert!(s.validate(1e-3).unwrap_err().contains("Nyquist"));
+        assert!(s
+            .validate(1e-3)
+            .unwrap_err()
+            .to_string()
+            .contains("Nyquist"));
         let f = s.frequencies();
         assert!((f[0] - 10.0).abs() < 1e-9 && (f[4] - 1500.0).abs() < 1e-9);
         // Geometric spacing.
@@ -252,6 +297,7 @@ mod tests {
         assert!("front_x:2:10:100:5@0"
             .parse::<SweepSpec>()
             .unwrap_err()
+            .to_string()
             .contains("front_x"));
         assert!("front_y:2:10:100@0".parse::<SweepSpec>().is_err());
     }

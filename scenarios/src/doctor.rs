@@ -5,7 +5,7 @@
 use std::fmt::Write;
 use std::time::Duration;
 
-use can_protocol::rt::{self, Latency};
+use can_protocol::rt::{self, CannotHold, Latency};
 use can_protocol::Profile;
 use plant_emulator::process::{Clock, DEFAULT_WATCHDOG_PERIODS};
 
@@ -16,27 +16,27 @@ pub const TRIAL_PRIORITY: i32 = 80;
 
 /// The wake-up latency of one profile's period, under the normal policy and (where permitted)
 /// under SCHED_FIFO.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct RateCheck {
     /// The profile whose period was measured.
     pub profile: Profile,
     /// Normal (time-sharing) policy.
     pub normal: Latency,
-    /// SCHED_FIFO at [`TRIAL_PRIORITY`], or why it could not be taken.
-    pub fifo: Result<Latency, String>,
+    /// SCHED_FIFO at [`TRIAL_PRIORITY`], or why it could not be taken (`None`: not tried).
+    pub fifo: Result<Latency, Option<rt::RtError>>,
 }
 
 impl RateCheck {
     /// Whether the real-time clock holds this rate here under the normal policy — what `hil
     /// run --clock realtime` runs its plant and controller with — for a drive watchdog of
     /// `watchdog_periods` (see [`rt::holds`]).
-    pub fn verdict(&self, watchdog_periods: u32) -> Result<(), String> {
+    pub fn verdict(&self, watchdog_periods: u32) -> Result<(), CannotHold> {
         rt::holds(&self.normal, watchdog_periods)
     }
 
     /// The same under SCHED_FIFO (the processes' `--rt-priority`); `None` when it could not
     /// be measured.
-    pub fn fifo_verdict(&self, watchdog_periods: u32) -> Option<Result<(), String>> {
+    pub fn fifo_verdict(&self, watchdog_periods: u32) -> Option<Result<(), CannotHold>> {
         self.fifo
             .as_ref()
             .ok()
@@ -53,7 +53,7 @@ pub fn check_rate_normal(profile: Profile, each: Duration) -> RateCheck {
         normal: std::thread::spawn(move || rt::wakeup_latency(period, each))
             .join()
             .expect("latency thread"),
-        fifo: Err("not measured".into()),
+        fifo: Err(None),
     }
 }
 
@@ -65,7 +65,7 @@ pub fn check_rate(profile: Profile, each: Duration) -> RateCheck {
         .join()
         .expect("latency thread");
     let fifo = std::thread::spawn(move || {
-        rt::fifo(TRIAL_PRIORITY).map_err(|e| e.to_string())?;
+        rt::fifo(TRIAL_PRIORITY).map_err(Some)?;
         let l = rt::wakeup_latency(period, each);
         rt::normal();
         Ok(l)
@@ -101,11 +101,11 @@ pub fn can_interfaces() -> Vec<(String, bool)> {
 }
 
 /// Whether this kernel opens raw CAN sockets (the `can` and `can-raw` modules).
-pub fn can_sockets() -> Result<(), String> {
+pub fn can_sockets() -> std::io::Result<()> {
     // SAFETY: socket(2) with constant arguments; the descriptor is closed at once.
     let fd = unsafe { libc::socket(libc::PF_CAN, libc::SOCK_RAW, libc::CAN_RAW) };
     if fd < 0 {
-        return Err(std::io::Error::last_os_error().to_string());
+        return Err(std::io::Error::last_os_error());
     }
     // SAFETY: closing the descriptor just opened.
     unsafe { libc::close(fd) };
@@ -166,9 +166,12 @@ pub fn report(each: Duration) -> String {
         match &c.fifo {
             Ok(l) => line(&mut o, &format!("SCHED_FIFO {TRIAL_PRIORITY}"), l),
             Err(e) => {
+                let why = e
+                    .as_ref()
+                    .map_or("not measured".to_string(), |e| e.to_string());
                 let _ = writeln!(
                     o,
-                    "  {rate:<22} SCHED_FIFO {TRIAL_PRIORITY:<5} not permitted: {e}"
+                    "  {rate:<22} SCHED_FIFO {TRIAL_PRIORITY:<5} not permitted: {why}"
                 );
             }
         }
@@ -220,7 +223,7 @@ pub fn report(each: Duration) -> String {
         o,
         "\nthe real-time clock here (p99 within half a period, max short of the default {DEFAULT_WATCHDOG_PERIODS}-period drive watchdog):"
     );
-    let say = |v: Option<Result<(), String>>| match v {
+    let say = |v: Option<Result<(), CannotHold>>| match v {
         Some(Ok(())) => "holds".to_string(),
         Some(Err(why)) => format!("cannot hold: {why}"),
         None => "unknown (not permitted here)".to_string(),
@@ -240,11 +243,8 @@ pub fn report(each: Duration) -> String {
 
 /// `hil doctor --seconds`: long enough for a p99 of a few hundred wake-ups, short enough to
 /// be a check (at most 10 min).
-pub fn parse_seconds(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if (0.05..=600.0).contains(&v) => Ok(v),
-        _ => Err(format!("'{s}' is not a number of seconds in [0.05, 600]")),
-    }
+pub fn parse_seconds(s: &str) -> Result<f64, can_protocol::error::BadValue> {
+    can_protocol::shell::seconds_in(s, 0.05, true, 600.0)
 }
 
 /// Before real-time runs: half a second of `hil doctor`'s measurement at each profile's

@@ -157,7 +157,10 @@ pub fn report(rt: &tokio::runtime::Runtime, opts: &ReportOptions) -> anyhow::Res
         let (sc, _) = runs.get(base)?;
         let set = settings
             .iter()
-            .map(|s| s.parse().map_err(|e: String| anyhow::anyhow!(e)))
+            .map(|s| {
+                s.parse::<spindle::file::Setting>()
+                    .map_err(anyhow::Error::from)
+            })
             .collect::<anyhow::Result<Vec<_>>>()?;
         let sc = sc.with_settings(&set)?;
         let so = StudyOptions {

@@ -452,7 +452,7 @@ fn sweep_spec(
         start: sf.start_s,
     };
     spec.validate(profile.period())
-        .map_err(|e| bad("sensitivity", e))?;
+        .map_err(|e| bad("sensitivity", e.to_string()))?;
     if spec.end() > duration {
         return Err(bad(
             "sensitivity",

@@ -8,6 +8,7 @@
 //! written out here: `std`'s hasher may change between Rust releases, and shards built with
 //! two toolchains must agree.
 
+use can_protocol::error::BadValue;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -53,7 +54,7 @@ impl Shard {
 
     /// The shard given on the command line, else the one of a Kubernetes Indexed Job
     /// (`JOB_COMPLETION_INDEX`, 0-based, of `JOB_COMPLETIONS`), else the whole set.
-    pub fn resolve(arg: Option<Shard>) -> Result<Shard, String> {
+    pub fn resolve(arg: Option<Shard>) -> Result<Shard, BadValue> {
         if let Some(s) = arg {
             return Ok(s);
         }
@@ -64,44 +65,46 @@ impl Shard {
     }
 
     /// The shard of an Indexed Job from its two variables' values (tests pass them in).
-    pub fn from_env(index: Option<&str>, count: Option<&str>) -> Result<Shard, String> {
+    pub fn from_env(index: Option<&str>, count: Option<&str>) -> Result<Shard, BadValue> {
         match (index, count) {
             (None, _) => Ok(Shard::ALL),
             (Some(i), Some(n)) => {
                 let i: u64 = i.trim().parse().map_err(|_| {
-                    format!("JOB_COMPLETION_INDEX = '{i}' is not a non-negative integer")
+                    BadValue::new("JOB_COMPLETION_INDEX", i, "not a non-negative integer")
                 })?;
                 let n: u64 = n
                     .trim()
                     .parse()
-                    .map_err(|_| format!("JOB_COMPLETIONS = '{n}' is not a positive integer"))?;
+                    .map_err(|_| BadValue::new("JOB_COMPLETIONS", n, "not a positive integer"))?;
                 format!("{}/{n}", i + 1).parse()
             }
-            (Some(_), None) => Err(
-                "JOB_COMPLETION_INDEX is set but JOB_COMPLETIONS is not (set it to the Job's \
-                 spec.completions, or give --shard M/N)"
-                    .into(),
-            ),
+            (Some(i), None) => Err(BadValue::new(
+                "JOB_COMPLETION_INDEX",
+                i,
+                "set, but JOB_COMPLETIONS is not (set it to the Job's spec.completions, or give \
+                 --shard M/N)",
+            )),
         }
     }
 }
 
 impl std::str::FromStr for Shard {
-    type Err = String;
+    type Err = BadValue;
     /// `M/N` or `hash:M/N` (nextest's spelling), 1 ≤ M ≤ N.
-    fn from_str(s: &str) -> Result<Shard, String> {
+    fn from_str(s: &str) -> Result<Shard, BadValue> {
+        let bad = |why: String| BadValue::new("shard", s, why);
         let body = s.strip_prefix("hash:").unwrap_or(s);
         let (m, n) = body
             .split_once('/')
-            .ok_or_else(|| format!("shard '{s}': expected M/N, e.g. 2/4"))?;
+            .ok_or_else(|| bad("expected M/N, e.g. 2/4".into()))?;
         let num = |v: &str| {
             v.trim()
                 .parse::<u64>()
-                .map_err(|_| format!("shard '{s}': '{v}' is not a positive integer"))
+                .map_err(|_| bad(format!("'{v}' is not a positive integer")))
         };
         let (index, count) = (num(m)?, num(n)?);
         if count == 0 || index == 0 || index > count {
-            return Err(format!("shard '{s}': need 1 ≤ M ≤ N"));
+            return Err(bad("need 1 ≤ M ≤ N".into()));
         }
         Ok(Shard { index, count })
     }

@@ -8,6 +8,7 @@
 use crate::run::{run, RunOptions, RunOutcome};
 use crate::scenario::{Check, Scenario};
 use anyhow::Context;
+use can_protocol::error::{BadValue, UnknownName};
 use spindle::file::Setting;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -25,27 +26,28 @@ pub struct Param {
 }
 
 impl std::str::FromStr for Param {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Param, String> {
+    type Err = BadValue;
+    fn from_str(s: &str) -> Result<Param, BadValue> {
+        let bad = |why: String| BadValue::new("parameter", s, why);
         let (key, range) = s
             .split_once('=')
-            .ok_or_else(|| format!("parameter '{s}': expected KEY=LO:HI"))?;
+            .ok_or_else(|| bad("expected KEY=LO:HI".into()))?;
         let (lo, hi) = range
             .split_once(':')
-            .ok_or_else(|| format!("parameter '{s}': expected a range LO:HI"))?;
+            .ok_or_else(|| bad("expected a range LO:HI".into()))?;
         let num = |v: &str| {
             v.trim()
                 .parse::<f64>()
                 .ok()
                 .filter(|x| x.is_finite())
-                .ok_or_else(|| format!("parameter '{s}': '{v}' is not a number"))
+                .ok_or_else(|| bad(format!("'{v}' is not a number")))
         };
         let (lo, hi) = (num(lo)?, num(hi)?);
         if lo >= hi {
-            return Err(format!("parameter '{s}': empty range {lo}..{hi}"));
+            return Err(bad(format!("empty range {lo}..{hi}")));
         }
         if key.trim().is_empty() {
-            return Err(format!("parameter '{s}': empty key"));
+            return Err(bad("empty key".into()));
         }
         Ok(Param {
             key: key.trim().to_string(),
@@ -67,23 +69,24 @@ pub struct Objective {
 }
 
 impl std::str::FromStr for Objective {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Objective, String> {
+    type Err = BadValue;
+    fn from_str(s: &str) -> Result<Objective, BadValue> {
+        let bad = |why: String| BadValue::new("objective", s, why);
         let (metric, window) = s
             .split_once('@')
-            .ok_or_else(|| format!("objective '{s}': expected METRIC@FROM:TO"))?;
+            .ok_or_else(|| bad("expected METRIC@FROM:TO".into()))?;
         let metric: crate::metrics::Metric = metric
             .parse()
-            .map_err(|e| format!("objective '{s}': {e}"))?;
+            .map_err(|e: UnknownName| bad(e.to_string()))?;
         if metric.needs_probe() {
-            return Err(format!("objective '{s}': {metric} is a per-probe metric"));
+            return Err(bad(format!("{metric} is a per-probe metric")));
         }
         let (a, b) = window
             .split_once(':')
-            .ok_or_else(|| format!("objective '{s}': expected a window FROM:TO"))?;
+            .ok_or_else(|| bad("expected a window FROM:TO".into()))?;
         let (from, to) = match (a.parse::<f64>(), b.parse::<f64>()) {
             (Ok(a), Ok(b)) if a < b => (a, b),
-            _ => return Err(format!("objective '{s}': bad window '{window}'")),
+            _ => return Err(bad(format!("bad window '{window}'"))),
         };
         Ok(Objective { metric, from, to })
     }
@@ -585,11 +588,9 @@ mod tests {
     fn parameters_and_objectives_parse_with_clear_errors() {
         let p: Param = "tuning.fd.k1=0:8".parse().unwrap();
         assert_eq!((p.key.as_str(), p.lo, p.hi), ("tuning.fd.k1", 0.0, 8.0));
-        assert!("k1=3:1"
-            .parse::<Param>()
-            .unwrap_err()
-            .contains("empty range"));
-        assert!("k1=a:1".parse::<Param>().unwrap_err().contains("'a'"));
+        let e = |s: &str| s.parse::<Param>().unwrap_err().to_string();
+        assert_eq!(e("k1=3:1"), "parameter 'k1=3:1': empty range 3..1");
+        assert_eq!(e("k1=a:1"), "parameter 'k1=a:1': 'a' is not a number");
         let pair = settings_of(&["a.b[]=1:2".parse().unwrap()], &[1.5]);
         assert_eq!(pair[0].to_string(), "a.b=[1.5, 1.5]");
         let o: Objective = "window_error_rms_um@0.6:0.9".parse().unwrap();
@@ -597,6 +598,7 @@ mod tests {
         assert!("nope@0:1"
             .parse::<Objective>()
             .unwrap_err()
-            .contains("unknown metric"));
+            .to_string()
+            .starts_with("objective 'nope@0:1': unknown metric 'nope'"));
     }
 }

@@ -611,7 +611,7 @@ fn doctor_measures_each_rate_under_each_policy_and_names_bad_input() {
     assert!(!bad.status.success());
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(
-        err.contains("'0' is not a number of seconds in [0.05, 600]"),
+        err.contains("seconds '0': not a number in [0.05, 600]"),
         "{err}"
     );
 }

@@ -63,15 +63,26 @@ impl std::fmt::Display for Setting {
     }
 }
 
+/// A `KEY=VALUE` setting that does not read.
+#[derive(Clone, Debug, thiserror::Error, PartialEq, Eq)]
+pub enum SettingError {
+    /// No `=`.
+    #[error("setting '{0}': expected KEY=VALUE")]
+    NoValue(String),
+    /// An empty key, or an empty part between dots.
+    #[error("setting '{0}': empty key or key part")]
+    EmptyKey(String),
+}
+
 impl std::str::FromStr for Setting {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Setting, String> {
+    type Err = SettingError;
+    fn from_str(s: &str) -> Result<Setting, SettingError> {
         let (key, value) = s
             .split_once('=')
-            .ok_or_else(|| format!("setting '{s}': expected KEY=VALUE"))?;
+            .ok_or_else(|| SettingError::NoValue(s.into()))?;
         let key = key.trim();
         if key.is_empty() || key.split('.').any(|part| part.trim().is_empty()) {
-            return Err(format!("setting '{s}': empty key or key part"));
+            return Err(SettingError::EmptyKey(s.into()));
         }
         let value = value.trim();
         let value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {

@@ -333,6 +333,20 @@ impl Bus {
         }
     }
 
+    /// Send frames in their order as one batch: on `local:` published together (a reader sees
+    /// all or none of them, and is woken once); elsewhere one after the other, as [`Bus::send`].
+    pub async fn send_all(&mut self, frames: &[CanFrame]) -> Result<(), BusError> {
+        match self {
+            Bus::Local(b) if !b.paces() => b.send_all(frames),
+            _ => {
+                for f in frames {
+                    self.send(f).await?;
+                }
+                Ok(())
+            }
+        }
+    }
+
     /// Receive the next frame or event.
     pub async fn recv(&mut self) -> Result<BusItem, BusError> {
         match self {

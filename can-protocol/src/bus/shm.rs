@@ -66,7 +66,7 @@ const SOCKET_POLL: Duration = Duration::from_millis(1);
 mod ring;
 
 pub use ring::RING_SLOTS;
-use ring::{recv_msg, remove_node_files, send_hello, Ring, CURSORS, HELLO, SLOT_WORDS};
+use ring::{bell_path, recv_msg, remove_node_files, send_hello, Ring, CURSORS, HELLO, SLOT_WORDS};
 
 /// Another node, as this one knows it (from its hello).
 struct Peer {
@@ -129,7 +129,7 @@ impl ShmBus {
                 return Err(io(io::Error::from(io::ErrorKind::AddrInUse)));
             }
             let node_id = pid.wrapping_mul(4096).wrapping_add(n);
-            let bell_path = dir.join(format!("{node_id:08x}.bell"));
+            let bell_path = bell_path(&dir, node_id);
             let ring_path = bell_path.with_extension("ring");
             // The ring first: a node that finds the bell finds a complete ring next to it.
             let (ring, ring_fd) = match Ring::create(&ring_path, node_id) {
@@ -264,6 +264,11 @@ impl ShmBus {
         Ok(())
     }
 
+    /// Whether this node paces its sends to its readers ([`BusOptions::pace_to_readers`]).
+    pub fn paces(&self) -> bool {
+        self.pace
+    }
+
     /// The bus name.
     pub fn name(&self) -> &str {
         &self.name
@@ -308,18 +313,32 @@ impl ShmBus {
 
     /// Send a frame to every other node (and to ourselves with `receive_own`).
     pub fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        self.send_all(std::slice::from_ref(frame))
+    }
+
+    /// Send frames in their order, published together: a reader sees all of them or none, and
+    /// is woken once. A controller's duty set and the telemetry of the same cycle go out this
+    /// way, so no frame of its cycle can follow the plant's next period (lockstep logs file
+    /// every frame of a cycle under its period), and the plant wakes once per period.
+    pub fn send_all(&mut self, frames: &[CanFrame]) -> Result<(), BusError> {
         if self.last_socket_poll.elapsed() >= SOCKET_POLL {
             // Hellos of new nodes (to ring when they park) and peers gone.
             self.poll_sockets()?;
         }
-        let ts = now_ns();
-        self.packet[8..16].copy_from_slice(&self.seq.to_le_bytes());
-        self.packet[16..24].copy_from_slice(&ts.to_le_bytes());
-        let mut kbuf = [0u8; CANFD_MTU];
-        let n = frame.to_kernel_bytes(&mut kbuf);
-        self.packet[HEADER..HEADER + n].copy_from_slice(&kbuf[..n]);
-        self.ring.write(self.seq, &self.packet[..HEADER + n]);
-        self.seq += 1;
+        for frame in frames {
+            let ts = now_ns();
+            self.packet[8..16].copy_from_slice(&self.seq.to_le_bytes());
+            self.packet[16..24].copy_from_slice(&ts.to_le_bytes());
+            let mut kbuf = [0u8; CANFD_MTU];
+            let n = frame.to_kernel_bytes(&mut kbuf);
+            self.packet[HEADER..HEADER + n].copy_from_slice(&kbuf[..n]);
+            self.ring
+                .write_unpublished(self.seq, &self.packet[..HEADER + n]);
+            self.seq += 1;
+            self.rx.stats.tx_frames += 1;
+            self.rx.own(frame, ts);
+        }
+        self.ring.publish(self.seq);
         // Against a reader that parks at this moment: it raises `parked` and then looks at
         // our head; we published the head and now look at `parked` — one of us sees the other.
         fence(Ordering::SeqCst);
@@ -333,8 +352,6 @@ impl ShmBus {
                 }
             }
         }
-        self.rx.stats.tx_frames += 1;
-        self.rx.own(frame, ts);
         Ok(())
     }
 
@@ -417,6 +434,7 @@ impl ShmBus {
             // Peers without a connection left: read what they sent, then let them go.
             let conns = &self.conns;
             let (rx, buf, own) = (&mut self.rx, &mut self.slot_buf, self.ring.header());
+            let mut left = Vec::new();
             self.peers.retain_mut(|p| {
                 if conns.iter().any(|c| c.peer == Some(p.id)) {
                     return true;
@@ -425,8 +443,18 @@ impl ShmBus {
                 if let Some(i) = p.entry {
                     own.cursors[i].peer.store(0, Ordering::Release);
                 }
+                left.push(p.id);
                 false
             });
+            // A node that leaves removes its own files; a killed one leaves them, and its bell
+            // then refuses: remove them now, not when the next node joins or leaves.
+            for id in left {
+                let bell = bell_path(&self.dir, id);
+                if connect_to(&bell).is_err_and(|e| e.kind() == io::ErrorKind::ConnectionRefused) {
+                    remove_node_files(&bell);
+                    self.rx.stats.peers_removed += 1;
+                }
+            }
         }
         Ok(())
     }

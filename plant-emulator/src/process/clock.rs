@@ -152,18 +152,19 @@ impl Node {
         let period = self.cfg.profile.period();
         let period_d = Duration::from_secs_f64(period);
         let start = Instant::now();
-        let mut jitters: Vec<f64> = Vec::new();
+        // Constant memory however long the run (4 kHz: 14 million periods an hour).
+        let mut jitters = can_protocol::rt::Histogram::new(period);
         let mut k: u64 = 0;
         loop {
             if let Some(why) = self.done(k) {
                 // The same quantiles as the controller's latencies and `hil doctor`.
-                self.report.jitter_p99_s = can_protocol::rt::summarise(period, jitters).p99;
+                self.report.jitter_p99_s = jitters.latency().p99;
                 return Ok(why);
             }
             let ideal = start + period_d * (k as u32);
             let now = Instant::now();
             let jitter = now.saturating_duration_since(ideal).as_secs_f64();
-            jitters.push(jitter);
+            jitters.add(jitter);
             self.report.jitter_max_s = self.report.jitter_max_s.max(jitter);
             self.period_wall = now;
             self.update_inputs();

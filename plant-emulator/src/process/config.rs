@@ -46,6 +46,24 @@ pub struct CutSchedule {
     pub stop: Option<f64>,
 }
 
+/// A value of the plant file or command line that the plant cannot take.
+#[derive(Clone, Debug, thiserror::Error, PartialEq)]
+pub enum ValueError {
+    /// Outside its range.
+    #[error("{what} must be {expected}, got {got}")]
+    Range {
+        /// The value's name (start, feed, stop, speed).
+        what: &'static str,
+        /// The range, in words and the unit the user gives it in.
+        expected: String,
+        /// The value as given.
+        got: f64,
+    },
+    /// The frame catalog has no range for it (the built-in amb.dbc always has).
+    #[error(transparent)]
+    Catalog(#[from] can_protocol::error::CodecError),
+}
+
 /// The fastest feed the plant takes, m/min: above the feed of any moulder or planer (they
 /// reach a few hundred m/min); a larger one is a typo (1e308 was accepted and overflowed).
 pub const MAX_FEED_M_PER_MIN: f64 = 600.0;
@@ -58,19 +76,28 @@ impl CutSchedule {
         start_s: f64,
         feed_m_per_min: f64,
         stop_s: Option<f64>,
-    ) -> Result<CutSchedule, String> {
+    ) -> Result<CutSchedule, ValueError> {
+        let range = |what, expected: String, got| ValueError::Range {
+            what,
+            expected,
+            got,
+        };
         if !(start_s.is_finite() && start_s >= 0.0) {
-            return Err(format!("start must be ≥ 0 s, got {start_s}"));
+            return Err(range("start", "≥ 0 s".into(), start_s));
         }
         if !(feed_m_per_min.is_finite() && (0.0..=MAX_FEED_M_PER_MIN).contains(&feed_m_per_min)) {
-            return Err(format!(
-                "feed must be in [0, {MAX_FEED_M_PER_MIN}] m/min, got {feed_m_per_min}"
+            return Err(range(
+                "feed",
+                format!("in [0, {MAX_FEED_M_PER_MIN}] m/min"),
+                feed_m_per_min,
             ));
         }
         if let Some(stop) = stop_s {
             if !(stop.is_finite() && stop > start_s) {
-                return Err(format!(
-                    "stop must be after the start ({start_s} s), got {stop}"
+                return Err(range(
+                    "stop",
+                    format!("after the start ({start_s} s)"),
+                    stop,
                 ));
             }
         }
@@ -84,19 +111,22 @@ impl CutSchedule {
 
 /// An initial spin speed given in rpm, checked (plant file and command line alike): finite and
 /// within what TEL_PLANT.SpinSpeed reports (amb.dbc). Returns it in rad/s.
-pub fn initial_speed(r: f64) -> Result<f64, String> {
+pub fn initial_speed(r: f64) -> Result<f64, ValueError> {
     let omega = rpm(r);
-    let (lo, hi) = can_protocol::Catalog::amb()
-        .signal_range(TelPlant::NAME, TelPlant::SPIN_SPEED.name)
-        .map_err(|e| e.to_string())?;
+    let (lo, hi) =
+        can_protocol::Catalog::amb().signal_range(TelPlant::NAME, TelPlant::SPIN_SPEED.name)?;
     if r.is_finite() && (lo..=hi).contains(&omega) {
         Ok(omega)
     } else {
-        Err(format!(
-            "speed must be within what TEL_PLANT.SpinSpeed carries ({:.0} to {:.0} rpm), got {r}",
-            to_rpm(lo),
-            to_rpm(hi)
-        ))
+        Err(ValueError::Range {
+            what: "speed",
+            expected: format!(
+                "within what TEL_PLANT.SpinSpeed carries ({:.0} to {:.0} rpm)",
+                to_rpm(lo),
+                to_rpm(hi)
+            ),
+            got: r,
+        })
     }
 }
 
@@ -240,24 +270,30 @@ pub struct FaultFile {
 
 impl FaultFile {
     /// The fault this entry describes; errors say what is wrong.
-    pub fn to_fault(&self) -> Result<Fault, String> {
-        let class: FaultClass = self
-            .class
-            .parse()
-            .map_err(|e: can_protocol::error::UnknownName| e.to_string())?;
+    pub fn to_fault(&self) -> Result<Fault, crate::faults::FaultError> {
+        use crate::faults::FaultError;
+        let class: FaultClass = self.class.parse()?;
         let target = match &self.target {
             None => 0,
             Some(toml::Value::String(s)) => crate::faults::parse_target(class, s)?,
             Some(toml::Value::Integer(n)) => crate::faults::parse_target(class, &n.to_string())?,
-            Some(other) => return Err(format!("target must be a name or a number, got {other}")),
+            Some(other) => return Err(FaultError::TargetType(other.to_string())),
         };
         class.check_param(self.param)?;
         if !(self.at_s.is_finite() && self.at_s >= 0.0) {
-            return Err(format!("at_s must be ≥ 0, got {}", self.at_s));
+            return Err(FaultError::Time {
+                what: "at_s",
+                bound: "≥ 0",
+                value: self.at_s,
+            });
         }
         if let Some(d) = self.duration_s {
             if !(d.is_finite() && d > 0.0) {
-                return Err(format!("duration_s must be > 0, got {d}"));
+                return Err(FaultError::Time {
+                    what: "duration_s",
+                    bound: "> 0",
+                    value: d,
+                });
             }
         }
         Ok(Fault {
@@ -325,17 +361,19 @@ pub fn parse_plant_file(text: &str, path: &Path, bus: BusSpec) -> anyhow::Result
         cfg.telemetry_every = n;
     }
     if let Some(r) = f.speed_rpm {
-        cfg.speed = initial_speed(r).map_err(|e| at("speed_rpm", e))?;
+        cfg.speed = initial_speed(r).map_err(|e| at("speed_rpm", e.to_string()))?;
     }
     if let Some(c) = &f.cut {
         cfg.cut = Some(
             CutSchedule::checked(c.start_s, c.feed_m_per_min, c.stop_s)
-                .map_err(|e| at("cut", e))?,
+                .map_err(|e| at("cut", e.to_string()))?,
         );
     }
     for (n, ff) in f.fault.iter().enumerate() {
-        cfg.faults
-            .push(ff.to_fault().map_err(|e| at(&format!("fault[{n}]"), e))?);
+        cfg.faults.push(
+            ff.to_fault()
+                .map_err(|e| at(&format!("fault[{n}]"), e.to_string()))?,
+        );
     }
     Ok(cfg)
 }

@@ -311,7 +311,7 @@ pub(super) fn fault_spec(
         let d = Dist::parse(v, None).map_err(|e| bad(&key, e))?;
         let (lo, hi) = d.range();
         for p in [lo, hi] {
-            class.check_param(p).map_err(|m| bad(&key, m))?;
+            class.check_param(p).map_err(|m| bad(&key, m.to_string()))?;
         }
         params[class_index(class)] = Some(d);
     }
@@ -335,7 +335,7 @@ pub(super) fn fault_spec(
                     toml::Value::String(s) => s.clone(),
                     other => other.to_string(),
                 };
-                parse_target(class, &s).map_err(|m| bad(&key, m))
+                parse_target(class, &s).map_err(|m| bad(&key, m.to_string()))
             })
             .collect::<Result<_, _>>()?;
     }

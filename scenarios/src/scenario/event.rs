@@ -190,17 +190,17 @@ fn fault(e: &EventFile, key: &dyn Fn(&str) -> String, bad: &Bad) -> Result<Actio
     let target = match &e.target {
         None => 0,
         Some(toml::Value::String(s)) => {
-            parse_target(class, s).map_err(|m| bad(&key("target"), m))?
+            parse_target(class, s).map_err(|m| bad(&key("target"), m.to_string()))?
         }
         Some(toml::Value::Integer(i)) => {
-            parse_target(class, &i.to_string()).map_err(|m| bad(&key("target"), m))?
+            parse_target(class, &i.to_string()).map_err(|m| bad(&key("target"), m.to_string()))?
         }
         Some(v) => return Err(bad(&key("target"), format!("a name or a number, got {v}"))),
     };
     let param = e.param.unwrap_or(0.0);
     class
         .check_param(param)
-        .map_err(|m| bad(&key("param"), m))?;
+        .map_err(|m| bad(&key("param"), m.to_string()))?;
     if let Some(d) = e.duration_s {
         if !(d.is_finite() && d > 0.0) {
             return Err(bad(&key("duration_s"), format!("must be > 0, got {d}")));

@@ -5,7 +5,7 @@
 use std::io;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 use std::os::unix::fs::OpenOptionsExt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
 use std::sync::atomic::{fence, AtomicU32, AtomicU64, Ordering};
 
@@ -182,8 +182,14 @@ impl Ring {
         }
     }
 
-    /// Write packet `seq` (the single writer only).
-    pub(super) fn write(&self, seq: u64, packet: &[u8]) {
+    /// Publish every packet below `head`: readers see them from now on, all at once.
+    pub(super) fn publish(&self, head: u64) {
+        self.header().head.store(head, Ordering::Release);
+    }
+
+    /// Write packet `seq` into its slot without moving the head (the single writer only): a
+    /// reader sees it only once [`Ring::publish`] passes it.
+    pub(super) fn write_unpublished(&self, seq: u64, packet: &[u8]) {
         let s = self.slot(seq);
         s.stamp.store(BUSY, Ordering::Relaxed);
         fence(Ordering::Release);
@@ -196,7 +202,6 @@ impl Ring {
         }
         s.len.store(packet.len() as u64, Ordering::Relaxed);
         s.stamp.store(seq + 1, Ordering::Release);
-        self.header().head.store(seq + 1, Ordering::Release);
     }
 
     /// Copy packet `seq` into `out`: its length, or `None` when the slot no longer (or not
@@ -223,6 +228,11 @@ impl Drop for Ring {
             libc::munmap(self.base.as_ptr().cast(), self.len);
         }
     }
+}
+
+/// A node's bell in bus directory `dir`: `<node-id>.bell` (its ring is `<node-id>.ring`).
+pub(super) fn bell_path(dir: &Path, node_id: u32) -> PathBuf {
+    dir.join(format!("{node_id:08x}.bell"))
 }
 
 /// Remove a node's files: its bell and, next to it, its ring.
