@@ -15,6 +15,11 @@ pub const PROBES: usize = 5;
 /// Number of coils: 1-3 front bearing, 4-6 rear bearing, 7-8 axial bearing.
 pub const COILS: usize = 8;
 
+/// The controller's compute time per cycle that the bench assumes where it cannot measure it,
+/// s: the lockstep plant's modelled arrival offset, the controller's default loop delay, and
+/// what TEL_CTL reports in lockstep.
+pub const NOMINAL_COMPUTE_TIME: f64 = 20e-6;
+
 /// A bus profile of docs/architecture.md §4.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]

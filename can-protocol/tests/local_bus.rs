@@ -511,18 +511,24 @@ fn shm_frames_cross_processes_in_order_and_dead_nodes_are_removed() {
             })
             .count()
     };
-    // The live dump saw the dead one's connection close and its bell refuse: it removed its
-    // files. A node killed with nobody on the bus leaves them until the next node joins: a
-    // bell nobody listens at stands for one.
+    // The live dump sees the dead one's connection close and its bell refuse, and removes its
+    // files — when it had taken the dead one's hello before the kill; otherwise they stay
+    // until the next node joins. A bell nobody listens at (a node killed with nobody on the
+    // bus) is removed by the next node to join, too.
     let t0 = std::time::Instant::now();
-    while bells(&base.join("p")) > 1 && t0.elapsed() < Duration::from_secs(5) {
+    while bells(&base.join("p")) > 1 && t0.elapsed() < Duration::from_secs(2) {
         std::thread::sleep(Duration::from_millis(5));
     }
-    assert_eq!(bells(&base.join("p")), 1, "the live dump's");
+    let left = bells(&base.join("p")) as u64 - 1;
+    assert!(left <= 1, "the live dump's bell and at most the dead one's");
     dead_socket(&base.join("p").join("0000dead.bell"));
     rt().block_on(async {
         let mut tx = ShmBus::open_in(&base, "p", BusOptions::default()).unwrap();
-        assert_eq!(tx.stats().peers_removed, 1, "the dead node's bell refused");
+        assert_eq!(
+            tx.stats().peers_removed,
+            1 + left,
+            "the dead nodes' bells refused"
+        );
         assert_eq!(bells(&base.join("p")), 2, "the dump's and ours");
         while tx.peer_count() < 1 {
             tokio::time::sleep(Duration::from_millis(1)).await;

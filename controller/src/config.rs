@@ -222,6 +222,11 @@ pub struct ControllerConfig {
     /// How long to spin on a `local:` bus before sleeping (`--bus-spin-us`; the runner sets
     /// it in lockstep, zero otherwise: see `can_protocol::bus::LOCKSTEP_SPIN`).
     pub bus_spin: std::time::Duration,
+    /// The compute time TEL_CTL reports, s, in place of the measured one
+    /// (`--telemetry-compute-time-us`; the runner gives lockstep runs the plant's modelled
+    /// compute time, so that two runs send the same telemetry). The report's figures stay
+    /// measured.
+    pub telemetry_compute_time: Option<f64>,
 }
 
 /// Worst-case wire time of one sensor set and one duty set of the profile plus 20 µs of
@@ -229,7 +234,7 @@ pub struct ControllerConfig {
 pub fn default_loop_delay(profile: Profile) -> f64 {
     let codec = can_protocol::ProfileCodec::new(can_protocol::Catalog::amb(), profile)
         .expect("the built-in catalog has both profiles");
-    codec.worst_case_load() * profile.period() + 20e-6
+    codec.worst_case_load() * profile.period() + can_protocol::bench::NOMINAL_COMPUTE_TIME
 }
 
 fn hz(v: f64) -> f64 {
@@ -399,6 +404,7 @@ impl ControllerConfig {
             cut_feedforward: f.cutting.feedforward,
             prefilter,
             bus_spin: std::time::Duration::ZERO,
+            telemetry_compute_time: None,
         })
     }
 }

@@ -151,6 +151,8 @@ struct Node {
     latency: can_protocol::rt::Histogram,
     started: Instant,
     period: f64,
+    /// What TEL_CTL reports as compute time in place of the measured one, s.
+    telemetry_compute_time: Option<f64>,
     dc_nominal: f64,
     sensor_timeout: std::time::Duration,
     /// The frames besides the sensor set that the controller acts on.
@@ -247,6 +249,7 @@ impl Node {
             latency: can_protocol::rt::Histogram::new(cfg.tuning.period),
             started: Instant::now(),
             period: cfg.tuning.period,
+            telemetry_compute_time: cfg.telemetry_compute_time,
             dc_nominal: cfg.spindle.drive.dc_link,
             sensor_timeout: cfg.sensor_timeout,
             wanted,
@@ -371,7 +374,8 @@ impl Node {
         // period late in some runs (fault_sensor_stuck's detection time: 9.75 or 10 ms). The
         // compute time is the cycle's up to the batch; the latency ends when it is out.
         let dt = t_in.elapsed().as_secs_f64();
-        frames.push(telemetry(&out, self.ctl.state(), dt).encode(self.counters[2]));
+        let reported = self.telemetry_compute_time.unwrap_or(dt);
+        frames.push(telemetry(&out, self.ctl.state(), reported).encode(self.counters[2]));
         self.counters[2] = self.counters[2].wrapping_add(1);
         if self
             .report
@@ -445,8 +449,10 @@ impl Node {
             _ => match host_command(&msg) {
                 Some(cmd) => {
                     tracing::info!(?cmd, "host command");
+                    // Its transition is announced with the next cycle's duty set (within a
+                    // period while sensor sets come; else by the sensor watchdog): sent now, it
+                    // would race the plant's next period, and two lockstep runs would differ.
                     self.ctl.command(cmd);
-                    self.announce().await?;
                 }
                 None => {
                     let nop = matches!(

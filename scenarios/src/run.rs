@@ -300,7 +300,12 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         _ => sc,
     };
     let plant_spindle = sc.plant_spindle()?;
-    let mut host = Bus::open(&bus, BusOptions::default())
+    // The recorder takes every frame after what caused it, whatever the cores' clocks say.
+    let host_opts = BusOptions {
+        causal_order: true,
+        ..BusOptions::default()
+    };
+    let mut host = Bus::open(&bus, host_opts)
         .await
         .with_context(|| format!("joining {bus}"))?;
     if opts.bus.is_some() && matches!(bus, BusSpec::Local(_) | BusSpec::LocalSock(_)) {
@@ -324,10 +329,19 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let mut cap = Capture::new(sc, log_clock, out, rec)?;
 
     let mut kids = Children::for_run(sc, &bus, out, clock);
+    // Lockstep on `local:` loses no frame: the start is a handshake of frames, not of
+    // wall-clock repeats. The controller is on the bus (its first heartbeat is in) before the
+    // plant starts, so the plant's announcement reaches it and the runner, and each answers it
+    // once: two runs log the same start.
+    let lossless =
+        clock == Clock::Lockstep && matches!(bus, BusSpec::Local(_) | BusSpec::LocalSock(_));
     kids.spawn(Process::Controller)?;
+    if lossless {
+        wait_for_controller(&mut host, &mut kids, &mut cap).await?;
+    }
     kids.spawn(Process::Plant)?;
     let wall0 = Instant::now();
-    let mut pacer = Pacer::new(sc, &plant_spindle);
+    let mut pacer = Pacer::new(sc, &plant_spindle, lossless);
     let end = supervise(sc, opts, &mut host, &mut kids, &mut cap, &mut pacer, wall0).await?;
     let wall = wall0.elapsed().as_secs_f64();
     if opts.progress {
@@ -335,6 +349,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     }
     // Stop: release the plant's pacing, stop the controller, wait for the plant.
     pacer.release(&mut host).await;
+    log_sent(&mut pacer, &mut cap)?;
     let ctl_status = kids.terminate(Process::Controller);
     let plant_status = kids.terminate(Process::Plant);
     cap.close(&mut host, sc, &end)?;
@@ -357,6 +372,35 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         });
     }
     finish(sc, out, &plant_spindle, cap, end, bus.to_string(), wall)
+}
+
+/// How long a lockstep run waits for its controller's first heartbeat before starting the
+/// plant anyway (the plant then waits for the controller itself).
+const CONTROLLER_START: Duration = Duration::from_secs(10);
+
+/// Record what comes until the controller's first heartbeat (or [`CONTROLLER_START`], or the
+/// controller's exit).
+async fn wait_for_controller(
+    host: &mut Bus,
+    kids: &mut Children,
+    cap: &mut Capture,
+) -> anyhow::Result<()> {
+    let end = Instant::now() + CONTROLLER_START;
+    while Instant::now() < end && !can_protocol::shell::stop_requested() {
+        match tokio::time::timeout(Duration::from_millis(20), host.recv()).await {
+            Ok(item) => match item? {
+                BusItem::Frame(r) => {
+                    if matches!(cap.frame(&r)?, Some((m, _)) if m.name == HbCtl::NAME) {
+                        return Ok(());
+                    }
+                }
+                BusItem::Event(e) => cap.bus_event(e),
+            },
+            Err(_) if kids.has_exited(Process::Controller) => return Ok(()),
+            Err(_) => {}
+        }
+    }
+    Ok(())
 }
 
 /// The bus of a run: `--bus`, or a fresh `local:` name private to this runner.
@@ -418,6 +462,7 @@ async fn supervise(
         }
         // Heartbeat with the acknowledged time (pacing), also while waiting for the start.
         pacer.keep_alive(host, cap.started).await?;
+        log_sent(pacer, cap)?;
         let Some(item) = host.try_recv()? else {
             match &plant_gone {
                 // The plant is gone and its frames are in: what is left can only be queued,
@@ -450,19 +495,22 @@ async fn supervise(
         match m.name.as_str() {
             HbCtl::NAME => {
                 pacer.controller_heartbeat(host, cap.sim).await?;
+                log_sent(pacer, cap)?;
                 cap.controller_state(m, &v);
             }
-            HbPlant::NAME
-                if cap.started
-                    && PlantState::from_value(v[HbPlant::STATE.index])
-                        == Some(PlantState::Stopping) =>
-            {
-                return Ok(plant_end(sc, cap.sim));
-            }
+            HbPlant::NAME => match PlantState::from_value(v[HbPlant::STATE.index]) {
+                Some(PlantState::Stopping) if cap.started => return Ok(plant_end(sc, cap.sim)),
+                Some(PlantState::WaitingForController) if !cap.started => {
+                    pacer.plant_waiting(host).await?;
+                    log_sent(pacer, cap)?;
+                }
+                _ => {}
+            },
             TelPlant::NAME => {
                 pacer
                     .telemetry(host, kids, &mut cap.events, cap.sim)
                     .await?;
+                log_sent(pacer, cap)?;
                 cap.periodic(sc)?;
                 if opts.progress && last_progress.elapsed() > Duration::from_millis(500) {
                     last_progress = Instant::now();
@@ -472,6 +520,14 @@ async fn supervise(
             _ => {}
         }
     }
+}
+
+/// The runner's frames since the last look into `bus.log`, where they were decided.
+fn log_sent(pacer: &mut Pacer, cap: &mut Capture) -> anyhow::Result<()> {
+    for f in pacer.take_sent() {
+        cap.own_frame(&f)?;
+    }
+    Ok(())
 }
 
 /// How a plant that stopped on its own ended the run: finished when its last period is the

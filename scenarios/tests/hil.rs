@@ -351,6 +351,70 @@ min = 0
 }
 
 #[test]
+fn lockstep_runs_write_byte_identical_logs() {
+    // Two runs each of lift-off, a stuck sensor fault and the paper's compensated cut: bus.log
+    // (every frame on the bus, the runner's own included) and surface.csv byte for byte, and
+    // metrics.json equal but for the fields that are wall time or name this run's private
+    // bus by definition (README, "Repeatability").
+    for name in ["liftoff", "fault_sensor_stuck", "paper_compensated"] {
+        let file = root()
+            .join("scenarios/catalog")
+            .join(format!("{name}.toml"));
+        let dirs: Vec<PathBuf> = (0..2)
+            .map(|k| {
+                let o = out(&format!("identical-{name}-{k}"));
+                let _ = std::fs::remove_dir_all(&o);
+                let r = hil_run(&file, &o).output().unwrap();
+                assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
+                o
+            })
+            .collect();
+        let read = |d: &Path, f: &str| std::fs::read(d.join(f)).ok();
+        let (a, b) = (
+            read(&dirs[0], "bus.log").unwrap(),
+            read(&dirs[1], "bus.log").unwrap(),
+        );
+        let (la, lb) = (String::from_utf8(a).unwrap(), String::from_utf8(b).unwrap());
+        // A whole run's frames, the host's among them (HB_HOST, HOST_MODE).
+        assert!(la.lines().count() > 10_000, "{name}");
+        for id in [" 700#", " 050#"] {
+            assert!(la.contains(id), "{name}: no{id} in bus.log");
+        }
+        if let Some((k, (x, y))) = la
+            .lines()
+            .zip(lb.lines())
+            .enumerate()
+            .find(|(_, (x, y))| x != y)
+        {
+            panic!("{name}: bus.log line {}: {x} vs {y}", k + 1);
+        }
+        assert_eq!(la.len(), lb.len(), "{name}: bus.log lengths");
+        assert_eq!(
+            read(&dirs[0], "surface.csv"),
+            read(&dirs[1], "surface.csv"),
+            "{name}: surface.csv"
+        );
+        let metrics = |d: &Path| {
+            let mut m: serde_json::Value =
+                serde_json::from_slice(&read(d, "metrics.json").unwrap()).unwrap();
+            let o = m.as_object_mut().unwrap();
+            for k in ["bus", "wall_time_s", "real_time_factor"] {
+                assert!(o.remove(k).is_some(), "{k}");
+            }
+            o["metrics"].as_object_mut().unwrap().retain(|k, _| {
+                !k.parse::<scenarios::metrics::Metric>()
+                    .is_ok_and(|m| m.wall_clock())
+            });
+            m
+        };
+        assert_eq!(metrics(&dirs[0]), metrics(&dirs[1]), "{name}: metrics.json");
+        for d in dirs {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
+}
+
+#[test]
 fn a_user_error_is_one_line_without_a_backtrace() {
     // Developer machines often set RUST_BACKTRACE: a missing file is still no bug.
     let missing = out("no-such-scenario.toml");

@@ -344,6 +344,10 @@ pub(crate) struct Rx {
     batch: Vec<(u64, BusItem)>,
     /// The next sequence number expected from each sender.
     rx_seq: HashMap<u32, u64>,
+    /// The latest send time read from any peer, ns (see [`Rx::send_time`]).
+    latest_seen: u64,
+    /// The send time of our last frame, ns.
+    last_sent: u64,
     pub(crate) stats: BusStats,
 }
 
@@ -354,8 +358,24 @@ impl Rx {
             pending: VecDeque::new(),
             batch: Vec::new(),
             rx_seq: HashMap::new(),
+            latest_seen: 0,
+            last_sent: 0,
             stats: BusStats::default(),
         }
+    }
+
+    /// The send time of a frame sent now, ns: the clock, but never at or before a frame this
+    /// node has read (a Lamport clock on top of the wall clock). Two processes on two cores
+    /// read clocks that may disagree by a few µs, which is the whole hand-off between plant
+    /// and controller: the duty set answering a sensor set was once stamped before the plant
+    /// telemetry sent ahead of that sensor set, so a reader merging senders by send time put
+    /// the answer before what it answered. A frame sent after one was read is now always
+    /// stamped after it.
+    /// A sender's own times also only grow, so that its ring is in the order of its times.
+    pub(crate) fn send_time(&mut self) -> u64 {
+        let t = now_ns().max(self.latest_seen + 1).max(self.last_sent + 1);
+        self.last_sent = t;
+        t
     }
 
     /// Expect `seq` next from `sender`: a later first packet shows the frames before it as
@@ -382,18 +402,31 @@ impl Rx {
     /// Move the packets of this poll to `pending`, merged by send time. Stable: a sender's
     /// own packets keep their order (a gap event before its frame).
     pub(crate) fn flush(&mut self) {
+        self.flush_until(u64::MAX);
+    }
+
+    /// Move the packets of the polls so far sent at or before `limit` (ns) to `pending`,
+    /// merged by send time; the later ones wait for the next poll.
+    pub(crate) fn flush_until(&mut self, limit: u64) {
         self.batch.sort_by_key(|(ts, _)| *ts);
+        let n = self.batch.partition_point(|(ts, _)| *ts <= limit);
         self.pending
-            .extend(self.batch.drain(..).map(|(_, item)| item));
+            .extend(self.batch.drain(..n).map(|(_, item)| item));
+    }
+
+    /// Whether packets wait in the batch for a later poll.
+    pub(crate) fn held(&self) -> bool {
+        !self.batch.is_empty()
     }
 
     /// Parse one packet (24-byte header + kernel frame bytes) into the batch, a gap event
     /// before its frame.
-    pub(crate) fn take(&mut self, d: &[u8]) {
+    /// Returns the packet's send time (`None` for a packet that is not one).
+    pub(crate) fn take(&mut self, d: &[u8]) -> Option<u64> {
         let n = d.len();
         if n < HEADER || &d[0..4] != MAGIC {
             self.stats.rx_malformed += 1;
-            return;
+            return None;
         }
         let word = |r: std::ops::Range<usize>| {
             d[r].iter()
@@ -403,6 +436,7 @@ impl Rx {
         let sender = word(4..8) as u32;
         let seq = word(8..16);
         let ts = word(16..24);
+        self.latest_seen = self.latest_seen.max(ts);
         let frame = match CanFrame::from_kernel_bytes(&d[HEADER..]) {
             Ok(KernelFrame::Data(f)) => f,
             Ok(KernelFrame::Error { class, data }) => {
@@ -414,11 +448,11 @@ impl Rx {
                         timestamp_ns: ts,
                     }),
                 ));
-                return;
+                return Some(ts);
             }
             Err(_) => {
                 self.stats.rx_malformed += 1;
-                return;
+                return None;
             }
         };
         if let Some(next) = self.rx_seq.insert(sender, seq.wrapping_add(1)) {
@@ -445,6 +479,7 @@ impl Rx {
                 }),
             ));
         }
+        Some(ts)
     }
 }
 
@@ -634,7 +669,7 @@ impl LocalBus {
     /// Send a frame to every other node (and to ourselves with `receive_own`).
     pub fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         self.refresh_peers(false);
-        let ts = now_ns();
+        let ts = self.rx.send_time();
         self.packet[8..16].copy_from_slice(&self.seq.to_le_bytes());
         self.packet[16..24].copy_from_slice(&ts.to_le_bytes());
         let mut kbuf = [0u8; CANFD_MTU];
@@ -712,7 +747,7 @@ impl LocalBus {
                         break;
                     }
                     Ok(n) => {
-                        self.rx.take(&self.rbuf[..n]);
+                        let _ = self.rx.take(&self.rbuf[..n]);
                         any = true;
                     }
                     Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
@@ -797,7 +832,7 @@ mod fuzz {
             }
             let mut rx = Rx::new(BusOptions::default());
             let before = rx.stats.rx_malformed;
-            rx.take(&d);
+            let _ = rx.take(&d);
             if d.len() < HEADER || &d[0..4] != MAGIC {
                 prop_assert_eq!(rx.stats.rx_malformed, before + 1);
                 prop_assert!(rx.batch.is_empty());

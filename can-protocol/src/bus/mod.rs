@@ -158,7 +158,17 @@ pub struct BusOptions {
     /// player down instead of losing frames; and it reads nothing itself, so two players never
     /// wait for each other. Off (the default) a sender never waits, as on a real CAN bus.
     pub pace_to_readers: bool,
+    /// `local:` only: deliver a frame only once every frame that can have caused it has been
+    /// read, so that frames of several senders come in an order that respects cause and
+    /// effect (a recorder's): a frame is held until every other sender's ring has been read
+    /// past its send time, or read [`CAUSAL_MARGIN`] after it. Off (the default) frames come
+    /// as soon as they are read, merged by send time within each read.
+    pub causal_order: bool,
 }
+
+/// How far two cores' clocks may disagree, at most, for [`BusOptions::causal_order`]: a
+/// frame is surely visible in its ring to a read this long after its send time.
+pub const CAUSAL_MARGIN: std::time::Duration = std::time::Duration::from_millis(1);
 
 impl Default for BusOptions {
     fn default() -> Self {
@@ -168,6 +178,7 @@ impl Default for BusOptions {
             error_frames: true,
             spin: std::time::Duration::ZERO,
             pace_to_readers: false,
+            causal_order: false,
         }
     }
 }
@@ -354,6 +365,15 @@ impl Bus {
             Bus::LocalSock(b) => b.recv().await,
             #[cfg(target_os = "linux")]
             Bus::SocketCan(b) => b.recv().await,
+        }
+    }
+
+    /// Whether frames that were read are held back by [`BusOptions::causal_order`] (they come
+    /// once the other senders' rings are read past them, within [`CAUSAL_MARGIN`]).
+    pub fn held(&self) -> bool {
+        match self {
+            Bus::Local(b) => b.held(),
+            _ => false,
         }
     }
 

@@ -76,6 +76,11 @@ struct Peer {
     cursor: u64,
     /// Our entry for it in our ring's published cursors, if one was free.
     entry: Option<usize>,
+    /// When we last looked at its head, ns (before the look: whatever it published before
+    /// then, we have read).
+    read_at: u64,
+    /// The send time of the last packet we read from it, ns (its times only grow).
+    max_ts: u64,
 }
 
 /// A connection to another node (either of us may have opened it).
@@ -248,6 +253,8 @@ impl ShmBus {
                             ring,
                             cursor,
                             entry,
+                            read_at: 0,
+                            max_ts: 0,
                         });
                     }
                 }
@@ -293,6 +300,7 @@ impl ShmBus {
 
     /// Read what a peer's ring holds beyond our cursor into the batch; whether anything was.
     fn read_peer(rx: &mut Rx, p: &mut Peer, buf: &mut [u8; SLOT_WORDS * 8]) -> bool {
+        p.read_at = now_ns();
         let head = p.ring.header().head.load(Ordering::Acquire);
         if head <= p.cursor {
             return false;
@@ -306,7 +314,9 @@ impl ShmBus {
             let Some(n) = p.ring.read(seq, buf) else {
                 continue;
             };
-            rx.take(&buf[..n]);
+            if let Some(ts) = rx.take(&buf[..n]) {
+                p.max_ts = p.max_ts.max(ts);
+            }
         }
         true
     }
@@ -326,7 +336,7 @@ impl ShmBus {
             self.poll_sockets()?;
         }
         for frame in frames {
-            let ts = now_ns();
+            let ts = self.rx.send_time();
             self.packet[8..16].copy_from_slice(&self.seq.to_le_bytes());
             self.packet[16..24].copy_from_slice(&ts.to_le_bytes());
             let mut kbuf = [0u8; CANFD_MTU];
@@ -403,6 +413,8 @@ impl ShmBus {
                                         ring,
                                         cursor: 0,
                                         entry,
+                                        read_at: 0,
+                                        max_ts: 0,
                                     });
                                 }
                                 None => {
@@ -486,8 +498,27 @@ impl ShmBus {
                 }
             }
         }
-        self.rx.flush();
+        if self.rx.opts.causal_order {
+            // What every peer's ring has been read past (its newest packet, or the look at it
+            // minus the clocks' possible disagreement): nothing that caused a packet sent
+            // before then can still be unread.
+            let margin = super::CAUSAL_MARGIN.as_nanos() as u64;
+            let limit = self
+                .peers
+                .iter()
+                .map(|p| p.max_ts.max(p.read_at.saturating_sub(margin)))
+                .min()
+                .unwrap_or(u64::MAX);
+            self.rx.flush_until(limit);
+        } else {
+            self.rx.flush();
+        }
         any
+    }
+
+    /// Whether frames that were read wait for [`BusOptions::causal_order`].
+    pub fn held(&self) -> bool {
+        self.rx.held()
     }
 
     /// Take a free entry of our published cursors for a new peer, starting at `cursor`.

@@ -37,9 +37,36 @@ struct Cli {
     /// runs, where it comes within the plant's compute time); 0 sleeps at once.
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=1_000_000))]
     bus_spin_us: u32,
+    /// Report this compute time in TEL_CTL, µs, instead of the measured one (lockstep runs:
+    /// the plant's modelled compute time, so that two runs' logs are identical); the report's
+    /// compute-time figures stay measured.
+    #[arg(long, value_parser = telemetry_compute_time_us)]
+    telemetry_compute_time_us: Option<f64>,
     /// Real time: SCHED_FIFO, a fixed core and locked memory for the control loop.
     #[command(flatten)]
     rt: can_protocol::rt::RtArgs,
+}
+
+/// A compute time TEL_CTL.ComputeTime can carry, µs.
+fn telemetry_compute_time_us(s: &str) -> Result<f64, can_protocol::error::BadValue> {
+    let (lo, hi) = can_protocol::Catalog::amb()
+        .signal_range(
+            <can_protocol::messages::TelCtl as can_protocol::Message>::NAME,
+            can_protocol::messages::TelCtl::COMPUTE_TIME.name,
+        )
+        .map_err(|e| can_protocol::error::BadValue::new("compute time", s, e.to_string()))?;
+    match s.parse::<f64>() {
+        Ok(us) if us.is_finite() && (lo..=hi).contains(&(us * 1e-6)) => Ok(us),
+        _ => Err(can_protocol::error::BadValue::new(
+            "compute time",
+            s,
+            format!(
+                "not a number of µs that TEL_CTL.ComputeTime carries ({} to {} µs)",
+                lo * 1e6,
+                hi * 1e6
+            ),
+        )),
+    }
 }
 
 fn main() -> std::process::ExitCode {
@@ -57,6 +84,7 @@ fn try_main() -> anyhow::Result<()> {
         cfg.bus = b;
     }
     cfg.bus_spin = std::time::Duration::from_micros(u64::from(cli.bus_spin_us));
+    cfg.telemetry_compute_time = cli.telemetry_compute_time_us.map(|us| us * 1e-6);
     if let Some(s) = &cli.spindle {
         cfg.spindle = spindle::Spindle::from_file(s)?;
     }

@@ -13,12 +13,20 @@ impl Node {
     pub(super) async fn wait_start(&mut self) -> anyhow::Result<()> {
         let deadline = Instant::now() + self.cfg.wait_controller;
         let mut host_seen = !self.cfg.wait_host;
-        let mut last_hb = Instant::now() - Duration::from_secs(1);
+        // The announcement is repeated for nodes that join later. A pacing host (the runner,
+        // in lockstep) starts the plant after its controller and answers the first at once, so
+        // a repeat would only make two runs' logs differ: it waits a second for the answers.
+        let repeat = if self.cfg.pace_host {
+            Duration::from_secs(1)
+        } else {
+            Duration::from_millis(100)
+        };
+        let mut last_hb = Instant::now() - repeat;
         while Instant::now() < deadline && !can_protocol::shell::stop_requested() {
             if self.expect_controller && host_seen {
                 return Ok(());
             }
-            if last_hb.elapsed() >= Duration::from_millis(100) {
+            if last_hb.elapsed() >= repeat {
                 last_hb = Instant::now();
                 let c = self.bump(CNT_HB);
                 let f = HbPlant {

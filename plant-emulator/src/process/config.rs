@@ -64,6 +64,9 @@ pub enum ValueError {
     Catalog(#[from] can_protocol::error::CodecError),
 }
 
+/// The controller's compute time a lockstep plant models unless told otherwise, s.
+pub const DEFAULT_COMPUTE_TIME: f64 = can_protocol::bench::NOMINAL_COMPUTE_TIME;
+
 /// The fastest feed the plant takes, m/min: above the feed of any moulder or planer (they
 /// reach a few hundred m/min); a larger one is a typo (1e308 was accepted and overflowed).
 pub const MAX_FEED_M_PER_MIN: f64 = 600.0;
@@ -191,7 +194,7 @@ impl PlantConfig {
             spindle,
             duration: None,
             watchdog_periods: DEFAULT_WATCHDOG_PERIODS,
-            compute_time: 20e-6,
+            compute_time: DEFAULT_COMPUTE_TIME,
             telemetry_every: 1,
             lockstep_timeout: Duration::from_millis(200),
             wait_controller: Duration::from_secs(10),

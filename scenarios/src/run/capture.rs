@@ -114,6 +114,19 @@ impl Capture {
         }
     }
 
+    /// A frame this runner sent (a host command, a heartbeat) into `bus.log`, written when it
+    /// is sent: in lockstep at the simulated time it was decided at (the telemetry it answers,
+    /// the line right after that telemetry's), so two runs log it alike; in real time at its
+    /// send time. Not decoded into the tables, which hold what the other nodes sent.
+    pub(super) fn own_frame(&mut self, f: &CanFrame) -> anyhow::Result<()> {
+        self.frames += 1;
+        let ts = can_protocol::bus::now_ns();
+        if let Err(e) = self.log_frame(ts, self.sim, f) {
+            bail!("writing bus.log: {e}");
+        }
+        Ok(())
+    }
+
     /// An event in the log at the current simulated time.
     pub(super) fn log_event(&mut self, text: String, level: &'static str) {
         self.events.push(LogEvent {
@@ -240,10 +253,21 @@ impl Capture {
         sc: &Scenario,
         end: &RunEnd,
     ) -> anyhow::Result<()> {
-        while let Ok(Some(BusItem::Frame(r))) = host.try_recv() {
-            self.frames += 1;
-            let stamp = self.stamps.at(r.timestamp_ns);
-            let _ = self.log_frame(r.timestamp_ns, stamp, &r.frame);
+        // Frames held for their causes come within the clocks' margin: wait for them too.
+        let until = std::time::Instant::now() + 10 * can_protocol::bus::CAUSAL_MARGIN;
+        loop {
+            match host.try_recv() {
+                Ok(Some(BusItem::Frame(r))) => {
+                    self.frames += 1;
+                    let stamp = self.stamps.at(r.timestamp_ns);
+                    let _ = self.log_frame(r.timestamp_ns, stamp, &r.frame);
+                }
+                Ok(Some(BusItem::Event(e))) => self.bus_event(e),
+                Ok(None) if host.held() && std::time::Instant::now() < until => {
+                    std::thread::sleep(std::time::Duration::from_micros(200));
+                }
+                _ => break,
+            }
         }
         self.log.flush().context("bus.log")?;
         self.missed += host.stats().rx_missed;

@@ -132,6 +132,14 @@ impl Children {
         self.killed[Self::idx(p)]
     }
 
+    /// Whether `p` has exited (its status stays for [`Children::died`]: a reaped child's
+    /// `try_wait` keeps answering it).
+    pub(super) fn has_exited(&mut self, p: Process) -> bool {
+        self.procs[Self::idx(p)]
+            .as_mut()
+            .is_some_and(|c| matches!(c.try_wait(), Ok(Some(_))))
+    }
+
     /// A child that exited on its own (not killed by the timeline): its status.
     pub(super) fn died(&mut self, p: Process) -> Option<std::process::ExitStatus> {
         let k = Self::idx(p);
@@ -187,9 +195,16 @@ impl Children {
             out.join("controller.json").display().to_string(),
         ]);
         if clock == Clock::Lockstep {
+            // TEL_CTL reports the compute time the plant models (lockstep logs are identical
+            // from run to run; the measured figures stay in controller.json).
+            let modelled = sc
+                .compute_time_us
+                .unwrap_or(plant_emulator::process::DEFAULT_COMPUTE_TIME * 1e6);
             ctl_args.extend([
                 "--bus-spin-us".into(),
                 can_protocol::bus::LOCKSTEP_SPIN.as_micros().to_string(),
+                "--telemetry-compute-time-us".into(),
+                modelled.to_string(),
             ]);
         }
         let mut plant_args: Vec<String> = vec![

@@ -55,12 +55,18 @@ pub(super) struct Pacer {
     restarting: bool,
     /// E2E counters of the host commands.
     counters: BTreeMap<&'static str, u8>,
+    /// The bus loses no frame and the plant announces itself (lockstep on `local:`): the first
+    /// acknowledgement answers the plant's HB_PLANT and none is repeated on a wall-clock
+    /// interval, so two runs send the same heartbeats.
+    lossless: bool,
+    /// The frames sent since [`Pacer::take_sent`] last took them, for `bus.log`.
+    sent: Vec<CanFrame>,
 }
 
 impl Pacer {
     /// The pacing of `sc` with the plant's spindle: the plant may run the first interval (up
     /// to the first event's hold point).
-    pub(super) fn new(sc: &Scenario, plant: &spindle::Spindle) -> Pacer {
+    pub(super) fn new(sc: &Scenario, plant: &spindle::Spindle, lossless: bool) -> Pacer {
         let mut p = Pacer {
             timeline: sc.timeline(plant),
             period: sc.profile.period(),
@@ -70,6 +76,8 @@ impl Pacer {
             idle_since: Instant::now(),
             restarting: false,
             counters: BTreeMap::new(),
+            lossless,
+            sent: Vec::new(),
         };
         p.ack = PACE.min(p.hold_ack(0)).max(0.0);
         p
@@ -93,19 +101,39 @@ impl Pacer {
         Ok(f)
     }
 
+    /// The frames sent since the last call, in their order.
+    pub(super) fn take_sent(&mut self) -> std::vec::Drain<'_, CanFrame> {
+        self.sent.drain(..)
+    }
+
     /// Send the acknowledged time now.
     async fn send_ack(&mut self, host: &mut Bus) -> anyhow::Result<()> {
         let f = self.heartbeat(HostState::Running, self.ack)?;
         host.send(&f).await?;
+        self.sent.push(f);
         self.idle_since = Instant::now();
         Ok(())
     }
 
     /// The heartbeat with the acknowledged time, when none went out for a while: every 5 ms
-    /// until the plant has `started`, then every 50 ms.
+    /// until the plant has `started`, then every 50 ms — on a bus that can lose a frame. On a
+    /// lossless one the acknowledgements that telemetry and the plant's announcement bring are
+    /// all there is.
     pub(super) async fn keep_alive(&mut self, host: &mut Bus, started: bool) -> anyhow::Result<()> {
+        if self.lossless {
+            return Ok(());
+        }
         let since = self.idle_since.elapsed();
         if (!started && since > Duration::from_millis(5)) || since > Duration::from_millis(50) {
+            self.send_ack(host).await?;
+        }
+        Ok(())
+    }
+
+    /// The plant waits for its controller and host (HB_PLANT WaitingForController): on a
+    /// lossless bus, the acknowledgement that starts it.
+    pub(super) async fn plant_waiting(&mut self, host: &mut Bus) -> anyhow::Result<()> {
+        if self.lossless {
             self.send_ack(host).await?;
         }
         Ok(())
@@ -145,7 +173,8 @@ impl Pacer {
                 // or how far it runs meanwhile depends on the machine.
                 self.restarting = true;
             }
-            do_event(&e.action, e.at, host, kids, &mut self.counters, events).await?;
+            let cmd = do_event(&e.action, e.at, host, kids, &mut self.counters, events).await?;
+            self.sent.extend(cmd);
         }
         let limit = self.hold_ack(self.next_event);
         if !self.restarting && sim + PACE >= self.ack - 1e-9 && limit > self.ack + 1e-9 {
@@ -158,7 +187,9 @@ impl Pacer {
     /// Release the plant's pacing at the end of the run (best effort: the run is over).
     pub(super) async fn release(&mut self, host: &mut Bus) {
         if let Ok(f) = self.heartbeat(HostState::Stopping, f64::MAX.min(4e6)) {
-            let _ = host.send(&f).await;
+            if host.send(&f).await.is_ok() {
+                self.sent.push(f);
+            }
         }
     }
 }
@@ -238,7 +269,8 @@ fn describe(action: &Action) -> String {
     }
 }
 
-/// Carry out one timeline event at `at`: its host command on the bus, or the process action.
+/// Carry out one timeline event at `at`: its host command on the bus (returned), or the
+/// process action.
 async fn do_event(
     action: &Action,
     at: f64,
@@ -246,17 +278,19 @@ async fn do_event(
     kids: &mut Children,
     counters: &mut BTreeMap<&'static str, u8>,
     events: &mut Vec<LogEvent>,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Option<CanFrame>> {
     match action {
         Action::Kill(p) => kids.kill(*p),
         Action::Restart(p) => kids.spawn(*p)?,
         _ => {}
     }
+    let mut sent = None;
     if let Some(msg) = host_command(action) {
         let c = counters.entry(msg.name()).or_insert(0);
         let f = msg.encode_checked(*c)?;
         *c = c.wrapping_add(1);
         host.send(&f).await?;
+        sent = Some(f);
     }
     let level = if matches!(action, Action::Fault(_) | Action::Kill(_)) {
         "WARN"
@@ -268,7 +302,7 @@ async fn do_event(
         text: describe(action),
         level,
     });
-    Ok(())
+    Ok(sent)
 }
 
 #[cfg(test)]
