@@ -37,8 +37,7 @@ pub enum CandumpError {
         source_name: String,
         /// 1-based line number.
         line: usize,
-        /// What is wrong.
-        #[source]
+        /// What is wrong (in the message, so not also a source: it would print twice).
         error: LineError,
     },
     /// An I/O error.

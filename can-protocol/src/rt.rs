@@ -300,7 +300,7 @@ impl Histogram {
         let b = if x <= HIST_LO {
             0
         } else {
-            (((x / HIST_LO).ln() / HIST_RATIO.ln()).floor() as usize + 1).min(HIST_BINS - 1)
+            (((x / HIST_LO).ln() / HIST_RATIO.ln()).floor() as usize).min(HIST_BINS - 2) + 1
         };
         self.counts[b] += 1;
     }

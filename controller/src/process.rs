@@ -153,6 +153,8 @@ struct Node {
     period: f64,
     /// What TEL_CTL reports as compute time in place of the measured one, s.
     telemetry_compute_time: Option<f64>,
+    /// Since when a host command's transition waits for the next cycle to be announced.
+    unannounced: Option<Instant>,
     dc_nominal: f64,
     sensor_timeout: std::time::Duration,
     /// The frames besides the sensor set that the controller acts on.
@@ -160,6 +162,10 @@ struct Node {
     /// The plant announced its end (HB_PLANT Stopping): no sensor set is expected any more.
     plant_stopped: bool,
 }
+
+/// How long a host command's transition waits for the next cycle's batch before it is
+/// announced on its own (wall time: a cycle comes within a period while sensor sets come).
+const ANNOUNCE_WAIT: std::time::Duration = std::time::Duration::from_millis(100);
 
 /// Run the controller until a host shutdown (after landing) or a stop signal.
 pub async fn run(
@@ -180,8 +186,20 @@ pub async fn run(
         if node.ctl.finished() {
             break "host shutdown".into();
         }
+        // A host command's transition goes with the next cycle; without one within
+        // ANNOUNCE_WAIT (sensor sets broken, the plant gone) it is announced on its own.
+        if node
+            .unannounced
+            .is_some_and(|t| t.elapsed() >= ANNOUNCE_WAIT)
+        {
+            node.announce().await?;
+        }
         let left = node.sensor_timeout.saturating_sub(last_item.elapsed());
-        let item = match tokio::time::timeout(left.min(STOP_POLL), node.bus.recv()).await {
+        let slice = match node.unannounced {
+            Some(t) => STOP_POLL.min(ANNOUNCE_WAIT.saturating_sub(t.elapsed())),
+            None => STOP_POLL,
+        };
+        let item = match tokio::time::timeout(left.min(slice), node.bus.recv()).await {
             Err(_) if last_item.elapsed() >= node.sensor_timeout => {
                 node.sensor_watchdog().await?;
                 last_item = std::time::Instant::now();
@@ -250,6 +268,7 @@ impl Node {
             started: Instant::now(),
             period: cfg.tuning.period,
             telemetry_compute_time: cfg.telemetry_compute_time,
+            unannounced: None,
             dc_nominal: cfg.spindle.drive.dc_link,
             sensor_timeout: cfg.sensor_timeout,
             wanted,
@@ -282,6 +301,7 @@ impl Node {
     /// The transitions since the last heartbeat, logged and reported, and the heartbeat that
     /// announces them (none without a transition).
     fn take_transitions(&mut self) -> Option<CanFrame> {
+        self.unannounced = None;
         if self.ctl.transitions.is_empty() {
             return None;
         }
@@ -299,7 +319,7 @@ impl Node {
     /// identical runs differ).
     async fn sensor_watchdog(&mut self) -> anyhow::Result<()> {
         if self.plant_stopped {
-            return Ok(());
+            return self.announce().await;
         }
         if !matches!(self.ctl.state(), State::Idle | State::Fault) {
             tracing::warn!(
@@ -453,6 +473,9 @@ impl Node {
                     // period while sensor sets come; else by the sensor watchdog): sent now, it
                     // would race the plant's next period, and two lockstep runs would differ.
                     self.ctl.command(cmd);
+                    if !self.ctl.transitions.is_empty() && self.unannounced.is_none() {
+                        self.unannounced = Some(Instant::now());
+                    }
                 }
                 None => {
                     let nop = matches!(
@@ -486,6 +509,8 @@ impl Node {
         self.report.latency_max_s = lat.max;
         self.report.latency_over_period = lat.over_period;
         self.report.end = end;
+        // Transitions not announced yet are reported (the last heartbeat carries the state).
+        let _ = self.take_transitions();
         let last = self.heartbeat();
         let _ = self.bus.send(&last).await;
         if let Some(p) = report_path {

@@ -333,8 +333,8 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     // wall-clock repeats. The controller is on the bus (its first heartbeat is in) before the
     // plant starts, so the plant's announcement reaches it and the runner, and each answers it
     // once: two runs log the same start.
-    let lossless =
-        clock == Clock::Lockstep && matches!(bus, BusSpec::Local(_) | BusSpec::LocalSock(_));
+    // (`local-sock:` drops a frame when a socket buffer is full: not lossless.)
+    let lossless = clock == Clock::Lockstep && matches!(bus, BusSpec::Local(_));
     kids.spawn(Process::Controller)?;
     if lossless {
         wait_for_controller(&mut host, &mut kids, &mut cap).await?;
@@ -470,7 +470,8 @@ async fn supervise(
                 // run ends after one batch time without a frame.
                 Some(RunEnd::PlantFinished) if quiet => return Ok(plant_end(sc, cap.sim)),
                 Some(e) if quiet => return Ok(e.clone()),
-                Some(_) => quiet = true,
+                // Frames held for their causes are not quiet (they come within the margin).
+                Some(_) => quiet = !host.held(),
                 None if wall0.elapsed() > Duration::from_secs(30) && !cap.started => {
                     return Ok(RunEnd::Failed("the plant never started".into()));
                 }

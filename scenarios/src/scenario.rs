@@ -3,6 +3,8 @@
 //! the file and line (syntax) or key (values).
 
 use crate::metrics::Metric;
+use can_protocol::messages::TelCtl;
+use can_protocol::Message as _;
 use plant_emulator::faults::Fault;
 use std::f64::consts::TAU;
 use std::path::{Path, PathBuf};
@@ -245,6 +247,21 @@ impl Scenario {
                 "duration_s",
                 format!("must be in (0, 3600] s, got {}", f.duration_s),
             ));
+        }
+        if let Some(c) = f.plant.compute_time_us {
+            // In lockstep TEL_CTL reports it (see run::children): what that signal carries.
+            let (lo, hi) = can_protocol::Catalog::amb()
+                .signal_range(TelCtl::NAME, TelCtl::COMPUTE_TIME.name)
+                .map_err(|e| bad("plant.compute_time_us", e.to_string()))?;
+            if !(c.is_finite() && (lo.max(0.0)..=hi).contains(&(c * 1e-6))) {
+                return Err(bad(
+                    "plant.compute_time_us",
+                    format!(
+                        "must be in [0, {:.2}] µs (what TEL_CTL.ComputeTime carries), got {c}",
+                        hi * 1e6
+                    ),
+                ));
+            }
         }
         let controller_settings = spindle::file::flatten_settings(&f.controller_settings);
         let spindle_settings = spindle::file::flatten_settings(&f.spindle_settings);

@@ -269,6 +269,7 @@ async fn dump(
             BusItem::Event(e) => {
                 if let can_protocol::BusEvent::Missed { frames, .. } = e {
                     missed += frames;
+                    DUMP_MISSED.store(missed, std::sync::atomic::Ordering::Relaxed);
                 }
                 eprintln!("amb-can dump: {e}");
                 writeln!(out, "# {e}")?;
@@ -415,6 +416,9 @@ fn main() -> std::process::ExitCode {
     can_protocol::shell::run_main(try_main)
 }
 
+/// Frames a dump has missed so far (for its verdict when a signal stops it).
+static DUMP_MISSED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 fn try_main() -> Result<()> {
     let cli = Cli::parse();
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -429,10 +433,26 @@ fn try_main() -> Result<()> {
         );
         // Ctrl-C or SIGTERM ends a command as candump ends: at once, exit status 0, and the
         // bus node left cleanly (its files removed when the command's future is dropped).
+        // A dump asked to fail on loss still does when it is stopped.
+        let fail_on_loss = matches!(
+            cli.cmd,
+            Cmd::Dump {
+                fail_on_loss: true,
+                ..
+            }
+        );
+        let stopped = || {
+            let missed = DUMP_MISSED.load(std::sync::atomic::Ordering::Relaxed);
+            if fail_on_loss && missed > 0 {
+                eprintln!("amb-can dump: missed {missed} frames in all: the record has holes");
+                bail!("missed {missed} frames (--fail-on-loss)");
+            }
+            Ok(())
+        };
         tokio::select! {
             r = run(cli) => r,
-            _ = int.recv() => Ok(()),
-            _ = term.recv() => Ok(()),
+            _ = int.recv() => stopped(),
+            _ = term.recv() => stopped(),
         }
     })
 }

@@ -17,10 +17,10 @@
 //! Guarantees: a node receives every other node's frames in the order they were sent (one
 //! FIFO connection per sender); sending never blocks — a connection whose buffer is full
 //! loses the frame, the sender counts it in `tx_dropped` and the receiver sees the sequence
-//! gap as a [`BusEvent::Missed`]; a node that died (connection reset or refused) is dropped
+//! gap as a [`super::BusEvent::Missed`]; a node that died (connection reset or refused) is dropped
 //! and its stale socket file removed; buses of different names share nothing.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::HashMap;
 use std::io;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 use std::os::unix::ffi::OsStrExt;
@@ -31,8 +31,10 @@ use std::time::{Duration, Instant, SystemTime};
 
 use tokio::io::unix::AsyncFd;
 
-use super::{now_ns, BusError, BusEvent, BusItem, BusOptions, BusStats, Received};
-use crate::frame::{CanFrame, KernelFrame, CANFD_MTU};
+use super::{BusError, BusItem, BusOptions, BusStats};
+use crate::frame::{CanFrame, CANFD_MTU};
+
+pub(crate) use super::rx::{fill_packet, Rx};
 
 pub(crate) const MAGIC: &[u8; 4] = b"AMB1";
 pub(crate) const HEADER: usize = 24;
@@ -335,154 +337,6 @@ impl Epoll {
     }
 }
 
-/// The receive side both local transports share: filters, the packets of one poll merged by
-/// send time, sequence-gap detection per sender, and the counters.
-pub(crate) struct Rx {
-    pub(crate) opts: BusOptions,
-    pub(crate) pending: VecDeque<BusItem>,
-    /// Packets of one poll, merged by their send time before they join `pending`.
-    batch: Vec<(u64, BusItem)>,
-    /// The next sequence number expected from each sender.
-    rx_seq: HashMap<u32, u64>,
-    /// The latest send time read from any peer, ns (see [`Rx::send_time`]).
-    latest_seen: u64,
-    /// The send time of our last frame, ns.
-    last_sent: u64,
-    pub(crate) stats: BusStats,
-}
-
-impl Rx {
-    pub(crate) fn new(opts: BusOptions) -> Rx {
-        Rx {
-            opts,
-            pending: VecDeque::new(),
-            batch: Vec::new(),
-            rx_seq: HashMap::new(),
-            latest_seen: 0,
-            last_sent: 0,
-            stats: BusStats::default(),
-        }
-    }
-
-    /// The send time of a frame sent now, ns: the clock, but never at or before a frame this
-    /// node has read (a Lamport clock on top of the wall clock). Two processes on two cores
-    /// read clocks that may disagree by a few µs, which is the whole hand-off between plant
-    /// and controller: the duty set answering a sensor set was once stamped before the plant
-    /// telemetry sent ahead of that sensor set, so a reader merging senders by send time put
-    /// the answer before what it answered. A frame sent after one was read is now always
-    /// stamped after it.
-    /// A sender's own times also only grow, so that its ring is in the order of its times.
-    pub(crate) fn send_time(&mut self) -> u64 {
-        let t = now_ns().max(self.latest_seen + 1).max(self.last_sent + 1);
-        self.last_sent = t;
-        t
-    }
-
-    /// Expect `seq` next from `sender`: a later first packet shows the frames before it as
-    /// missed (without this, the first packet of a sender only sets where counting starts).
-    pub(crate) fn expect(&mut self, sender: u32, seq: u64) {
-        self.rx_seq.insert(sender, seq);
-    }
-
-    pub(crate) fn passes(&self, frame: &CanFrame) -> bool {
-        self.opts.filters.is_empty() || self.opts.filters.iter().any(|f| f.matches(frame))
-    }
-
-    /// Queue our own frame (with `receive_own`).
-    pub(crate) fn own(&mut self, frame: &CanFrame, ts: u64) {
-        if self.opts.receive_own && self.passes(frame) {
-            self.pending.push_back(BusItem::Frame(Received {
-                frame: *frame,
-                timestamp_ns: ts,
-                own: true,
-            }));
-        }
-    }
-
-    /// Move the packets of this poll to `pending`, merged by send time. Stable: a sender's
-    /// own packets keep their order (a gap event before its frame).
-    pub(crate) fn flush(&mut self) {
-        self.flush_until(u64::MAX);
-    }
-
-    /// Move the packets of the polls so far sent at or before `limit` (ns) to `pending`,
-    /// merged by send time; the later ones wait for the next poll.
-    pub(crate) fn flush_until(&mut self, limit: u64) {
-        self.batch.sort_by_key(|(ts, _)| *ts);
-        let n = self.batch.partition_point(|(ts, _)| *ts <= limit);
-        self.pending
-            .extend(self.batch.drain(..n).map(|(_, item)| item));
-    }
-
-    /// Whether packets wait in the batch for a later poll.
-    pub(crate) fn held(&self) -> bool {
-        !self.batch.is_empty()
-    }
-
-    /// Parse one packet (24-byte header + kernel frame bytes) into the batch, a gap event
-    /// before its frame.
-    /// Returns the packet's send time (`None` for a packet that is not one).
-    pub(crate) fn take(&mut self, d: &[u8]) -> Option<u64> {
-        let n = d.len();
-        if n < HEADER || &d[0..4] != MAGIC {
-            self.stats.rx_malformed += 1;
-            return None;
-        }
-        let word = |r: std::ops::Range<usize>| {
-            d[r].iter()
-                .rev()
-                .fold(0u64, |a, &b| (a << 8) | u64::from(b))
-        };
-        let sender = word(4..8) as u32;
-        let seq = word(8..16);
-        let ts = word(16..24);
-        self.latest_seen = self.latest_seen.max(ts);
-        let frame = match CanFrame::from_kernel_bytes(&d[HEADER..]) {
-            Ok(KernelFrame::Data(f)) => f,
-            Ok(KernelFrame::Error { class, data }) => {
-                self.batch.push((
-                    ts,
-                    BusItem::Event(BusEvent::ErrorFrame {
-                        class,
-                        data,
-                        timestamp_ns: ts,
-                    }),
-                ));
-                return Some(ts);
-            }
-            Err(_) => {
-                self.stats.rx_malformed += 1;
-                return None;
-            }
-        };
-        if let Some(next) = self.rx_seq.insert(sender, seq.wrapping_add(1)) {
-            if seq > next {
-                let missed = seq - next;
-                self.stats.rx_missed += missed;
-                self.batch.push((
-                    ts,
-                    BusItem::Event(BusEvent::Missed {
-                        sender,
-                        frames: missed,
-                    }),
-                ));
-            }
-        }
-        if self.passes(&frame) {
-            self.stats.rx_frames += 1;
-            self.batch.push((
-                ts,
-                BusItem::Frame(Received {
-                    frame,
-                    timestamp_ns: ts,
-                    own: false,
-                }),
-            ));
-        }
-        Some(ts)
-    }
-}
-
 /// Accept every pending connection on `listener` (non-blocking, close-on-exec) and register
 /// each with `epoll`.
 pub(crate) fn accept_all(listener: &OwnedFd, epoll: &Epoll) -> io::Result<Vec<OwnedFd>> {
@@ -620,7 +474,7 @@ impl LocalBus {
         &self.name
     }
 
-    /// This node's id (as other nodes see it in [`BusEvent::Missed`]).
+    /// This node's id (as other nodes see it in [`super::BusEvent::Missed`]).
     pub fn node_id(&self) -> u32 {
         self.node_id
     }
@@ -670,12 +524,7 @@ impl LocalBus {
     pub fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         self.refresh_peers(false);
         let ts = self.rx.send_time();
-        self.packet[8..16].copy_from_slice(&self.seq.to_le_bytes());
-        self.packet[16..24].copy_from_slice(&ts.to_le_bytes());
-        let mut kbuf = [0u8; CANFD_MTU];
-        let n = frame.to_kernel_bytes(&mut kbuf);
-        self.packet[HEADER..HEADER + n].copy_from_slice(&kbuf[..n]);
-        let len = HEADER + n;
+        let len = fill_packet(&mut self.packet, self.seq, ts, frame);
         self.seq += 1;
         let mut i = 0;
         while i < self.peers.len() {
@@ -833,9 +682,11 @@ mod fuzz {
             let mut rx = Rx::new(BusOptions::default());
             let before = rx.stats.rx_malformed;
             let _ = rx.take(&d);
+            // Whatever send time the packet claimed (u64::MAX too), ours still reads.
+            let _ = rx.send_time();
             if d.len() < HEADER || &d[0..4] != MAGIC {
                 prop_assert_eq!(rx.stats.rx_malformed, before + 1);
-                prop_assert!(rx.batch.is_empty());
+                prop_assert!(!rx.held());
             }
         }
     }

@@ -4,6 +4,7 @@
 //! for comparison) or `socketcan:IFACE` (kernel SocketCAN: `vcan0`, `can0`).
 
 pub mod local;
+mod rx;
 pub mod shm;
 #[cfg(target_os = "linux")]
 pub mod socketcan;

@@ -337,13 +337,8 @@ impl ShmBus {
         }
         for frame in frames {
             let ts = self.rx.send_time();
-            self.packet[8..16].copy_from_slice(&self.seq.to_le_bytes());
-            self.packet[16..24].copy_from_slice(&ts.to_le_bytes());
-            let mut kbuf = [0u8; CANFD_MTU];
-            let n = frame.to_kernel_bytes(&mut kbuf);
-            self.packet[HEADER..HEADER + n].copy_from_slice(&kbuf[..n]);
-            self.ring
-                .write_unpublished(self.seq, &self.packet[..HEADER + n]);
+            let n = super::local::fill_packet(&mut self.packet, self.seq, ts, frame);
+            self.ring.write_unpublished(self.seq, &self.packet[..n]);
             self.seq += 1;
             self.rx.stats.tx_frames += 1;
             self.rx.own(frame, ts);
@@ -615,7 +610,9 @@ impl ShmBus {
 
     /// One non-waiting look: the sockets when due (or asked), then the rings.
     fn poll(&mut self, sockets: bool) -> Result<(), BusError> {
-        if sockets || self.last_socket_poll.elapsed() >= SOCKET_POLL {
+        // In causal order the hellos first: a peer not known yet is not waited for, and what
+        // answers its frames could come before them.
+        if sockets || self.rx.opts.causal_order || self.last_socket_poll.elapsed() >= SOCKET_POLL {
             self.poll_sockets()?;
         }
         self.poll_rings();
@@ -659,7 +656,13 @@ impl ShmBus {
                 self.ring.header().parked.store(0, Ordering::Relaxed);
                 continue;
             }
-            let waited = tokio::time::timeout(RESCAN, wait_readable(&self.epoll)).await;
+            // Held frames become deliverable with time alone: look again within the margin.
+            let park = if self.rx.held() {
+                super::CAUSAL_MARGIN
+            } else {
+                RESCAN
+            };
+            let waited = tokio::time::timeout(park, wait_readable(&self.epoll)).await;
             self.ring.header().parked.store(0, Ordering::Relaxed);
             if let Ok(r) = waited {
                 r.map_err(|err| BusError::Io {

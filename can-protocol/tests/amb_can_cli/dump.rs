@@ -128,3 +128,37 @@ fn dump_reports_frames_lost_a_whole_ring_behind() {
     assert!(out.status.success(), "{out:?}");
     assert!(String::from_utf8_lossy(&out.stdout).starts_with("# missed "));
 }
+
+#[test]
+fn a_dump_with_holes_stopped_by_a_signal_still_fails_on_loss() {
+    // Ended by SIGINT (as a soak or a user ends it) instead of its idle timeout, a dump that
+    // fell a whole ring behind and was asked to fail on loss exits 1 and says how many frames
+    // it missed; the same dump without a gap exits 0 (the signal itself is no failure).
+    let n = can_protocol::bus::shm::RING_SLOTS as usize + 4321;
+    let ring = can_protocol::bus::shm::RING_SLOTS as usize;
+    for (tag, frames, fails) in [("siglossy", n, true), ("sigclean", 100, false)] {
+        let b = Bench::new(tag);
+        let file = super::play::numbered_log(&b, frames);
+        let dump = b.peer("dump", &["--fail-on-loss"]);
+        stop(dump.pid());
+        let played = b.run(&["play", b.spec(), arg(&file), "--fast", "--no-wait"]);
+        assert!(played.status.success(), "{played:?}");
+        resume(dump.pid());
+        // Let it read what the ring holds, then interrupt it.
+        std::thread::sleep(Duration::from_millis(500));
+        // SAFETY: kill(2) on the pid of a child this test spawned and still owns.
+        assert_eq!(
+            unsafe { libc::kill(dump.pid() as libc::pid_t, libc::SIGINT) },
+            0
+        );
+        let out = dump.finish();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(!out.status.success(), fails, "{tag}: {out:?}");
+        if fails {
+            assert!(
+                err.contains(&format!("missed {} frames", n - ring)),
+                "{err}"
+            );
+        }
+    }
+}

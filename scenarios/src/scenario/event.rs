@@ -3,7 +3,6 @@
 
 use super::*;
 use can_protocol::messages::{HostComp, HostMode, HostSpeed};
-use can_protocol::Message as _;
 use plant_emulator::faults::{parse_target, Fault, FaultClass};
 
 /// The error of a key of the file being read.

@@ -121,6 +121,22 @@ rpm = 100.0
     }
 
     #[test]
+    fn a_compute_time_must_fit_tel_ctl() {
+        // TEL_CTL.ComputeTime: 16 bits of 0.01 µs (amb.dbc), so at most 655.35 µs.
+        let with = |c: &str| {
+            format!("description = \"x\"\nduration_s = 0.1\n[plant]\ncompute_time_us = {c}\n")
+        };
+        assert!(Scenario::from_toml_str(&with("655"), Path::new("c.toml")).is_ok());
+        for bad in ["656", "-1", "nan"] {
+            let e = error(&with(bad));
+            assert!(
+                e.contains("c.toml") && e.contains("plant.compute_time_us") && e.contains("655.35"),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    #[test]
     fn cut_and_event_values_are_checked_at_load() {
         assert!(Scenario::from_toml_str(CUT, Path::new("c.toml")).is_ok());
         for (from, to, key) in [
