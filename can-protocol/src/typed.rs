@@ -39,6 +39,13 @@ pub trait Message: Sized {
         Catalog::amb().message_at(Self::INDEX)
     }
 
+    /// What signal `s` of this message carries, (min, max) in its physical unit (the
+    /// generated constants name the built-in catalog's signals, so no lookup can fail).
+    fn range(s: Signal) -> (f64, f64) {
+        let g = &Self::def().signals[s.index];
+        (g.min, g.max)
+    }
+
     /// Encode, protected with `counter`; each value saturates at its signal's range (a
     /// measured quantity on a real bus does) and NaN encodes as 0.
     fn encode(&self, counter: u8) -> CanFrame {

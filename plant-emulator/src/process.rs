@@ -31,8 +31,8 @@ mod report;
 
 pub use config::{
     initial_speed, load_plant_file, parse_plant_file, rpm, to_rpm, Clock, CutFile, CutSchedule,
-    FaultFile, PlantConfig, PlantFile, ValueError, DEFAULT_COMPUTE_TIME, DEFAULT_WATCHDOG_PERIODS,
-    EXAMPLE_TOML, MAX_FEED_M_PER_MIN,
+    FaultFile, PlantConfig, PlantFile, ValueError, DEFAULT_WATCHDOG_PERIODS, EXAMPLE_TOML,
+    MAX_FEED_M_PER_MIN,
 };
 use frames::DutyAssembler;
 pub use report::{write_surface, Rejections, RunReport};

@@ -250,9 +250,7 @@ impl Scenario {
         }
         if let Some(c) = f.plant.compute_time_us {
             // In lockstep TEL_CTL reports it (see run::children): what that signal carries.
-            let (lo, hi) = can_protocol::Catalog::amb()
-                .signal_range(TelCtl::NAME, TelCtl::COMPUTE_TIME.name)
-                .map_err(|e| bad("plant.compute_time_us", e.to_string()))?;
+            let (lo, hi) = TelCtl::range(TelCtl::COMPUTE_TIME);
             if !(c.is_finite() && (lo.max(0.0)..=hi).contains(&(c * 1e-6))) {
                 return Err(bad(
                     "plant.compute_time_us",

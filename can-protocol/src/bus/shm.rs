@@ -300,7 +300,10 @@ impl ShmBus {
 
     /// Read what a peer's ring holds beyond our cursor into the batch; whether anything was.
     fn read_peer(rx: &mut Rx, p: &mut Peer, buf: &mut [u8; SLOT_WORDS * 8]) -> bool {
-        p.read_at = now_ns();
+        if rx.opts.causal_order {
+            // Only causal order needs it: no clock read per peer and poll otherwise.
+            p.read_at = now_ns();
+        }
         let head = p.ring.header().head.load(Ordering::Acquire);
         if head <= p.cursor {
             return false;

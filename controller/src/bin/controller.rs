@@ -49,12 +49,8 @@ struct Cli {
 
 /// A compute time TEL_CTL.ComputeTime can carry, µs.
 fn telemetry_compute_time_us(s: &str) -> Result<f64, can_protocol::error::BadValue> {
-    let (lo, hi) = can_protocol::Catalog::amb()
-        .signal_range(
-            <can_protocol::messages::TelCtl as can_protocol::Message>::NAME,
-            can_protocol::messages::TelCtl::COMPUTE_TIME.name,
-        )
-        .map_err(|e| can_protocol::error::BadValue::new("compute time", s, e.to_string()))?;
+    use can_protocol::{messages::TelCtl, Message};
+    let (lo, hi) = TelCtl::range(TelCtl::COMPUTE_TIME);
     match s.parse::<f64>() {
         Ok(us) if us.is_finite() && (lo..=hi).contains(&(us * 1e-6)) => Ok(us),
         _ => Err(can_protocol::error::BadValue::new(

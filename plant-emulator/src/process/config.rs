@@ -59,13 +59,7 @@ pub enum ValueError {
         /// The value as given.
         got: f64,
     },
-    /// The frame catalog has no range for it (the built-in amb.dbc always has).
-    #[error(transparent)]
-    Catalog(#[from] can_protocol::error::CodecError),
 }
-
-/// The controller's compute time a lockstep plant models unless told otherwise, s.
-pub const DEFAULT_COMPUTE_TIME: f64 = can_protocol::bench::NOMINAL_COMPUTE_TIME;
 
 /// The fastest feed the plant takes, m/min: above the feed of any moulder or planer (they
 /// reach a few hundred m/min); a larger one is a typo (1e308 was accepted and overflowed).
@@ -116,8 +110,7 @@ impl CutSchedule {
 /// within what TEL_PLANT.SpinSpeed reports (amb.dbc). Returns it in rad/s.
 pub fn initial_speed(r: f64) -> Result<f64, ValueError> {
     let omega = rpm(r);
-    let (lo, hi) =
-        can_protocol::Catalog::amb().signal_range(TelPlant::NAME, TelPlant::SPIN_SPEED.name)?;
+    let (lo, hi) = TelPlant::range(TelPlant::SPIN_SPEED);
     if r.is_finite() && (lo..=hi).contains(&omega) {
         Ok(omega)
     } else {
@@ -194,7 +187,7 @@ impl PlantConfig {
             spindle,
             duration: None,
             watchdog_periods: DEFAULT_WATCHDOG_PERIODS,
-            compute_time: DEFAULT_COMPUTE_TIME,
+            compute_time: can_protocol::bench::NOMINAL_COMPUTE_TIME,
             telemetry_every: 1,
             lockstep_timeout: Duration::from_millis(200),
             wait_controller: Duration::from_secs(10),

@@ -199,7 +199,7 @@ impl Children {
             // from run to run; the measured figures stay in controller.json).
             let modelled = sc
                 .compute_time_us
-                .unwrap_or(plant_emulator::process::DEFAULT_COMPUTE_TIME * 1e6);
+                .unwrap_or(can_protocol::bench::NOMINAL_COMPUTE_TIME * 1e6);
             ctl_args.extend([
                 "--bus-spin-us".into(),
                 can_protocol::bus::LOCKSTEP_SPIN.as_micros().to_string(),
