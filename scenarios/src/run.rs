@@ -137,6 +137,10 @@ pub struct RunOutcome {
     pub wall_time_s: f64,
     /// Simulated / wall.
     pub real_time_factor: f64,
+    /// CPU time of the runner (all its threads) during the run loop, s: wall-clock driven,
+    /// so kept out of metrics.json (`hil bench` prints it).
+    #[serde(skip)]
+    pub loop_cpu_s: f64,
     /// Metrics over the whole run.
     pub metrics: BTreeMap<String, f64>,
     /// Checks.
@@ -341,9 +345,11 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     }
     kids.spawn(Process::Plant)?;
     let wall0 = Instant::now();
+    let cpu0 = crate::speed::cpu_times().0;
     let mut pacer = Pacer::new(sc, &plant_spindle, lossless);
     let end = supervise(sc, opts, &mut host, &mut kids, &mut cap, &mut pacer, wall0).await?;
     let wall = wall0.elapsed().as_secs_f64();
+    let loop_cpu = crate::speed::cpu_times().0 - cpu0;
     if opts.progress {
         eprintln!();
     }
@@ -371,7 +377,9 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             n == name
         });
     }
-    finish(sc, out, &plant_spindle, cap, end, bus.to_string(), wall)
+    let mut o = finish(sc, out, &plant_spindle, cap, end, bus.to_string(), wall)?;
+    o.loop_cpu_s = loop_cpu;
+    Ok(o)
 }
 
 /// How long a lockstep run waits for its controller's first heartbeat before starting the
@@ -659,6 +667,7 @@ fn finish(
         sim_time_s: cap.sim,
         wall_time_s: wall,
         real_time_factor: cap.sim / wall.max(1e-9),
+        loop_cpu_s: 0.0,
         metrics: metrics_all,
         checks,
         frames: cap.frames,

@@ -9,7 +9,10 @@
 //!
 //! The real-time factor of a run is the one in its metrics.json (simulated time over the
 //! wall time of the run loop: process start and the writing of the recording excluded); the
-//! end-to-end wall time of each run is printed next to it.
+//! end-to-end wall time of each run is printed next to it, and the CPU time each run cost per
+//! simulated second: the runner's (this process: recorder, Rerun's threads) and its children's
+//! (plant and controller, or the in-process loop). CPU time is far less noisy than wall time on
+//! a shared machine, and on 2 cores it says which process bounds the lockstep.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -29,12 +32,41 @@ pub struct Way {
     pub factors: Vec<f64>,
     /// End-to-end wall time of each run, s.
     pub walls: Vec<f64>,
+    /// CPU time of this process (the runner) per simulated second, of each run.
+    pub own_cpu: Vec<f64>,
+    /// CPU time of the run's child processes per simulated second, of each run.
+    pub child_cpu: Vec<f64>,
+    /// CPU time of the runner's run loop alone per simulated second (recording as the run
+    /// goes; not the start of the processes, nor the outputs written after), of each run.
+    pub loop_cpu: Vec<f64>,
+}
+
+/// CPU time used so far, s: by this process (all its threads) and by its children that
+/// have been waited for.
+pub(crate) fn cpu_times() -> (f64, f64) {
+    let get = |who| {
+        // SAFETY: getrusage writes one plain struct it is given.
+        let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+        if unsafe { libc::getrusage(who, &mut u) } != 0 {
+            return f64::NAN;
+        }
+        let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        s(u.ru_utime) + s(u.ru_stime)
+    };
+    (get(libc::RUSAGE_SELF), get(libc::RUSAGE_CHILDREN))
 }
 
 impl Way {
     /// Median real-time factor.
     pub fn median(&self) -> f64 {
         median(&self.factors)
+    }
+
+    /// The CPU time spent since `before` ([`cpu_times`]) per simulated second, of `sim` s.
+    fn cpu_since(&mut self, before: (f64, f64), sim: f64) {
+        let now = cpu_times();
+        self.own_cpu.push((now.0 - before.0) / sim);
+        self.child_cpu.push((now.1 - before.1) / sim);
     }
 }
 
@@ -88,13 +120,18 @@ pub fn bench(
         name: n.to_string(),
         factors: vec![],
         walls: vec![],
+        own_cpu: vec![],
+        child_cpu: vec![],
+        loop_cpu: vec![],
     })
     .collect();
     for i in 0..runs {
         let t = Instant::now();
+        let cpu = cpu_times();
         let f = in_process(sc.duration)?;
         ways[0].factors.push(f);
         ways[0].walls.push(t.elapsed().as_secs_f64());
+        ways[0].cpu_since(cpu, sc.duration);
         for (k, scheme) in [(1, "local"), (2, "local-sock")] {
             let name = format!("bench-{}-{scheme}-{i}", std::process::id());
             let bus: BusSpec = format!("{scheme}:{name}")
@@ -109,6 +146,7 @@ pub fn bench(
                 progress: false,
             };
             let t = Instant::now();
+            let cpu = cpu_times();
             let o = rt.block_on(run(sc, &opts))?;
             if !o.pass {
                 anyhow::bail!(
@@ -120,6 +158,8 @@ pub fn bench(
             }
             ways[k].factors.push(o.real_time_factor);
             ways[k].walls.push(t.elapsed().as_secs_f64());
+            ways[k].cpu_since(cpu, o.sim_time_s);
+            ways[k].loop_cpu.push(o.loop_cpu_s / o.sim_time_s);
         }
         if can_protocol::shell::stop_requested() {
             anyhow::bail!("interrupted");
@@ -135,7 +175,7 @@ pub fn table(sc: &Scenario, ways: &[Way]) -> String {
     let _ = writeln!(
         s,
         "{}: {:.2} s simulated, {} runs each (median real-time factor; all runs; end-to-end \
-         wall s)",
+         wall s; median CPU s per simulated s: runner (its run loop) + children)",
         sc.name,
         sc.duration,
         ways.first().map_or(0, |w| w.factors.len())
@@ -146,12 +186,19 @@ pub fn table(sc: &Scenario, ways: &[Way]) -> String {
         let walls: Vec<String> = w.walls.iter().map(|f| format!("{f:.2}")).collect();
         let _ = writeln!(
             s,
-            "  {:<28} {:>7.1}×  ({:.2} of in-process)  [{}]  [{}]",
+            "  {:<28} {:>7.1}×  ({:.2} of in-process)  [{}]  [{}]  cpu {:.3} ({}) + {:.3}",
             w.name,
             w.median(),
             w.median() / base,
             all.join(" "),
-            walls.join(" ")
+            walls.join(" "),
+            median(&w.own_cpu),
+            if w.loop_cpu.is_empty() {
+                "-".to_string()
+            } else {
+                format!("{:.3}", median(&w.loop_cpu))
+            },
+            median(&w.child_cpu)
         );
     }
     if let (Some(new), Some(old)) = (ways.get(1), ways.get(2)) {

@@ -48,10 +48,17 @@ pub(super) struct Capture {
     /// Where the bus load was last measured: control frames and simulated time.
     load_mark: (usize, f64),
     last_flush: f64,
+    /// When the Rerun series were last sent (wall time).
+    last_flush_wall: std::time::Instant,
     /// When bus.log and the recording were last written through to disk.
     last_sync: std::time::Instant,
     last_state: Option<f64>,
 }
+
+/// How often the Rerun series go out (wall time): a live viewer is refreshed this often, and
+/// in lockstep each series' chunk then holds as many samples as the run made in that time (a
+/// chunk's encoding costs the recorder far more than its samples do).
+const SERIES_FLUSH: std::time::Duration = std::time::Duration::from_millis(100);
 
 /// How often a run's bus.log and recording are written through to disk (wall time): what a
 /// SIGKILL of the runner can lose at most.
@@ -97,6 +104,7 @@ impl Capture {
             last_sensor_ns: 0,
             load_mark: (0, 0.0),
             last_flush: 0.0,
+            last_flush_wall: std::time::Instant::now(),
             last_sync: std::time::Instant::now(),
             last_state: None,
         })
@@ -217,8 +225,8 @@ impl Capture {
         self.last_state = Some(st);
     }
 
-    /// After plant telemetry: the bus load every 50 ms and the Rerun series every 100 ms of
-    /// simulated time.
+    /// After plant telemetry: the bus load every 50 ms of simulated time and the Rerun series
+    /// every [`SERIES_FLUSH`] of wall time.
     pub(super) fn periodic(&mut self, sc: &Scenario) -> anyhow::Result<()> {
         let sim = self.sim;
         if sim - self.load_mark.1 >= 0.05 {
@@ -230,10 +238,11 @@ impl Capture {
             self.rec.push("bus/load_pct", sim, load * 100.0);
             self.load_mark = (self.control_frames.len(), sim);
         }
-        if sim - self.last_flush >= 0.1 {
+        if sim > self.last_flush && self.last_flush_wall.elapsed() >= SERIES_FLUSH {
             feed_recording(&mut self.rec, &self.tables, sc, self.last_flush, sim);
             self.rec.flush(&self.events)?;
             self.last_flush = sim;
+            self.last_flush_wall = std::time::Instant::now();
         }
         // What a SIGKILL of the runner leaves: bus.log and run.rrd on disk up to at most
         // DISK_SYNC ago (whole lines, whole messages: README, "What survives a kill").
