@@ -108,10 +108,37 @@ fn hex_upper(out: &mut String, bytes: &[u8]) {
     }
 }
 
-/// The frame part of a log line (`123#DEADBEEF`, `123##1AA`, …), as can-utils prints it.
-pub fn format_frame(frame: &CanFrame) -> String {
-    let mut s = String::with_capacity(16 + 2 * frame.len());
-    s.push_str(&frame.id().to_string());
+/// `v` in upper-case hex, `digits` digits (the low ones).
+fn hex_digits(out: &mut String, v: u32, digits: u32) {
+    const H: &[u8; 16] = b"0123456789ABCDEF";
+    for k in (0..digits).rev() {
+        out.push(H[((v >> (4 * k)) & 15) as usize] as char);
+    }
+}
+
+/// `v` in decimal, zero-padded to at least `width` digits.
+fn decimal(out: &mut String, v: u64, width: usize) {
+    let mut buf = [0u8; 20];
+    let (mut n, mut k) = (v, buf.len());
+    loop {
+        k -= 1;
+        buf[k] = b'0' + (n % 10) as u8;
+        n /= 10;
+        if n == 0 && buf.len() - k >= width {
+            break;
+        }
+    }
+    for &d in &buf[k..] {
+        out.push(d as char);
+    }
+}
+
+/// Append the frame part of a log line to `s` (see [`format_frame`]).
+fn push_frame(s: &mut String, frame: &CanFrame) {
+    match frame.id() {
+        CanId::Standard(id) => hex_digits(s, u32::from(id), 3),
+        CanId::Extended(id) => hex_digits(s, id, 8),
+    }
     if frame.is_fd() {
         // Linux ≥ 6.0 sets CANFD_FDF on every FD frame and candump prints it; so do we.
         let mut flags = CANFD_FDF;
@@ -122,41 +149,50 @@ pub fn format_frame(frame: &CanFrame) -> String {
             flags |= CANFD_ESI;
         }
         s.push_str("##");
-        s.push(
-            char::from_digit(u32::from(flags), 16)
-                .unwrap_or('0')
-                .to_ascii_uppercase(),
-        );
-        hex_upper(&mut s, frame.data());
+        hex_digits(s, u32::from(flags), 1);
+        hex_upper(s, frame.data());
     } else if frame.is_remote() {
         s.push_str("#R");
         if !frame.is_empty() {
-            s.push(char::from_digit(frame.len() as u32, 16).unwrap_or('0'));
+            hex_digits(s, frame.len() as u32, 1);
         }
     } else {
         s.push('#');
-        hex_upper(&mut s, frame.data());
+        hex_upper(s, frame.data());
     }
+}
+
+/// The frame part of a log line (`123#DEADBEEF`, `123##1AA`, …), as can-utils prints it.
+pub fn format_frame(frame: &CanFrame) -> String {
+    let mut s = String::with_capacity(16 + 2 * frame.len());
+    push_frame(&mut s, frame);
     s
 }
 
-/// A whole log line without the newline.
-pub fn format_record(rec: &LogRecord) -> String {
-    let body = match &rec.frame {
-        KernelFrame::Data(f) => format_frame(f),
+/// Append one log line, without its newline, to `s` (see [`format_record`]).
+fn push_record(s: &mut String, timestamp_us: u64, iface: &str, frame: &KernelFrame) {
+    s.push('(');
+    decimal(s, timestamp_us / 1_000_000, 1);
+    s.push('.');
+    decimal(s, timestamp_us % 1_000_000, 6);
+    s.push_str(") ");
+    s.push_str(iface);
+    s.push(' ');
+    match frame {
+        KernelFrame::Data(f) => push_frame(s, f),
         KernelFrame::Error { class, data } => {
-            let mut s = format!("{:08X}#", class | CAN_ERR_FLAG);
-            hex_upper(&mut s, data);
-            s
+            hex_digits(s, class | CAN_ERR_FLAG, 8);
+            s.push('#');
+            hex_upper(s, data);
         }
-    };
-    format!(
-        "({}.{:06}) {} {}",
-        rec.timestamp_us / 1_000_000,
-        rec.timestamp_us % 1_000_000,
-        rec.iface,
-        body
-    )
+    }
+}
+
+/// A log line as candump -L writes it: `(seconds.micros) iface frame`.
+pub fn format_record(rec: &LogRecord) -> String {
+    let mut s = String::with_capacity(48 + 2 * 64);
+    push_record(&mut s, rec.timestamp_us, &rec.iface, &rec.frame);
+    s
 }
 
 fn parse_hex_bytes(s: &str) -> Result<Vec<u8>, LineError> {
@@ -345,19 +381,33 @@ pub struct LogWriter<W: Write> {
     out: W,
     /// Lines written.
     pub lines: u64,
+    /// The line being written (its memory reused line after line).
+    line: String,
 }
 
 impl<W: Write> LogWriter<W> {
     /// Wrap a writer.
     pub fn new(out: W) -> Self {
-        LogWriter { out, lines: 0 }
+        LogWriter {
+            out,
+            lines: 0,
+            line: String::with_capacity(256),
+        }
+    }
+
+    /// Append one line, at `timestamp_us` on `iface`.
+    fn line(&mut self, timestamp_us: u64, iface: &str, frame: &KernelFrame) -> std::io::Result<()> {
+        self.line.clear();
+        push_record(&mut self.line, timestamp_us, iface, frame);
+        self.line.push('\n');
+        self.out.write_all(self.line.as_bytes())?;
+        self.lines += 1;
+        Ok(())
     }
 
     /// Append one record.
     pub fn write(&mut self, rec: &LogRecord) -> std::io::Result<()> {
-        writeln!(self.out, "{}", format_record(rec))?;
-        self.lines += 1;
-        Ok(())
+        self.line(rec.timestamp_us, &rec.iface, &rec.frame)
     }
 
     /// Append a data frame with a timestamp in nanoseconds since the epoch.
@@ -367,11 +417,7 @@ impl<W: Write> LogWriter<W> {
         iface: &str,
         frame: &CanFrame,
     ) -> std::io::Result<()> {
-        self.write(&LogRecord {
-            timestamp_us: timestamp_ns / 1000,
-            iface: iface.to_string(),
-            frame: KernelFrame::Data(*frame),
-        })
+        self.line(timestamp_ns / 1000, iface, &KernelFrame::Data(*frame))
     }
 
     /// Flush the underlying writer.

@@ -131,11 +131,73 @@ impl Stuffer {
     }
 
     fn push_bytes(&mut self, data: &[u8], crc: bool) {
+        if crc {
+            for &b in data {
+                self.push_field(u64::from(b), 8, crc);
+            }
+            return;
+        }
+        // Without the CRC a byte at a time: the stuffer's state (run length and level) and
+        // the byte give the state after it and the stuff bits in it ([`STUFF_BYTE`]).
         for &b in data {
-            self.push_field(u64::from(b), 8, crc);
+            let e = STUFF_BYTE[stuff_state(self.last, self.run) * 256 + usize::from(b)];
+            self.last = e & 1 != 0;
+            self.run = u32::from((e >> 1) & 7);
+            let stuffed = u32::from((e >> 4) & 3);
+            self.stuff += stuffed;
+            self.bits += 8 + stuffed;
+            self.just_stuffed = e & 0x40 != 0;
         }
     }
 }
+
+/// Index of a stuffer state in [`STUFF_BYTE`]: run length (0 before the first bit, else
+/// 1..=4) and the level of that run.
+const fn stuff_state(last: bool, run: u32) -> usize {
+    run as usize * 2 + last as usize
+}
+
+/// The stuffer over one byte (MSB first), for each state ([`stuff_state`]) and byte: bit 0
+/// the level after it, bits 1–3 the run length after it, bits 4–5 the stuff bits inserted
+/// (at most 2 in 8 bits), bit 6 whether the byte's last bit was followed by a stuff bit.
+/// The same rule as [`Stuffer::push`], bit by bit, run at compile time.
+const STUFF_BYTE: [u8; 10 * 256] = {
+    let mut t = [0u8; 10 * 256];
+    let mut run0 = 0u32;
+    while run0 <= 4 {
+        let mut lvl = 0u32;
+        while lvl <= 1 {
+            let mut byte = 0usize;
+            while byte < 256 {
+                let (mut last, mut run, mut stuffed, mut just) = (lvl == 1, run0, 0u8, false);
+                let mut i = 8;
+                while i > 0 {
+                    i -= 1;
+                    let bit = (byte >> i) & 1 == 1;
+                    just = false;
+                    if run > 0 && bit == last {
+                        run += 1;
+                    } else {
+                        last = bit;
+                        run = 1;
+                    }
+                    if run == 5 {
+                        stuffed += 1;
+                        last = !last;
+                        run = 1;
+                        just = true;
+                    }
+                }
+                t[stuff_state(lvl == 1, run0) * 256 + byte] =
+                    last as u8 | ((run as u8) << 1) | (stuffed << 4) | ((just as u8) << 6);
+                byte += 1;
+            }
+            lvl += 1;
+        }
+        run0 += 1;
+    }
+    t
+};
 
 /// Exact bits of a concrete frame, stuff bits from its real content.
 pub fn frame_bits(frame: &CanFrame) -> FrameBits {
@@ -143,28 +205,30 @@ pub fn frame_bits(frame: &CanFrame) -> FrameBits {
     let ext = id.is_extended();
     let raw = u64::from(id.raw());
     let mut s = Stuffer::new();
-    s.push(false, true); // SOF
+    // The classic CRC-15 is run only for classic frames (an FD frame's CRC field has a fixed
+    // length, counted below).
+    s.push(false, !frame.is_fd()); // SOF
     if frame.is_fd() {
         if ext {
-            s.push_field(raw >> 18, 11, true);
-            s.push(true, true); // SRR
-            s.push(true, true); // IDE
-            s.push_field(raw & 0x3FFFF, 18, true);
+            s.push_field(raw >> 18, 11, false);
+            s.push(true, false); // SRR
+            s.push(true, false); // IDE
+            s.push_field(raw & 0x3FFFF, 18, false);
         } else {
-            s.push_field(raw, 11, true);
+            s.push_field(raw, 11, false);
         }
-        s.push(false, true); // RRS
+        s.push(false, false); // RRS
         if !ext {
-            s.push(false, true); // IDE
+            s.push(false, false); // IDE
         }
-        s.push(true, true); // FDF
-        s.push(false, true); // res
-        s.push(frame.brs(), true); // BRS
+        s.push(true, false); // FDF
+        s.push(false, false); // res
+        s.push(frame.brs(), false); // BRS
         let arb_bits = s.bits;
-        s.push(frame.esi(), true);
+        s.push(frame.esi(), false);
         let dlc = len_to_dlc(frame.len()).unwrap_or(0);
-        s.push_field(u64::from(dlc), 4, true);
-        s.push_bytes(frame.data(), true);
+        s.push_field(u64::from(dlc), 4, false);
+        s.push_bytes(frame.data(), false);
         // A dynamic stuff bit due right after the last bit before the CRC field (the last
         // data bit, or the DLC's of an empty frame) is replaced by the first fixed stuff bit
         // of the CRC field (ISO 11898-1: whatever field precedes it): undo it here, the fixed
@@ -488,6 +552,42 @@ mod tests {
         }
         // The comparison covered frames with stuff bits (all-zero ones have plenty).
         assert!(stuffed > 100, "{stuffed}");
+    }
+
+    #[test]
+    fn stuff_bits_of_random_payloads_match_the_reference() {
+        // Payloads of every byte value in every stuffer state (the byte-wise stuffer's table
+        // has 10 states × 256 bytes): 20 000 frames of pseudo-random content (a fixed
+        // xorshift sequence), ids and lengths, against the bit-by-bit reference.
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for _ in 0..20_000 {
+            let r = next();
+            let id = if r & 1 == 0 {
+                CanId::Standard((r >> 8) as u16 & 0x7FF)
+            } else {
+                CanId::Extended((r >> 8) as u32 & 0x1FFF_FFFF)
+            };
+            let fd = (r >> 40) & 1 == 1;
+            let lens: &[usize] = if fd {
+                &crate::frame::FD_LENGTHS
+            } else {
+                &[0, 1, 2, 3, 4, 5, 6, 7, 8]
+            };
+            let len = lens[(r >> 48) as usize % lens.len()];
+            let data: Vec<u8> = (0..len).map(|_| next() as u8).collect();
+            let f = if fd {
+                CanFrame::fd(id, &data, (r >> 41) & 1 == 1).unwrap()
+            } else {
+                CanFrame::classic(id, &data).unwrap()
+            };
+            assert_eq!(frame_bits(&f), reference_frame_bits(&f), "{f:?}");
+        }
     }
 
     #[test]

@@ -57,10 +57,18 @@ struct Series {
     sent: usize,
 }
 
+/// A time series of a [`Recording`], found once by its entity path ([`Recording::series`]):
+/// a sample pushed to it costs no look-up and no allocation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SeriesId(usize);
+
 /// The Rerun side of a run.
 pub struct Recording {
     rec: RecordingStream,
-    series: BTreeMap<String, Series>,
+    /// The series in the order they were first named, with their entity paths.
+    series: Vec<(String, Series)>,
+    /// Where each entity path is in `series`.
+    by_path: BTreeMap<String, SeriesId>,
     logs_sent: usize,
     /// The simulated time of the last text event sent, s.
     last_event_t: f64,
@@ -204,20 +212,38 @@ impl Recording {
         };
         Ok(Recording {
             rec,
-            series: BTreeMap::new(),
+            series: Vec::new(),
+            by_path: BTreeMap::new(),
             logs_sent: 0,
             last_event_t: 0.0,
         })
     }
 
-    /// Add one sample to a time series.
-    pub fn push(&mut self, path: &str, t: f64, v: f64) {
+    /// The series at entity path `path`, added if it is new.
+    pub fn series(&mut self, path: &str) -> SeriesId {
+        if let Some(id) = self.by_path.get(path) {
+            return *id;
+        }
+        let id = SeriesId(self.series.len());
+        self.series.push((path.to_string(), Series::default()));
+        self.by_path.insert(path.to_string(), id);
+        id
+    }
+
+    /// Add one sample to a series (a value that is not finite is left out).
+    pub fn push_to(&mut self, id: SeriesId, t: f64, v: f64) {
         if !v.is_finite() {
             return;
         }
-        let s = self.series.entry(path.to_string()).or_default();
+        let s = &mut self.series[id.0].1;
         s.t.push(t);
         s.v.push(v);
+    }
+
+    /// Add one sample to the series at entity path `path`.
+    pub fn push(&mut self, path: &str, t: f64, v: f64) {
+        let id = self.series(path);
+        self.push_to(id, t, v);
     }
 
     /// Send what was added since the last flush, one columnar chunk per series, and new
@@ -234,7 +260,10 @@ impl Recording {
                 archetypes::Scalars::new(s.v[s.sent..].iter().copied())
                     .columns_of_unit_batches()?,
             )?;
-            s.sent = s.t.len();
+            // Sent is gone from here: the memory is reused for the next samples.
+            s.t.clear();
+            s.v.clear();
+            s.sent = 0;
         }
         // The new events in time order (a timeline event is logged at its scheduled time,
         // which may lie a little ahead of the recorder's events of the same batch), and never

@@ -352,11 +352,21 @@ pub(super) fn feed_recording(
     to: f64,
 ) {
     let geom = sc.trajectory.geometry;
-    let tracking = |t: f64| {
-        tables
-            .get(TelCtl::NAME)
-            .and_then(|c| c.at(TelCtl::CTL_STATE.name, t))
-            .is_some_and(|s| CtlState::from_value(s) == Some(CtlState::Tracking))
+    let rows = |t: &[f64]| t.partition_point(|&x| x < from)..t.partition_point(|&x| x < to);
+    // Whether the controller is tracking at time t, for increasing t ≥ `from`: the last
+    // controller state at or before t, found by a cursor that only moves forward (from the
+    // first state at or after `from`: those before are all at or before t).
+    let states = tables.get(TelCtl::NAME).and_then(|c| {
+        let s = c.col(TelCtl::CTL_STATE.name)?;
+        Some((c.t.as_slice(), s))
+    });
+    let first_state = states.map_or(0, |(ts, _)| ts.partition_point(|&x| x < from));
+    let tracking_at = |cursor: &mut usize, t: f64| {
+        let Some((ts, s)) = states else { return false };
+        while *cursor < ts.len() && ts[*cursor] <= t {
+            *cursor += 1;
+        }
+        *cursor > 0 && CtlState::from_value(s[*cursor - 1]) == Some(CtlState::Tracking)
     };
     if let Some(p) = tables.get(TelPlant::NAME) {
         let col = |n: &str| p.col(n).unwrap_or(&[]);
@@ -367,111 +377,142 @@ pub(super) fn feed_recording(
             col(TelPlant::SPIN_ANGLE.name),
             col(TelPlant::SPIN_SPEED.name),
         );
-        for k in p.t.partition_point(|&t| t < from)..p.t.partition_point(|&t| t < to) {
-            let t = p.t[k];
-            rec.push("tracking/true", t, y[k] * 1e6);
-            rec.push("tracking/true_z", t, z[k] * 1e6);
-            if tracking(t) {
-                let ideal = ideal_y(sc, phi[k]);
-                rec.push("tracking/ideal", t, ideal * 1e6);
+        let (cut, front, rear) = (
+            col(TelPlant::CUT_FORCE_Y.name),
+            col(TelPlant::BEARING_FORCE_YF.name),
+            col(TelPlant::BEARING_FORCE_YR.name),
+        );
+        let [s_true, s_true_z, s_ideal, s_osc_ideal, s_osc_true, s_err, s_win, s_cut, s_front, s_rear, s_rpm] =
+            [
+                "tracking/true",
+                "tracking/true_z",
+                "tracking/ideal",
                 // The same while tracking only: that panel's range frames the oscillation.
-                rec.push("oscillation/ideal", t, ideal * 1e6);
-                rec.push("oscillation/true", t, y[k] * 1e6);
+                "oscillation/ideal",
+                "oscillation/true",
+                "error/tool_centre",
+                "error/in_window",
+                "forces/cut_y",
+                "forces/bearing_front_y",
+                "forces/bearing_rear_y",
+                "spin/rpm",
+            ]
+            .map(|path| rec.series(path));
+        let mut cursor = first_state;
+        for k in rows(&p.t) {
+            let t = p.t[k];
+            rec.push_to(s_true, t, y[k] * 1e6);
+            rec.push_to(s_true_z, t, z[k] * 1e6);
+            if tracking_at(&mut cursor, t) {
+                let ideal = ideal_y(sc, phi[k]);
+                rec.push_to(s_ideal, t, ideal * 1e6);
+                rec.push_to(s_osc_ideal, t, ideal * 1e6);
+                rec.push_to(s_osc_true, t, y[k] * 1e6);
                 let e = (ty[k] - ideal) * 1e6;
-                rec.push("error/tool_centre", t, e);
+                rec.push_to(s_err, t, e);
                 if metrics::in_window(phi[k], sc.trajectory.angle_offset, geom.phi_l, geom.edges) {
-                    rec.push("error/in_window", t, e);
+                    rec.push_to(s_win, t, e);
                 }
             }
-            rec.push("forces/cut_y", t, col(TelPlant::CUT_FORCE_Y.name)[k]);
-            rec.push(
-                "forces/bearing_front_y",
-                t,
-                col(TelPlant::BEARING_FORCE_YF.name)[k],
-            );
-            rec.push(
-                "forces/bearing_rear_y",
-                t,
-                col(TelPlant::BEARING_FORCE_YR.name)[k],
-            );
-            rec.push("spin/rpm", t, plant_emulator::process::to_rpm(w[k]));
+            rec.push_to(s_cut, t, cut[k]);
+            rec.push_to(s_front, t, front[k]);
+            rec.push_to(s_rear, t, rear[k]);
+            rec.push_to(s_rpm, t, plant_emulator::process::to_rpm(w[k]));
         }
     }
     if let Some(c) = tables.get(TelCtl::NAME) {
         let col = |n: &str| c.col(n).unwrap_or(&[]);
-        for k in c.t.partition_point(|&t| t < from)..c.t.partition_point(|&t| t < to) {
+        let (r, est, compute) = (
+            col(TelCtl::REF_Y.name),
+            col(TelCtl::EST_Y.name),
+            col(TelCtl::COMPUTE_TIME.name),
+        );
+        let refs = [
+            TelCtl::CUR_REF1,
+            TelCtl::CUR_REF2,
+            TelCtl::CUR_REF3,
+            TelCtl::CUR_REF4,
+            TelCtl::CUR_REF5,
+            TelCtl::CUR_REF6,
+            TelCtl::CUR_REF7,
+            TelCtl::CUR_REF8,
+        ]
+        .map(|s| col(s.name));
+        let [s_ref, s_osc_ref, s_est, s_compute] = [
+            "tracking/reference",
+            "oscillation/reference",
+            "tracking/estimate",
+            "timing/compute_us",
+        ]
+        .map(|path| rec.series(path));
+        let s_refs = COIL_PATHS.map(|[_, r, _]| rec.series(r));
+        let mut cursor = first_state;
+        for k in rows(&c.t) {
             let t = c.t[k];
-            rec.push("tracking/reference", t, col(TelCtl::REF_Y.name)[k] * 1e6);
-            if tracking(t) {
-                rec.push("oscillation/reference", t, col(TelCtl::REF_Y.name)[k] * 1e6);
+            rec.push_to(s_ref, t, r[k] * 1e6);
+            if tracking_at(&mut cursor, t) {
+                rec.push_to(s_osc_ref, t, r[k] * 1e6);
             }
-            rec.push("tracking/estimate", t, col(TelCtl::EST_Y.name)[k] * 1e6);
-            rec.push(
-                "timing/compute_us",
-                t,
-                col(TelCtl::COMPUTE_TIME.name)[k] * 1e6,
-            );
-            let refs = [
-                TelCtl::CUR_REF1,
-                TelCtl::CUR_REF2,
-                TelCtl::CUR_REF3,
-                TelCtl::CUR_REF4,
-                TelCtl::CUR_REF5,
-                TelCtl::CUR_REF6,
-                TelCtl::CUR_REF7,
-                TelCtl::CUR_REF8,
-            ];
-            for (j, s) in refs.iter().enumerate() {
-                rec.push(&format!("currents/ref/coil{}", j + 1), t, col(s.name)[k]);
+            rec.push_to(s_est, t, est[k] * 1e6);
+            rec.push_to(s_compute, t, compute[k] * 1e6);
+            for (id, col) in s_refs.iter().zip(&refs) {
+                rec.push_to(*id, t, col[k]);
             }
         }
     }
     feed_control_frames(rec, tables, from, to);
 }
 
+/// The entity paths of each coil's series, coil 1 to 8: duty, current reference, measured
+/// current.
+const COIL_PATHS: [[&str; 3]; 8] = {
+    macro_rules! coil {
+        ($j:literal) => {
+            [
+                concat!("duties/coil", $j),
+                concat!("currents/ref/coil", $j),
+                concat!("currents/measured/coil", $j),
+            ]
+        };
+    }
+    [
+        coil!(1),
+        coil!(2),
+        coil!(3),
+        coil!(4),
+        coil!(5),
+        coil!(6),
+        coil!(7),
+        coil!(8),
+    ]
+};
+
 /// The control frames' series of [from, to] into the recording: the vertical probes as the
 /// controller receives them, the duties and the measured coil currents (named by the profile
-/// codec's convention, the same in both profiles' messages).
+/// codec's convention, the same in both profiles' messages: `Duty1`..`Duty8`,
+/// `CoilCur1`..`CoilCur8`).
 fn feed_control_frames(rec: &mut Recording, tables: &BTreeMap<String, Table>, from: f64, to: f64) {
+    // One signal of a message's table into a series.
+    let mut feed = |msg: &str, sig: &str, path: &str, scale: f64| {
+        let Some(s) = tables.get(msg) else { return };
+        let Some(c) = s.col(sig) else { return };
+        let id = rec.series(path);
+        let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
+        for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
+            rec.push_to(id, *t, v * scale);
+        }
+    };
     // Measured: the vertical probes as the controller receives them.
     for msg in SENSOR_POSITION_MSGS[..2].iter().copied() {
-        if let Some(s) = tables.get(msg) {
-            for (sig, path) in [
-                (FdSens::POS_FRONT_Y.name, "tracking/probe_front_y"),
-                (FdSens::POS_REAR_Y.name, "tracking/probe_rear_y"),
-            ] {
-                if let Some(c) = s.col(sig) {
-                    let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
-                    for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
-                        rec.push(path, *t, v * 1e6);
-                    }
-                }
-            }
-        }
+        feed(msg, FdSens::POS_FRONT_Y.name, "tracking/probe_front_y", 1e6);
+        feed(msg, FdSens::POS_REAR_Y.name, "tracking/probe_rear_y", 1e6);
     }
-    for msg in DUTY_MSGS {
-        if let Some(s) = tables.get(msg) {
-            for j in 1..=8 {
-                if let Some(c) = s.col(&format!("Duty{j}")) {
-                    let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
-                    for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
-                        rec.push(&format!("duties/coil{j}"), *t, *v);
-                    }
-                }
-            }
+    for (j, [duty, _, measured]) in COIL_PATHS.iter().enumerate() {
+        for msg in DUTY_MSGS {
+            feed(msg, &format!("Duty{}", j + 1), duty, 1.0);
         }
-    }
-    for msg in SENSOR_CURRENT_MSGS {
-        if let Some(s) = tables.get(msg) {
-            for j in 1..=8 {
-                let n = format!("CoilCur{j}");
-                if let Some(c) = s.col(&n) {
-                    let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
-                    for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
-                        rec.push(&format!("currents/measured/coil{j}"), *t, *v);
-                    }
-                }
-            }
+        for msg in SENSOR_CURRENT_MSGS {
+            feed(msg, &format!("CoilCur{}", j + 1), measured, 1.0);
         }
     }
 }
