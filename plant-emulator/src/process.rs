@@ -107,10 +107,12 @@ impl Node {
         }
     }
 
+    /// Send a period's frames in their order as one batch (on `local:` published together,
+    /// the controller woken once), and log them.
     async fn send_all(&mut self, frames: &[CanFrame]) -> anyhow::Result<()> {
         let t = self.log_time(self.plant.t);
+        self.bus.send_all(frames).await?;
         for f in frames {
-            self.bus.send(f).await?;
             self.log_frame(t, f);
         }
         Ok(())

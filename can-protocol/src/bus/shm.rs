@@ -60,6 +60,13 @@ use super::local::{
 use super::{now_ns, BusError, BusItem, BusOptions, BusStats};
 use crate::frame::{CanFrame, CANFD_MTU};
 
+/// A spinning reader yields the core every this many polls of the rings. On 2 cores three
+/// processes share them in lockstep (plant, controller, recorder): the one that waits gives
+/// its core to whichever has work, at once. The paper scenario, six interleaved runs each on
+/// the 2-core VM (2026-12-23): median 11.2× real time yielding every 2 polls, 11.1× every
+/// poll, 10.2× every 64.
+const SPIN_YIELD_EVERY: u32 = 2;
+
 /// Poll the sockets (new peers, doorbells, peers gone) at least this often while busy.
 const SOCKET_POLL: Duration = Duration::from_millis(1);
 
@@ -639,10 +646,10 @@ impl ShmBus {
             if !self.rx.opts.spin.is_zero() {
                 let until = Instant::now() + self.rx.opts.spin;
                 let mut n = 0u32;
-                // The clock is read every 16 polls, the core yielded every 64.
+                // The clock is read every 16 polls, the core yielded every SPIN_YIELD_EVERY.
                 while !self.rings_ready() && (!n.is_multiple_of(16) || Instant::now() < until) {
                     n = n.wrapping_add(1);
-                    if n.is_multiple_of(64) {
+                    if n.is_multiple_of(SPIN_YIELD_EVERY) {
                         std::thread::yield_now();
                     } else {
                         std::hint::spin_loop();

@@ -14,8 +14,11 @@ use std::time::{Duration, Instant};
 /// ahead (HB_HOST.Uptime), but never past the hold point of the next timeline event. The
 /// recorder may lag the plant by this much: 50 ms let the paper scenario run 1.7× faster
 /// than 5 ms (9.1× against 5.4× real time, `local:`, 2 cores, before the recorder read in
-/// batches), with the same metrics.
-pub const PACE: f64 = 0.05;
+/// batches), with the same metrics; 200 ms cut the plant's wait for acknowledgements from
+/// 1.3–2.7 µs to 0.3–0.6 µs a period (paper scenario, 2026-12-23), the recorder's 1 ms naps
+/// no longer holding it. It stays well inside the simulated second the recorder's stamps
+/// keep (`capture::STAMP_HISTORY`).
+pub const PACE: f64 = 0.2;
 
 /// Resolution of HB_HOST.Uptime, s.
 const UPTIME_LSB: f64 = 0.001;
