@@ -702,6 +702,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         println!("shard {shard}: {n} of {n_all} scenarios");
     }
     let stdout = std::sync::Mutex::new(());
+    let started = std::time::Instant::now();
     let results = scenarios::shard::parallel(
         jobs,
         &scenarios,
@@ -749,10 +750,13 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         }
     }
     if n > 1 {
+        // The elapsed time of the whole catalog, and the run loops' summed wall time (more
+        // than elapsed with -j above 1).
         println!(
-            "{} of {} scenarios passed in {:.1} s{}",
+            "{} of {} scenarios passed in {:.1} s ({jobs} at a time; run loops {:.1} s in all){}",
             n - failed.len(),
             n,
+            started.elapsed().as_secs_f64(),
             total_wall,
             if failed.is_empty() {
                 String::new()
