@@ -49,12 +49,12 @@ pub struct LogEvent {
     pub level: &'static str,
 }
 
-/// A time series for Rerun: entity path, samples, how many were sent.
-#[derive(Default)]
+/// A time series for Rerun, not yet sent: times and, row after row, `width` values each
+/// (one line per value in the viewer).
 struct Series {
     t: Vec<f64>,
     v: Vec<f64>,
-    sent: usize,
+    width: usize,
 }
 
 /// A time series of a [`Recording`], found once by its entity path ([`Recording::series`]):
@@ -221,23 +221,56 @@ impl Recording {
 
     /// The series at entity path `path`, added if it is new.
     pub fn series(&mut self, path: &str) -> SeriesId {
+        self.series_of(path, 1)
+    }
+
+    /// The series at entity path `path` with `width` values a row, added if it is new.
+    fn series_of(&mut self, path: &str, width: usize) -> SeriesId {
         if let Some(id) = self.by_path.get(path) {
             return *id;
         }
         let id = SeriesId(self.series.len());
-        self.series.push((path.to_string(), Series::default()));
+        self.series.push((
+            path.to_string(),
+            Series {
+                t: Vec::new(),
+                v: Vec::new(),
+                width,
+            },
+        ));
         self.by_path.insert(path.to_string(), id);
         id
     }
 
+    /// A series at entity path `path` whose rows hold one value per name (one line each in
+    /// the viewer, named so): samples taken together share one time and one row, which costs
+    /// the recording far less than a series per value.
+    pub fn series_named(&mut self, path: &str, names: &[&str]) -> anyhow::Result<SeriesId> {
+        let known = self.by_path.contains_key(path);
+        let id = self.series_of(path, names.len());
+        if !known {
+            self.rec.log_static(
+                path,
+                &archetypes::SeriesLines::new().with_names(names.iter().copied()),
+            )?;
+        }
+        Ok(id)
+    }
+
     /// Add one sample to a series (a value that is not finite is left out).
     pub fn push_to(&mut self, id: SeriesId, t: f64, v: f64) {
-        if !v.is_finite() {
+        self.push_row(id, t, &[v]);
+    }
+
+    /// Add one row to a series: one value per line of it (a row with a value that is not
+    /// finite, or of another width than the series', is left out).
+    pub fn push_row(&mut self, id: SeriesId, t: f64, row: &[f64]) {
+        let s = &mut self.series[id.0].1;
+        if row.len() != s.width || !row.iter().all(|v| v.is_finite()) {
             return;
         }
-        let s = &mut self.series[id.0].1;
         s.t.push(t);
-        s.v.push(v);
+        s.v.extend_from_slice(row);
     }
 
     /// Add one sample to the series at entity path `path`.
@@ -250,20 +283,19 @@ impl Recording {
     /// text events.
     pub fn flush(&mut self, events: &[LogEvent]) -> anyhow::Result<()> {
         for (path, s) in &mut self.series {
-            if s.sent == s.t.len() {
+            if s.t.is_empty() {
                 continue;
             }
-            let times = TimeColumn::new_duration_secs("sim_time", s.t[s.sent..].iter().copied());
+            let times = TimeColumn::new_duration_secs("sim_time", s.t.iter().copied());
             self.rec.send_columns(
                 path.as_str(),
                 [times],
-                archetypes::Scalars::new(s.v[s.sent..].iter().copied())
-                    .columns_of_unit_batches()?,
+                archetypes::Scalars::new(s.v.iter().copied())
+                    .columns(std::iter::repeat_n(s.width, s.t.len()))?,
             )?;
             // Sent is gone from here: the memory is reused for the next samples.
             s.t.clear();
             s.v.clear();
-            s.sent = 0;
         }
         // The new events in time order (a timeline event is logged at its scheduled time,
         // which may lie a little ahead of the recorder's events of the same batch), and never

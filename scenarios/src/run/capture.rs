@@ -239,7 +239,7 @@ impl Capture {
             self.load_mark = (self.control_frames.len(), sim);
         }
         if sim > self.last_flush && self.last_flush_wall.elapsed() >= SERIES_FLUSH {
-            feed_recording(&mut self.rec, &self.tables, sc, self.last_flush, sim);
+            feed_recording(&mut self.rec, &self.tables, sc, self.last_flush, sim)?;
             self.rec.flush(&self.events)?;
             self.last_flush = sim;
             self.last_flush_wall = std::time::Instant::now();
@@ -286,7 +286,7 @@ impl Capture {
             sc,
             self.last_flush,
             f64::INFINITY,
-        );
+        )?;
         self.log_event(format!("run ended: {end}"), "INFO");
         Ok(())
     }
@@ -332,11 +332,20 @@ pub(super) fn record_row(
     v: &[f64],
     sim: f64,
 ) {
-    let tab = tables.entry(m.name.clone()).or_insert_with(|| Table {
-        names: m.signals.iter().map(|s| s.name.clone()).collect(),
-        cols: vec![Vec::new(); m.signals.len()],
-        ..Table::default()
-    });
+    // Looked up by reference: the name is copied once, when its table is made.
+    if !tables.contains_key(&m.name) {
+        tables.insert(
+            m.name.clone(),
+            Table {
+                names: m.signals.iter().map(|s| s.name.clone()).collect(),
+                cols: vec![Vec::new(); m.signals.len()],
+                ..Table::default()
+            },
+        );
+    }
+    let Some(tab) = tables.get_mut(&m.name) else {
+        return;
+    };
     tab.t.push(sim);
     for (c, x) in tab.cols.iter_mut().zip(v) {
         c.push(*x);
@@ -350,7 +359,7 @@ pub(super) fn feed_recording(
     sc: &Scenario,
     from: f64,
     to: f64,
-) {
+) -> anyhow::Result<()> {
     let geom = sc.trajectory.geometry;
     let rows = |t: &[f64]| t.partition_point(|&x| x < from)..t.partition_point(|&x| x < to);
     // Whether the controller is tracking at time t, for increasing t ≥ `from`: the last
@@ -382,22 +391,19 @@ pub(super) fn feed_recording(
             col(TelPlant::BEARING_FORCE_YF.name),
             col(TelPlant::BEARING_FORCE_YR.name),
         );
-        let [s_true, s_true_z, s_ideal, s_osc_ideal, s_osc_true, s_err, s_win, s_cut, s_front, s_rear, s_rpm] =
-            [
-                "tracking/true",
-                "tracking/true_z",
-                "tracking/ideal",
-                // The same while tracking only: that panel's range frames the oscillation.
-                "oscillation/ideal",
-                "oscillation/true",
-                "error/tool_centre",
-                "error/in_window",
-                "forces/cut_y",
-                "forces/bearing_front_y",
-                "forces/bearing_rear_y",
-                "spin/rpm",
-            ]
-            .map(|path| rec.series(path));
+        let [s_true, s_true_z, s_ideal, s_osc_ideal, s_osc_true, s_err, s_win, s_rpm] = [
+            "tracking/true",
+            "tracking/true_z",
+            "tracking/ideal",
+            // The same while tracking only: that panel's range frames the oscillation.
+            "oscillation/ideal",
+            "oscillation/true",
+            "error/tool_centre",
+            "error/in_window",
+            "spin/rpm",
+        ]
+        .map(|path| rec.series(path));
+        let s_forces = rec.series_named("forces/y", &["cut", "bearing front", "bearing rear"])?;
         let mut cursor = first_state;
         for k in rows(&p.t) {
             let t = p.t[k];
@@ -414,9 +420,7 @@ pub(super) fn feed_recording(
                     rec.push_to(s_win, t, e);
                 }
             }
-            rec.push_to(s_cut, t, cut[k]);
-            rec.push_to(s_front, t, front[k]);
-            rec.push_to(s_rear, t, rear[k]);
+            rec.push_row(s_forces, t, &[cut[k], front[k], rear[k]]);
             rec.push_to(s_rpm, t, plant_emulator::process::to_rpm(w[k]));
         }
     }
@@ -445,8 +449,9 @@ pub(super) fn feed_recording(
             "timing/compute_us",
         ]
         .map(|path| rec.series(path));
-        let s_refs = COIL_PATHS.map(|[_, r, _]| rec.series(r));
+        let s_refs = rec.series_named("currents/reference", &COIL_NAMES.map(|[_, r, _]| r))?;
         let mut cursor = first_state;
+        let mut row = [0.0; 8];
         for k in rows(&c.t) {
             let t = c.t[k];
             rec.push_to(s_ref, t, r[k] * 1e6);
@@ -455,23 +460,23 @@ pub(super) fn feed_recording(
             }
             rec.push_to(s_est, t, est[k] * 1e6);
             rec.push_to(s_compute, t, compute[k] * 1e6);
-            for (id, col) in s_refs.iter().zip(&refs) {
-                rec.push_to(*id, t, col[k]);
+            for (x, col) in row.iter_mut().zip(&refs) {
+                *x = col[k];
             }
+            rec.push_row(s_refs, t, &row);
         }
     }
-    feed_control_frames(rec, tables, from, to);
+    feed_control_frames(rec, tables, from, to)
 }
 
-/// The entity paths of each coil's series, coil 1 to 8: duty, current reference, measured
-/// current.
-const COIL_PATHS: [[&str; 3]; 8] = {
+/// The names of each coil's lines, coil 1 to 8: duty, current reference, measured current.
+const COIL_NAMES: [[&str; 3]; 8] = {
     macro_rules! coil {
         ($j:literal) => {
             [
-                concat!("duties/coil", $j),
-                concat!("currents/ref/coil", $j),
-                concat!("currents/measured/coil", $j),
+                concat!("coil", $j),
+                concat!("coil", $j, " reference"),
+                concat!("coil", $j, " measured"),
             ]
         };
     }
@@ -490,31 +495,56 @@ const COIL_PATHS: [[&str; 3]; 8] = {
 /// The control frames' series of [from, to] into the recording: the vertical probes as the
 /// controller receives them, the duties and the measured coil currents (named by the profile
 /// codec's convention, the same in both profiles' messages: `Duty1`..`Duty8`,
-/// `CoilCur1`..`CoilCur8`).
-fn feed_control_frames(rec: &mut Recording, tables: &BTreeMap<String, Table>, from: f64, to: f64) {
-    // One signal of a message's table into a series.
-    let mut feed = |msg: &str, sig: &str, path: &str, scale: f64| {
-        let Some(s) = tables.get(msg) else { return };
-        let Some(c) = s.col(sig) else { return };
-        let id = rec.series(path);
-        let r = s.t.partition_point(|&t| t < from)..s.t.partition_point(|&t| t < to);
-        for (t, v) in s.t[r.clone()].iter().zip(&c[r]) {
-            rec.push_to(id, *t, v * scale);
-        }
-    };
+/// `CoilCur1`..`CoilCur8`). Duties and currents go in one series per message, a line per
+/// coil it carries (the FD profile's one frame has all eight, the classic profile's two
+/// frames four each).
+fn feed_control_frames(
+    rec: &mut Recording,
+    tables: &BTreeMap<String, Table>,
+    from: f64,
+    to: f64,
+) -> anyhow::Result<()> {
+    let rows = |t: &[f64]| t.partition_point(|&x| x < from)..t.partition_point(|&x| x < to);
     // Measured: the vertical probes as the controller receives them.
     for msg in SENSOR_POSITION_MSGS[..2].iter().copied() {
-        feed(msg, FdSens::POS_FRONT_Y.name, "tracking/probe_front_y", 1e6);
-        feed(msg, FdSens::POS_REAR_Y.name, "tracking/probe_rear_y", 1e6);
-    }
-    for (j, [duty, _, measured]) in COIL_PATHS.iter().enumerate() {
-        for msg in DUTY_MSGS {
-            feed(msg, &format!("Duty{}", j + 1), duty, 1.0);
+        let Some(s) = tables.get(msg) else { continue };
+        for (sig, path) in [
+            (FdSens::POS_FRONT_Y.name, "tracking/probe_front_y"),
+            (FdSens::POS_REAR_Y.name, "tracking/probe_rear_y"),
+        ] {
+            let Some(c) = s.col(sig) else { continue };
+            let id = rec.series(path);
+            for k in rows(&s.t) {
+                rec.push_to(id, s.t[k], c[k] * 1e6);
+            }
         }
-        for msg in SENSOR_CURRENT_MSGS {
-            feed(msg, &format!("CoilCur{}", j + 1), measured, 1.0);
+    }
+    // (messages, signal prefix, entity path, line name of COIL_NAMES)
+    let groups: [(&[&str], &str, &str, usize); 2] = [
+        (&DUTY_MSGS, "Duty", "duties", 0),
+        (&SENSOR_CURRENT_MSGS, "CoilCur", "currents/measured", 2),
+    ];
+    for (msgs, prefix, path, name) in groups {
+        for msg in msgs {
+            let Some(s) = tables.get(*msg) else { continue };
+            let coils: Vec<(usize, &[f64])> = (0..8)
+                .filter_map(|j| Some((j, s.col(&format!("{prefix}{}", j + 1))?)))
+                .collect();
+            if coils.is_empty() {
+                continue;
+            }
+            let names: Vec<&str> = coils.iter().map(|(j, _)| COIL_NAMES[*j][name]).collect();
+            let id = rec.series_named(&format!("{path}/{}", msg.to_lowercase()), &names)?;
+            let mut row = [0.0; 8];
+            for k in rows(&s.t) {
+                for (x, (_, c)) in row.iter_mut().zip(&coils) {
+                    *x = c[k];
+                }
+                rec.push_row(id, s.t[k], &row[..coils.len()]);
+            }
         }
     }
+    Ok(())
 }
 
 /// Lines of a 2-D view: strips of (x, y) points.

@@ -85,13 +85,13 @@ pub async fn observe(
         }
         record_row(&mut tables, m, &v, sim);
         if sim - last_flush >= 0.2 {
-            feed_recording(&mut rec, &tables, &sc, last_flush, sim);
+            feed_recording(&mut rec, &tables, &sc, last_flush, sim)?;
             rec.flush(&events)?;
             last_flush = sim;
         }
     };
     log.flush().context("bus.log")?;
-    feed_recording(&mut rec, &tables, &sc, last_flush, f64::INFINITY);
+    feed_recording(&mut rec, &tables, &sc, last_flush, f64::INFINITY)?;
     rec.flush(&events)?;
     rec.finish()?;
     let wall = wall0.elapsed().as_secs_f64();
