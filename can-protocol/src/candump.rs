@@ -100,19 +100,22 @@ pub enum LineError {
     Frame(#[from] crate::error::FrameError),
 }
 
+/// Upper-case hex digits.
+const HEX: &[u8; 16] = b"0123456789ABCDEF";
+
+/// Bytes in upper-case hex, two digits each.
 fn hex_upper(out: &mut String, bytes: &[u8]) {
-    const H: &[u8; 16] = b"0123456789ABCDEF";
     for &b in bytes {
-        out.push(H[usize::from(b >> 4)] as char);
-        out.push(H[usize::from(b & 15)] as char);
+        out.push(HEX[usize::from(b >> 4)] as char);
+        out.push(HEX[usize::from(b & 15)] as char);
     }
 }
 
-/// `v` in upper-case hex, `digits` digits (the low ones).
-fn hex_digits(out: &mut String, v: u32, digits: u32) {
-    const H: &[u8; 16] = b"0123456789ABCDEF";
-    for k in (0..digits).rev() {
-        out.push(H[((v >> (4 * k)) & 15) as usize] as char);
+/// `v` in upper-case hex, zero-padded to at least `digits` digits.
+fn hex_digits(out: &mut String, v: u32, digits: usize) {
+    let needed = (32 - v.leading_zeros() as usize).div_ceil(4);
+    for k in (0..digits.max(needed)).rev() {
+        out.push(HEX[(v.checked_shr(4 * k as u32).unwrap_or(0) & 15) as usize] as char);
     }
 }
 
@@ -135,10 +138,7 @@ fn decimal(out: &mut String, v: u64, width: usize) {
 
 /// Append the frame part of a log line to `s` (see [`format_frame`]).
 fn push_frame(s: &mut String, frame: &CanFrame) {
-    match frame.id() {
-        CanId::Standard(id) => hex_digits(s, u32::from(id), 3),
-        CanId::Extended(id) => hex_digits(s, id, 8),
-    }
+    hex_digits(s, frame.id().raw(), frame.id().hex_width());
     if frame.is_fd() {
         // Linux ≥ 6.0 sets CANFD_FDF on every FD frame and candump prints it; so do we.
         let mut flags = CANFD_FDF;

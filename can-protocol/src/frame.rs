@@ -62,6 +62,15 @@ impl CanId {
         }
     }
 
+    /// Hex digits an id is written with in logs and on the command line (can-utils: 3 for
+    /// 11-bit, 8 for 29-bit ids), at least.
+    pub fn hex_width(self) -> usize {
+        match self {
+            CanId::Standard(_) => 3,
+            CanId::Extended(_) => 8,
+        }
+    }
+
     /// True for 29-bit identifiers.
     pub fn is_extended(self) -> bool {
         matches!(self, CanId::Extended(_))
@@ -78,10 +87,7 @@ impl CanId {
 
 impl std::fmt::Display for CanId {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            CanId::Standard(id) => write!(f, "{id:03X}"),
-            CanId::Extended(id) => write!(f, "{id:08X}"),
-        }
+        write!(f, "{:0w$X}", self.raw(), w = self.hex_width())
     }
 }
 

@@ -102,26 +102,14 @@ impl Stuffer {
             }
         }
         self.bits += 1;
-        self.just_stuffed = false;
-        if self.run > 0 && bit == self.last {
-            self.run += 1;
-        } else {
-            self.last = bit;
-            self.run = 1;
+        let (last, run, stuffed) = stuff_step(self.last, self.run, bit);
+        self.last = last;
+        self.run = run;
+        self.just_stuffed = stuffed;
+        if stuffed {
+            self.stuff += 1;
+            self.bits += 1;
         }
-        if self.run == 5 {
-            self.stuff_bit();
-        }
-    }
-
-    #[inline]
-    fn stuff_bit(&mut self) {
-        // The complementary stuff bit starts a new run of its own value.
-        self.stuff += 1;
-        self.bits += 1;
-        self.last = !self.last;
-        self.run = 1;
-        self.just_stuffed = true;
     }
 
     fn push_field(&mut self, value: u64, width: u32, crc: bool) {
@@ -151,6 +139,22 @@ impl Stuffer {
     }
 }
 
+/// The stuffing rule for one bit after a run of `run` bits at level `last` (run 0: none
+/// yet): the level and run after it, and whether a stuff bit follows it (after five equal
+/// bits; the complementary stuff bit starts a new run of its own level).
+const fn stuff_step(last: bool, run: u32, bit: bool) -> (bool, u32, bool) {
+    let (last, run) = if run > 0 && bit == last {
+        (last, run + 1)
+    } else {
+        (bit, 1)
+    };
+    if run == 5 {
+        (!last, 1, true)
+    } else {
+        (last, run, false)
+    }
+}
+
 /// Index of a stuffer state in [`STUFF_BYTE`]: run length (0 before the first bit, else
 /// 1..=4) and the level of that run.
 const fn stuff_state(last: bool, run: u32) -> usize {
@@ -160,7 +164,7 @@ const fn stuff_state(last: bool, run: u32) -> usize {
 /// The stuffer over one byte (MSB first), for each state ([`stuff_state`]) and byte: bit 0
 /// the level after it, bits 1–3 the run length after it, bits 4–5 the stuff bits inserted
 /// (at most 2 in 8 bits), bit 6 whether the byte's last bit was followed by a stuff bit.
-/// The same rule as [`Stuffer::push`], bit by bit, run at compile time.
+/// [`stuff_step`] bit by bit, run at compile time.
 const STUFF_BYTE: [u8; 10 * 256] = {
     let mut t = [0u8; 10 * 256];
     let mut run0 = 0u32;
@@ -173,20 +177,9 @@ const STUFF_BYTE: [u8; 10 * 256] = {
                 let mut i = 8;
                 while i > 0 {
                     i -= 1;
-                    let bit = (byte >> i) & 1 == 1;
-                    just = false;
-                    if run > 0 && bit == last {
-                        run += 1;
-                    } else {
-                        last = bit;
-                        run = 1;
-                    }
-                    if run == 5 {
-                        stuffed += 1;
-                        last = !last;
-                        run = 1;
-                        just = true;
-                    }
+                    let step = stuff_step(last, run, (byte >> i) & 1 == 1);
+                    (last, run, just) = step;
+                    stuffed += just as u8;
                 }
                 t[stuff_state(lvl == 1, run0) * 256 + byte] =
                     last as u8 | ((run as u8) << 1) | (stuffed << 4) | ((just as u8) << 6);

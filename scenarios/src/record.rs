@@ -219,9 +219,16 @@ impl Recording {
         })
     }
 
-    /// The series at entity path `path`, added if it is new.
+    /// The series at entity path `path`, added if it is new (one value a row; a path named
+    /// with [`Recording::series_named`] has its own width, and single samples pushed to it
+    /// are left out).
     pub fn series(&mut self, path: &str) -> SeriesId {
-        self.series_of(path, 1)
+        let id = self.series_of(path, 1);
+        debug_assert_eq!(
+            self.series[id.0].1.width, 1,
+            "series {path} has several lines"
+        );
+        id
     }
 
     /// The series at entity path `path` with `width` values a row, added if it is new.
@@ -248,6 +255,14 @@ impl Recording {
     pub fn series_named(&mut self, path: &str, names: &[&str]) -> anyhow::Result<SeriesId> {
         let known = self.by_path.contains_key(path);
         let id = self.series_of(path, names.len());
+        let width = self.series[id.0].1.width;
+        if width != names.len() {
+            anyhow::bail!(
+                "recording: series {path} has {width} lines, not {} ({})",
+                names.len(),
+                names.join(", ")
+            );
+        }
         if !known {
             self.rec.log_static(
                 path,

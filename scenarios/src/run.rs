@@ -137,8 +137,9 @@ pub struct RunOutcome {
     pub wall_time_s: f64,
     /// Simulated / wall.
     pub real_time_factor: f64,
-    /// CPU time of the runner (all its threads) during the run loop, s: wall-clock driven,
-    /// so kept out of metrics.json (`hil bench` prints it).
+    /// CPU time of the runner process (all its threads) during the run loop, s: wall-clock
+    /// driven, so kept out of metrics.json. It is this run's only when the process runs one
+    /// at a time, as `hil bench` does (which prints it); `hil run -j N` runs share it.
     #[serde(skip)]
     pub loop_cpu_s: f64,
     /// Metrics over the whole run.

@@ -750,13 +750,13 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         }
     }
     if n > 1 {
-        // The elapsed time of the whole catalog, and the run loops' summed wall time (more
-        // than elapsed with -j above 1).
+        // The elapsed time of the whole catalog, and the run loops' summed wall time.
         println!(
-            "{} of {} scenarios passed in {:.1} s ({jobs} at a time; run loops {:.1} s in all){}",
+            "{} of {} scenarios passed in {:.1} s ({} at a time; run loops {:.1} s in all){}",
             n - failed.len(),
             n,
             started.elapsed().as_secs_f64(),
+            jobs.min(n),
             total_wall,
             if failed.is_empty() {
                 String::new()

@@ -5,7 +5,7 @@
 use super::{RunEnd, Traces};
 use crate::evaluate::{ideal_y, DUTY_MSGS, SENSOR_CURRENT_MSGS, SENSOR_POSITION_MSGS};
 use crate::metrics;
-use crate::record::{LogEvent, Recording, Table};
+use crate::record::{LogEvent, Recording, SeriesId, Table};
 use crate::scenario::Scenario;
 use anyhow::{bail, Context};
 use can_protocol::bench::decode_named;
@@ -45,6 +45,8 @@ pub(super) struct Capture {
     codec: ProfileCodec,
     /// Send time of the last sensor set not yet answered, ns.
     last_sensor_ns: u64,
+    /// The recording's round-trip series.
+    round_trip: SeriesId,
     /// Where the bus load was last measured: control frames and simulated time.
     load_mark: (usize, f64),
     last_flush: f64,
@@ -58,7 +60,7 @@ pub(super) struct Capture {
 /// How often the Rerun series go out (wall time): a live viewer is refreshed this often, and
 /// in lockstep each series' chunk then holds as many samples as the run made in that time (a
 /// chunk's encoding costs the recorder far more than its samples do).
-const SERIES_FLUSH: std::time::Duration = std::time::Duration::from_millis(100);
+pub(super) const SERIES_FLUSH: std::time::Duration = std::time::Duration::from_millis(100);
 
 /// How often a run's bus.log and recording are written through to disk (wall time): what a
 /// SIGKILL of the runner can lose at most.
@@ -82,7 +84,7 @@ impl Capture {
         sc: &Scenario,
         log_clock: LogClock,
         out: &Path,
-        rec: Recording,
+        mut rec: Recording,
     ) -> anyhow::Result<Capture> {
         let log = LogWriter::new(BufWriter::new(
             std::fs::File::create(out.join("bus.log")).context("bus.log")?,
@@ -95,6 +97,7 @@ impl Capture {
             frames: 0,
             missed: 0,
             control_frames: Vec::new(),
+            round_trip: rec.series("timing/round_trip_us"),
             rec,
             stamps: SimStamps::default(),
             log,
@@ -182,8 +185,8 @@ impl Capture {
             if self.codec.is_sensor_frame(&f) {
                 self.last_sensor_ns = r.timestamp_ns;
             } else if self.last_sensor_ns > 0 && r.timestamp_ns >= self.last_sensor_ns {
-                self.rec.push(
-                    "timing/round_trip_us",
+                self.rec.push_to(
+                    self.round_trip,
                     self.sim,
                     (r.timestamp_ns - self.last_sensor_ns) as f64 * 1e-3,
                 );
@@ -238,15 +241,17 @@ impl Capture {
             self.rec.push("bus/load_pct", sim, load * 100.0);
             self.load_mark = (self.control_frames.len(), sim);
         }
-        if sim > self.last_flush && self.last_flush_wall.elapsed() >= SERIES_FLUSH {
+        let sync_due = self.last_sync.elapsed() >= DISK_SYNC;
+        if sim > self.last_flush && (sync_due || self.last_flush_wall.elapsed() >= SERIES_FLUSH) {
             feed_recording(&mut self.rec, &self.tables, sc, self.last_flush, sim)?;
             self.rec.flush(&self.events)?;
             self.last_flush = sim;
             self.last_flush_wall = std::time::Instant::now();
         }
         // What a SIGKILL of the runner leaves: bus.log and run.rrd on disk up to at most
-        // DISK_SYNC ago (whole lines, whole messages: README, "What survives a kill").
-        if self.last_sync.elapsed() >= DISK_SYNC {
+        // DISK_SYNC ago (whole lines, whole messages: README, "What survives a kill"); the
+        // series were sent just above, so the recording is as far as bus.log.
+        if sync_due {
             self.log.flush().context("bus.log")?;
             self.rec.sync()?;
             self.last_sync = std::time::Instant::now();
@@ -294,7 +299,9 @@ impl Capture {
 
 /// Telemetry frames [`SimStamps`] keeps: a second of simulated time at 4 kHz, far more than a
 /// frame can be late (the recorder reads the senders one after the other, and the plant never
-/// runs more than [`super::PACE`] ahead of what the recorder has seen).
+/// runs more than twice [`super::PACE`] ahead of what the recorder has seen: an
+/// acknowledgement goes out when the plant is within PACE of the last one, and reaches PACE
+/// beyond the plant's time then).
 const STAMP_HISTORY: usize = 4096;
 
 /// The simulated time of recorded frames: that of the latest plant telemetry *sent* before
@@ -352,6 +359,11 @@ pub(super) fn record_row(
     }
 }
 
+/// The rows of a table whose (sorted) times `t` lie in [from, to).
+fn rows_in(t: &[f64], from: f64, to: f64) -> std::ops::Range<usize> {
+    t.partition_point(|&x| x < from)..t.partition_point(|&x| x < to)
+}
+
 /// Time series for Rerun from the decoded tables, samples with t in [from, to).
 pub(super) fn feed_recording(
     rec: &mut Recording,
@@ -361,7 +373,7 @@ pub(super) fn feed_recording(
     to: f64,
 ) -> anyhow::Result<()> {
     let geom = sc.trajectory.geometry;
-    let rows = |t: &[f64]| t.partition_point(|&x| x < from)..t.partition_point(|&x| x < to);
+    let rows = |t: &[f64]| rows_in(t, from, to);
     // Whether the controller is tracking at time t, for increasing t ≥ `from`: the last
     // controller state at or before t, found by a cursor that only moves forward (from the
     // first state at or after `from`: those before are all at or before t).
@@ -504,7 +516,7 @@ fn feed_control_frames(
     from: f64,
     to: f64,
 ) -> anyhow::Result<()> {
-    let rows = |t: &[f64]| t.partition_point(|&x| x < from)..t.partition_point(|&x| x < to);
+    let rows = |t: &[f64]| rows_in(t, from, to);
     // Measured: the vertical probes as the controller receives them.
     for msg in SENSOR_POSITION_MSGS[..2].iter().copied() {
         let Some(s) = tables.get(msg) else { continue };

@@ -1,6 +1,6 @@
 //! Recording a bus the runner did not start (a real bench).
 
-use super::capture::{feed_recording, record_row};
+use super::capture::{feed_recording, record_row, SERIES_FLUSH};
 use super::{RunEnd, RunOutcome, Traces};
 use crate::evaluate::RunData;
 use crate::record::{LogEvent, Recording, Table};
@@ -41,6 +41,7 @@ pub async fn observe(
     let mut tables: BTreeMap<String, Table> = BTreeMap::new();
     let mut events = Vec::new();
     let (mut sim, mut frames, mut missed, mut last_flush) = (0.0f64, 0u64, 0u64, 0.0f64);
+    let mut flushed_at = Instant::now();
     let end = loop {
         if can_protocol::shell::stop_requested() {
             break RunEnd::Interrupted;
@@ -84,10 +85,11 @@ pub async fn observe(
             });
         }
         record_row(&mut tables, m, &v, sim);
-        if sim - last_flush >= 0.2 {
+        if sim > last_flush && flushed_at.elapsed() >= SERIES_FLUSH {
             feed_recording(&mut rec, &tables, &sc, last_flush, sim)?;
             rec.flush(&events)?;
             last_flush = sim;
+            flushed_at = Instant::now();
         }
     };
     log.flush().context("bus.log")?;

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 /// How the runner paces a lockstep plant: the host acknowledges this much simulated time
 /// ahead (HB_HOST.Uptime), but never past the hold point of the next timeline event. The
-/// recorder may lag the plant by this much: 50 ms let the paper scenario run 1.7× faster
+/// recorder may lag the plant by up to twice this much (see `next_ack`): 50 ms let the paper scenario run 1.7× faster
 /// than 5 ms (9.1× against 5.4× real time, `local:`, 2 cores, before the recorder read in
 /// batches), with the same metrics; 200 ms cut the plant's wait for acknowledgements from
 /// 1.3–2.7 µs to 0.3–0.6 µs a period (paper scenario, 2026-12-23), the recorder's 1 ms naps
