@@ -78,6 +78,28 @@ pub struct SignalDef {
     shift: u32,
 }
 
+/// `x` rounded to the nearest integer, ties away from zero: `f64::round` exactly, but
+/// without its library call (on x86-64 without SSE4.1, the baseline the workspace builds
+/// for, `round` is a software routine; a frame's encoding rounds every integer signal, and
+/// the lockstep period encodes about 60 of them on its critical path).
+#[inline]
+fn round_half_away(x: f64) -> f64 {
+    // From 2^52 on every f64 is an integer (and NaN stays NaN).
+    if !(x.abs() < 4_503_599_627_370_496.0) {
+        return x;
+    }
+    let t = x as i64 as f64; // towards zero, exact in this range
+    let d = x - t; // exact: |d| < 1 and t is x with its fraction cut off
+    if d >= 0.5 {
+        t + 1.0
+    } else if d <= -0.5 {
+        t - 1.0
+    } else {
+        // Keep the sign of a negative value that rounds to zero, as `round` does.
+        t.copysign(x)
+    }
+}
+
 fn mask(size: u32) -> u128 {
     if size >= 128 {
         u128::MAX
@@ -179,7 +201,7 @@ impl SignalDef {
             SignalKind::Float32 => u64::from((scaled as f32).to_bits()),
             SignalKind::Float64 => scaled.to_bits(),
             SignalKind::Unsigned => {
-                let r = scaled.round();
+                let r = round_half_away(scaled);
                 let hi = mask(self.size) as f64;
                 if !(0.0..=hi).contains(&r) {
                     return Err(out_of_range());
@@ -187,7 +209,7 @@ impl SignalDef {
                 r as u64
             }
             SignalKind::Signed => {
-                let r = scaled.round();
+                let r = round_half_away(scaled);
                 let lim = (1u128 << (self.size - 1)) as f64;
                 if r < -lim || r > lim - 1.0 {
                     return Err(out_of_range());

@@ -96,3 +96,43 @@ fn malformed_dbc_names_the_line() {
     let e = Catalog::from_dbc_str(beyond, "b.dbc").unwrap_err();
     assert_eq!(e.line, Some(6), "{e}");
 }
+
+#[test]
+fn round_half_away_is_f64_round_to_the_bit() {
+    let mut xs = vec![
+        0.0,
+        -0.0,
+        0.5,
+        -0.5,
+        1.5,
+        -1.5,
+        2.5,
+        -2.5,
+        0.49999999999999994,
+        -0.49999999999999994,
+        4_503_599_627_370_495.5,
+        -4_503_599_627_370_495.5,
+        4_503_599_627_370_496.0,
+        9_007_199_254_740_993.0,
+        1e300,
+        -1e300,
+        f64::MIN_POSITIVE,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    // And 200 000 values over 30 decades, both signs, from a fixed xorshift sequence.
+    let mut r = 0x2545_F491_4F6C_DD1Du64;
+    for _ in 0..200_000 {
+        r ^= r << 13;
+        r ^= r >> 7;
+        r ^= r << 17;
+        let m = (r >> 11) as f64 / (1u64 << 53) as f64;
+        let e = ((r & 0x3F) as i32) - 15;
+        let s = if r & 0x40 == 0 { 1.0 } else { -1.0 };
+        xs.push(s * m * 10f64.powi(e));
+    }
+    for x in xs {
+        assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{x:e}");
+    }
+    assert!(round_half_away(f64::NAN).is_nan());
+}
