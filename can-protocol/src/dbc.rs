@@ -85,7 +85,7 @@ pub struct SignalDef {
 #[inline]
 fn round_half_away(x: f64) -> f64 {
     // From 2^52 on every f64 is an integer (and NaN stays NaN).
-    if !(x.abs() < 4_503_599_627_370_496.0) {
+    if x.is_nan() || x.abs() >= 4_503_599_627_370_496.0 {
         return x;
     }
     let t = x as i64 as f64; // towards zero, exact in this range
