@@ -241,6 +241,11 @@ pub fn wakeup_latency(period: Duration, total: Duration) -> Latency {
     summarise(period.as_secs_f64(), late)
 }
 
+/// The nearest rank (1-based) of quantile `p` among `n` > 0 sorted values.
+fn nearest_rank(p: f64, n: u64) -> u64 {
+    ((p * n as f64).ceil() as u64).clamp(1, n)
+}
+
 /// The figures of a set of latenesses or durations (nearest-rank quantiles) against `period`.
 pub fn summarise(period: f64, mut late: Vec<f64>) -> Latency {
     late.sort_by(f64::total_cmp);
@@ -248,8 +253,7 @@ pub fn summarise(period: f64, mut late: Vec<f64>) -> Latency {
         if late.is_empty() {
             return 0.0;
         }
-        let k = ((p * late.len() as f64).ceil() as usize).clamp(1, late.len());
-        late[k - 1]
+        late[nearest_rank(p, late.len() as u64) as usize - 1]
     };
     Latency {
         period,
@@ -311,7 +315,7 @@ impl Histogram {
             if self.n == 0 {
                 return 0.0;
             }
-            let rank = ((p * self.n as f64).ceil() as u64).clamp(1, self.n);
+            let rank = nearest_rank(p, self.n);
             let mut seen = 0;
             for (b, &c) in self.counts.iter().enumerate() {
                 seen += c;

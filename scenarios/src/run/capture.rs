@@ -339,23 +339,24 @@ pub(super) fn record_row(
     v: &[f64],
     sim: f64,
 ) {
+    let push = |tab: &mut Table| {
+        tab.t.push(sim);
+        for (c, x) in tab.cols.iter_mut().zip(v) {
+            c.push(*x);
+        }
+    };
     // Looked up by reference: the name is copied once, when its table is made.
-    if !tables.contains_key(&m.name) {
-        tables.insert(
-            m.name.clone(),
-            Table {
+    match tables.get_mut(&m.name) {
+        Some(tab) => push(tab),
+        None => {
+            let mut tab = Table {
                 names: m.signals.iter().map(|s| s.name.clone()).collect(),
                 cols: vec![Vec::new(); m.signals.len()],
                 ..Table::default()
-            },
-        );
-    }
-    let Some(tab) = tables.get_mut(&m.name) else {
-        return;
-    };
-    tab.t.push(sim);
-    for (c, x) in tab.cols.iter_mut().zip(v) {
-        c.push(*x);
+            };
+            push(&mut tab);
+            tables.insert(m.name.clone(), tab);
+        }
     }
 }
 
