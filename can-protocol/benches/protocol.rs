@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use can_protocol::bus::{Bus, BusItem, BusOptions, BusSpec};
 use can_protocol::frame::{CanFrame, CanId};
-use can_protocol::{e2e, wire, Catalog, DutySet, Profile, ProfileCodec, SensorSet};
+use can_protocol::{e2e, wire, Catalog, DutySet, Message, Profile, ProfileCodec, SensorSet};
 use criterion::{criterion_group, criterion_main, Criterion};
 
 fn codec(c: &mut Criterion) {
@@ -39,6 +39,28 @@ fn codec(c: &mut Criterion) {
     c.bench_function("wire bits (FD_SENS, 32 B)", |b| {
         b.iter(|| black_box(wire::frame_bits(black_box(&f))))
     });
+    // The two telemetry frames sent every lockstep period, each on its sender's critical path.
+    telemetry_encode::<can_protocol::messages::TelPlant>(c);
+    telemetry_encode::<can_protocol::messages::TelCtl>(c);
+}
+
+/// Encoding message `M` (typed, E2E-protected) from mid-range values of every signal (a
+/// value table's first code).
+fn telemetry_encode<M: Message>(c: &mut Criterion) {
+    let m = M::def();
+    let mid: Vec<f64> = m
+        .signals
+        .iter()
+        .map(|s| match s.values.first() {
+            Some(&(code, _)) => code as f64,
+            None => 0.5 * (s.min + s.max),
+        })
+        .collect();
+    let msg = M::from_values(&mid).unwrap();
+    c.bench_function(
+        &format!("{} encode ({} signals)", m.name, m.signals.len()),
+        |b| b.iter(|| black_box(black_box(&msg).encode(7))),
+    );
 }
 
 /// Round trip between this process and an `amb-can echo` on `spec`'s transport, both sides

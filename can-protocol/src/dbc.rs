@@ -76,6 +76,43 @@ pub struct SignalDef {
     first_byte: usize,
     last_byte: usize,
     shift: u32,
+    /// The raw integer range the bits hold (integer kinds), for the encoder's range check.
+    raw_min: f64,
+    /// See `raw_min`.
+    raw_max: f64,
+    /// An (unaligned) 8-byte window of the message that holds the whole signal, when one
+    /// does: its first byte and the shift of the signal's lowest bit in the window read as one
+    /// `u64` in the signal's byte order. Encoding and decoding then take one load and one
+    /// store instead of a loop over the bytes.
+    word: Option<(usize, u32)>,
+}
+
+/// The 8-byte window of a `len`-byte message holding a signal (see [`SignalDef`]'s `word`),
+/// or `None` for a message shorter than 8 bytes or a signal spread over 9.
+pub(crate) fn word_window(
+    order: BitOrder,
+    first_byte: usize,
+    last_byte: usize,
+    shift: u32,
+    len: usize,
+) -> Option<(usize, u32)> {
+    if len < 8 || last_byte - first_byte > 7 {
+        return None;
+    }
+    // The window starts at the signal's first byte, or ends with the message.
+    let base = first_byte.min(len - 8);
+    let sh = match order {
+        BitOrder::LittleEndian => 8 * (first_byte - base) as u32 + shift,
+        // Read big-endian, the window's last byte is its lowest.
+        BitOrder::BigEndian => 8 * (base + 7 - last_byte) as u32 + shift,
+    };
+    Some((base, sh))
+}
+
+/// The low `size` bits (1..=64) set.
+#[inline]
+fn mask64(size: u32) -> u64 {
+    u64::MAX >> (64 - size)
 }
 
 /// `x` rounded to the nearest integer, ties away from zero: `f64::round` exactly, but
@@ -112,6 +149,16 @@ impl SignalDef {
     /// Raw bits of the signal in `data` (zero-extended). `data` must hold the whole message.
     #[inline]
     pub fn raw_bits(&self, data: &[u8]) -> u64 {
+        if let Some((base, sh)) = self.word {
+            if let Some(w) = data.get(base..base + 8) {
+                let w: [u8; 8] = w.try_into().expect("8 bytes");
+                let v = match self.order {
+                    BitOrder::LittleEndian => u64::from_le_bytes(w),
+                    BitOrder::BigEndian => u64::from_be_bytes(w),
+                };
+                return (v >> sh) & mask64(self.size);
+            }
+        }
         let bytes = &data[self.first_byte..=self.last_byte];
         let acc = match self.order {
             BitOrder::LittleEndian => bytes
@@ -125,6 +172,24 @@ impl SignalDef {
 
     #[inline]
     fn put_raw_bits(&self, data: &mut [u8], raw: u64) {
+        if let Some((base, sh)) = self.word {
+            if let Some(w) = data.get_mut(base..base + 8) {
+                let m = mask64(self.size) << sh;
+                let bytes: [u8; 8] = (&*w).try_into().expect("8 bytes");
+                let v = (raw << sh) & m;
+                match self.order {
+                    BitOrder::LittleEndian => {
+                        let old = u64::from_le_bytes(bytes);
+                        w.copy_from_slice(&((old & !m) | v).to_le_bytes());
+                    }
+                    BitOrder::BigEndian => {
+                        let old = u64::from_be_bytes(bytes);
+                        w.copy_from_slice(&((old & !m) | v).to_be_bytes());
+                    }
+                }
+                return;
+            }
+        }
         let bytes = &mut data[self.first_byte..=self.last_byte];
         let m = mask(self.size) << self.shift;
         let v = (u128::from(raw) << self.shift) & m;
@@ -202,19 +267,17 @@ impl SignalDef {
             SignalKind::Float64 => scaled.to_bits(),
             SignalKind::Unsigned => {
                 let r = round_half_away(scaled);
-                let hi = mask(self.size) as f64;
-                if !(0.0..=hi).contains(&r) {
+                if !(self.raw_min..=self.raw_max).contains(&r) {
                     return Err(out_of_range());
                 }
                 r as u64
             }
             SignalKind::Signed => {
                 let r = round_half_away(scaled);
-                let lim = (1u128 << (self.size - 1)) as f64;
-                if r < -lim || r > lim - 1.0 {
+                if !(self.raw_min..=self.raw_max).contains(&r) {
                     return Err(out_of_range());
                 }
-                (r as i64) as u64 & (mask(self.size) as u64)
+                (r as i64) as u64 & mask64(self.size)
             }
         };
         self.put_raw_bits(data, bits);
@@ -349,7 +412,9 @@ impl MessageDef {
 #[derive(Clone, Debug)]
 pub struct Catalog {
     messages: Vec<MessageDef>,
-    by_id: HashMap<CanId, usize>,
+    /// (id, index) sorted by id: looked up for every frame in every process, where a binary
+    /// search over a few dozen ids is cheaper than hashing one.
+    by_id: Vec<(CanId, usize)>,
     by_name: HashMap<String, usize>,
 }
 
@@ -475,6 +540,8 @@ impl Catalog {
                 comment: dbc.message_comment(m.id).unwrap_or_default().to_string(),
             });
         }
+        let mut by_id: Vec<(CanId, usize)> = by_id.into_iter().collect();
+        by_id.sort_unstable();
         Ok(Catalog {
             messages,
             by_id,
@@ -517,12 +584,15 @@ impl Catalog {
 
     /// A message by CAN id.
     pub fn by_id(&self, id: CanId) -> Option<&MessageDef> {
-        self.by_id.get(&id).map(|&i| &self.messages[i])
+        self.index_of_id(id).map(|i| &self.messages[i])
     }
 
     /// Index of a message by CAN id.
     pub fn index_of_id(&self, id: CanId) -> Option<usize> {
-        self.by_id.get(&id).copied()
+        self.by_id
+            .binary_search_by_key(&id, |&(i, _)| i)
+            .ok()
+            .map(|k| self.by_id[k].1)
     }
 
     /// Decode any frame of the catalog: the message and its physical values.

@@ -88,12 +88,14 @@ proptest! {
         }
     }
 
-    /// Random layouts in Intel and Motorola order agree with the bit-by-bit reference, in a
-    /// classic message of 8 bytes and in a CAN FD message of 64 (`VFrameFormat`
-    /// StandardCAN_FD), where the sawtooth runs over 64 bytes and signals can sit past byte 8.
+    /// Random layouts in Intel and Motorola order agree with the bit-by-bit reference, in
+    /// classic messages of 1 to 8 bytes and in CAN FD messages of every length up to 64
+    /// (`VFrameFormat` StandardCAN_FD), where the sawtooth runs over 64 bytes and signals can
+    /// sit past byte 8. Messages shorter than 8 bytes and signals spread over 9 bytes take the
+    /// codec's byte loop, the others its 8-byte window, which for a signal in the last 8 bytes
+    /// ends with the message.
     #[test]
-    fn layouts_match_reference((fd, (start, size, order, signed)) in any::<bool>().prop_flat_map(|fd| (Just(fd), layout(if fd { 64 } else { 8 }))), raw in any::<u64>(), noise in proptest::collection::vec(any::<u8>(), 64)) {
-        let len = if fd { 64 } else { 8 };
+    fn layouts_match_reference((fd, len, (start, size, order, signed)) in (proptest::sample::select(vec![1u32, 2, 3, 5, 7, 8, 12, 16, 20, 24, 32, 48, 64]), any::<bool>()).prop_flat_map(|(len, fd)| (Just(len > 8 || fd), Just(len as usize), layout(len))), raw in any::<u64>(), noise in proptest::collection::vec(any::<u8>(), 64)) {
         let o = if order == BitOrder::BigEndian { 0 } else { 1 };
         let sg = if signed { '-' } else { '+' };
         // The attribute definition as amb.dbc has it; value 14 is StandardCAN_FD.
@@ -128,7 +130,7 @@ proptest! {
         // refused.
         let id = CanId::Standard(1);
         let (frame, other) = if fd {
-            (CanFrame::fd(id, &want, true).unwrap(), CanFrame::classic(id, &want[..8]).unwrap())
+            (CanFrame::fd(id, &want, true).unwrap(), CanFrame::classic(id, &want[..len.min(8)]).unwrap())
         } else {
             (CanFrame::classic(id, &want).unwrap(), CanFrame::fd(id, &want, true).unwrap())
         };

@@ -1,7 +1,7 @@
 //! The receive side both local transports share ([`Rx`]) and the packet they carry: a 24-byte
 //! header — magic, sender id, sequence number, send time — then the kernel frame bytes.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
 
 use super::local::{HEADER, MAGIC};
 use super::{now_ns, BusEvent, BusItem, BusOptions, BusStats, Received};
@@ -17,8 +17,9 @@ pub(crate) struct Rx {
     pub(crate) pending: VecDeque<BusItem>,
     /// Packets of one poll, merged by their send time before they join `pending`.
     batch: Vec<(u64, BusItem)>,
-    /// The next sequence number expected from each sender.
-    rx_seq: HashMap<u32, u64>,
+    /// The next sequence number expected from each sender (a bus has a handful of senders,
+    /// and this is looked at for every packet: a scan beats hashing).
+    rx_seq: Vec<(u32, u64)>,
     /// The latest send time read from any peer, ns (see [`Rx::send_time`]).
     latest_seen: u64,
     /// The send time of our last frame, ns.
@@ -32,7 +33,7 @@ impl Rx {
             opts,
             pending: VecDeque::new(),
             batch: Vec::new(),
-            rx_seq: HashMap::new(),
+            rx_seq: Vec::new(),
             latest_seen: 0,
             last_sent: 0,
             stats: BusStats::default(),
@@ -66,7 +67,19 @@ impl Rx {
     /// Expect `seq` next from `sender`: a later first packet shows the frames before it as
     /// missed (without this, the first packet of a sender only sets where counting starts).
     pub(crate) fn expect(&mut self, sender: u32, seq: u64) {
-        self.rx_seq.insert(sender, seq);
+        self.next_seq(sender, seq);
+    }
+
+    /// Set the sequence number expected next from `sender`; returns the one expected before
+    /// (`None` for a sender not seen yet).
+    fn next_seq(&mut self, sender: u32, next: u64) -> Option<u64> {
+        match self.rx_seq.iter_mut().find(|(s, _)| *s == sender) {
+            Some((_, n)) => Some(std::mem::replace(n, next)),
+            None => {
+                self.rx_seq.push((sender, next));
+                None
+            }
+        }
     }
 
     pub(crate) fn passes(&self, frame: &CanFrame) -> bool {
@@ -140,7 +153,7 @@ impl Rx {
                 return None;
             }
         };
-        if let Some(next) = self.rx_seq.insert(sender, seq.wrapping_add(1)) {
+        if let Some(next) = self.next_seq(sender, seq.wrapping_add(1)) {
             if seq > next {
                 let missed = seq - next;
                 self.stats.rx_missed += missed;

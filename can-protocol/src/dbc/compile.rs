@@ -176,6 +176,9 @@ pub(super) fn compile_signal(
         first_byte,
         last_byte,
         shift,
+        raw_min: rmin,
+        raw_max: rmax,
+        word: super::word_window(order, first_byte, last_byte, shift, len),
     })
 }
 
