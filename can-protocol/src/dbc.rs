@@ -76,7 +76,8 @@ pub struct SignalDef {
     first_byte: usize,
     last_byte: usize,
     shift: u32,
-    /// The raw integer range the bits hold (integer kinds), for the encoder's range check.
+    /// The raw integer range the bits hold (integer kinds), for the encoder's range check:
+    /// the largest float integer the bits hold (2^n − 1 up to 53 bits, just below 2^n beyond).
     raw_min: f64,
     /// See `raw_min`.
     raw_max: f64,

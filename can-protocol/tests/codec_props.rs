@@ -89,7 +89,7 @@ proptest! {
     }
 
     /// Random layouts in Intel and Motorola order agree with the bit-by-bit reference, in
-    /// classic messages of 1 to 8 bytes and in CAN FD messages of every length up to 64
+    /// classic messages of 1 to 8 bytes and in CAN FD messages of every FD length up to 64
     /// (`VFrameFormat` StandardCAN_FD), where the sawtooth runs over 64 bytes and signals can
     /// sit past byte 8. Messages shorter than 8 bytes and signals spread over 9 bytes take the
     /// codec's byte loop, the others its 8-byte window, which for a signal in the last 8 bytes
@@ -116,14 +116,16 @@ proptest! {
         let m = cat.message("M").unwrap();
         prop_assert_eq!((m.fd, m.len), (fd, len));
         let s = &m.signals[0];
+        let unmasked = raw;
         let raw = if size == 64 { raw } else { raw & ((1u64 << size) - 1) };
         let mut want = noise[..len].to_vec();
         reference_put(&mut want, start, size, order, raw);
         // Decode the reference bytes: the raw bits must come back, neighbours untouched.
         prop_assert_eq!(s.raw_bits(&want), raw);
-        // Encode into the same noise: must produce exactly the reference bytes.
+        // Encode into the same noise: must produce exactly the reference bytes (the bits above
+        // `size` of what is encoded are dropped, not spilled into the neighbours).
         let mut got = noise[..len].to_vec();
-        s.encode_raw(&mut got, raw);
+        s.encode_raw(&mut got, unmasked);
         prop_assert_eq!(&got, &want);
         // Through a frame of the message's format the physical value (factor 1, offset 0) is
         // the raw value, sign-extended from `size` bits when signed; the other format is

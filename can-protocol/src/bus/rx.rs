@@ -10,6 +10,9 @@ use crate::frame::{CanFrame, KernelFrame, CANFD_MTU};
 /// How far ahead of this node's clock a peer's send time may be and still be followed, ns.
 const FUTURE: u64 = 1_000_000_000;
 
+/// Senders whose sequence numbers a node follows at once (a bus has a handful).
+const MAX_SENDERS: usize = 256;
+
 /// The receive side both local transports share: filters, the packets of one poll merged by
 /// send time, sequence-gap detection per sender, and the counters.
 pub(crate) struct Rx {
@@ -71,11 +74,16 @@ impl Rx {
     }
 
     /// Set the sequence number expected next from `sender`; returns the one expected before
-    /// (`None` for a sender not seen yet).
+    /// (`None` for a sender not seen yet). At most [`MAX_SENDERS`] are kept, the first seen
+    /// forgotten first: packets claiming ever new sender ids cost neither memory nor a longer
+    /// scan, and a forgotten sender's next packet only sets where counting starts again.
     fn next_seq(&mut self, sender: u32, next: u64) -> Option<u64> {
         match self.rx_seq.iter_mut().find(|(s, _)| *s == sender) {
             Some((_, n)) => Some(std::mem::replace(n, next)),
             None => {
+                if self.rx_seq.len() >= MAX_SENDERS {
+                    self.rx_seq.remove(0);
+                }
                 self.rx_seq.push((sender, next));
                 None
             }
@@ -191,4 +199,40 @@ pub(crate) fn fill_packet(packet: &mut [u8], seq: u64, ts: u64, frame: &CanFrame
     let n = frame.to_kernel_bytes(&mut kbuf);
     packet[HEADER..HEADER + n].copy_from_slice(&kbuf[..n]);
     HEADER + n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::CanId;
+
+    /// A packet as a ring or socket carries it: header, then the kernel frame.
+    fn packet(sender: u32, seq: u64) -> Vec<u8> {
+        let mut p = vec![0u8; HEADER + CANFD_MTU];
+        p[0..4].copy_from_slice(MAGIC);
+        p[4..8].copy_from_slice(&sender.to_le_bytes());
+        let f = CanFrame::classic(CanId::Standard(0x123), &[1, 2]).unwrap();
+        let n = fill_packet(&mut p, seq, 1_000 + seq, &f);
+        p.truncate(n);
+        p
+    }
+
+    #[test]
+    fn gaps_are_counted_per_sender_and_the_sender_table_stays_bounded() {
+        let mut rx = Rx::new(BusOptions::default());
+        for seq in [0, 1, 4] {
+            rx.take(&packet(7, seq));
+        }
+        assert_eq!(rx.stats.rx_missed, 2, "2 and 3 missed");
+        // 300 more senders: 256 are followed, sender 7 (the first seen) is forgotten.
+        for s in 100..400 {
+            rx.take(&packet(s, 0));
+        }
+        assert_eq!(rx.rx_seq.len(), MAX_SENDERS);
+        // A forgotten sender's next packet restarts its count; a followed one still counts.
+        rx.take(&packet(7, 10));
+        assert_eq!(rx.stats.rx_missed, 2);
+        rx.take(&packet(399, 3));
+        assert_eq!(rx.stats.rx_missed, 4, "1 and 2 of sender 399 missed");
+    }
 }

@@ -126,11 +126,15 @@ pub(super) fn compile_signal(
         )));
     }
     // Range: what the bits can hold, narrowed by the DBC's [min|max] unless it is [0|0].
+    // The largest float below the power of two `lim` that is an integer: 2^n − 1 up to 53 bits;
+    // beyond, 2^n − 1 rounds up to 2^n, which the bits cannot hold (it would encode as 0, or
+    // with the sign bit set).
+    let below = |lim: f64| (lim - 1.0).min(lim.next_down());
     let (rmin, rmax) = match kind {
-        SignalKind::Unsigned => (0.0, mask(size) as f64),
+        SignalKind::Unsigned => (0.0, below(2f64.powi(size as i32))),
         SignalKind::Signed => (
-            -((1u128 << (size - 1)) as f64),
-            ((1u128 << (size - 1)) - 1) as f64,
+            -2f64.powi(size as i32 - 1),
+            below(2f64.powi(size as i32 - 1)),
         ),
         SignalKind::Float32 => (f64::from(f32::MIN), f64::from(f32::MAX)),
         SignalKind::Float64 => (f64::MIN, f64::MAX),

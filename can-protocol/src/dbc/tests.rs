@@ -69,6 +69,40 @@ fn out_of_range_is_a_typed_error_naming_signal() {
     assert!(s.encode(f.data_mut(), 1.0, &m.name).is_ok());
 }
 
+/// Above 53 bits 2^n − 1 is no float: the largest encodable raw value is the float just below
+/// 2^n (2^60 − 2^7 for 60 bits), and 2^n itself is out of range. (It used to pass the check
+/// and encode as 0, or as −2^59 for the signed signal.)
+#[test]
+fn wide_integer_signals_encode_their_largest_value_and_refuse_the_power_of_two() {
+    let dbc = r#"VERSION ""
+NS_ :
+BS_:
+BU_: A
+BO_ 1 M: 16 A
+ SG_ u : 0|60@1+ (1,0) [0|0] "" A
+ SG_ s : 64|60@1- (1,0) [0|0] "" A
+BA_DEF_ BO_ "VFrameFormat" ENUM "StandardCAN","ExtendedCAN","reserved","J1939PG","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","StandardCAN_FD","ExtendedCAN_FD";
+BA_DEF_DEF_ "VFrameFormat" "StandardCAN";
+BA_ "VFrameFormat" BO_ 1 14;
+"#;
+    let cat = Catalog::from_dbc_str(dbc, "wide.dbc").unwrap();
+    let m = cat.message("M").unwrap();
+    let (u, s) = (&m.signals[0], &m.signals[1]);
+    let top_u = ((1u64 << 60) - (1 << 7)) as f64;
+    let top_s = ((1u64 << 59) - (1 << 6)) as f64;
+    assert_eq!((u.max, s.max, s.min), (top_u, top_s, -(2f64.powi(59))));
+    let mut f = m.empty_frame();
+    u.encode(f.data_mut(), top_u, &m.name).unwrap();
+    s.encode(f.data_mut(), top_s, &m.name).unwrap();
+    assert_eq!(u.raw_bits(f.data()), (1u64 << 60) - (1 << 7));
+    assert_eq!(m.decode(&f).unwrap(), vec![top_u, top_s]);
+    s.encode(f.data_mut(), -(2f64.powi(59)), &m.name).unwrap();
+    assert_eq!(s.decode(f.data()), -(2f64.powi(59)));
+    // One past the largest value: beyond the bits, refused.
+    assert!(u.encode(f.data_mut(), 2f64.powi(60), &m.name).is_err());
+    assert!(s.encode(f.data_mut(), 2f64.powi(59), &m.name).is_err());
+}
+
 #[test]
 fn wrong_length_and_unknown_id_are_errors() {
     let c = Catalog::amb();
