@@ -76,10 +76,10 @@ pub struct SignalDef {
     first_byte: usize,
     last_byte: usize,
     shift: u32,
-    /// The raw integer range the bits hold (integer kinds), for the encoder's range check:
-    /// the largest float integer the bits hold (2^n − 1 up to 53 bits, just below 2^n beyond).
+    /// The smallest raw integer the bits hold (integer kinds), for the encoder's range check.
     raw_min: f64,
-    /// See `raw_min`.
+    /// The largest raw integer the bits hold that a float can carry: 2^n − 1 up to 53 bits,
+    /// the float just below 2^n beyond.
     raw_max: f64,
     /// An (unaligned) 8-byte window of the message that holds the whole signal, when one
     /// does: its first byte and the shift of the signal's lowest bit in the window read as one
@@ -114,6 +114,24 @@ pub(crate) fn word_window(
 #[inline]
 fn mask64(size: u32) -> u64 {
     u64::MAX >> (64 - size)
+}
+
+/// An 8-byte window read as one integer in `order`.
+#[inline]
+fn word_load(order: BitOrder, bytes: [u8; 8]) -> u64 {
+    match order {
+        BitOrder::LittleEndian => u64::from_le_bytes(bytes),
+        BitOrder::BigEndian => u64::from_be_bytes(bytes),
+    }
+}
+
+/// An integer as the 8 bytes of a window in `order` (the inverse of [`word_load`]).
+#[inline]
+fn word_store(order: BitOrder, v: u64) -> [u8; 8] {
+    match order {
+        BitOrder::LittleEndian => v.to_le_bytes(),
+        BitOrder::BigEndian => v.to_be_bytes(),
+    }
 }
 
 /// `x` rounded to the nearest integer, ties away from zero: `f64::round` exactly, but
@@ -152,11 +170,7 @@ impl SignalDef {
     pub fn raw_bits(&self, data: &[u8]) -> u64 {
         if let Some((base, sh)) = self.word {
             if let Some(w) = data.get(base..base + 8) {
-                let w: [u8; 8] = w.try_into().expect("8 bytes");
-                let v = match self.order {
-                    BitOrder::LittleEndian => u64::from_le_bytes(w),
-                    BitOrder::BigEndian => u64::from_be_bytes(w),
-                };
+                let v = word_load(self.order, w.try_into().expect("8 bytes"));
                 return (v >> sh) & mask64(self.size);
             }
         }
@@ -171,23 +185,15 @@ impl SignalDef {
         ((acc >> self.shift) & mask(self.size)) as u64
     }
 
+    /// Write the low `size` bits of `raw` as the signal's bits in `data`, the other bits
+    /// left as they are.
     #[inline]
     fn put_raw_bits(&self, data: &mut [u8], raw: u64) {
         if let Some((base, sh)) = self.word {
             if let Some(w) = data.get_mut(base..base + 8) {
                 let m = mask64(self.size) << sh;
-                let bytes: [u8; 8] = (&*w).try_into().expect("8 bytes");
-                let v = (raw << sh) & m;
-                match self.order {
-                    BitOrder::LittleEndian => {
-                        let old = u64::from_le_bytes(bytes);
-                        w.copy_from_slice(&((old & !m) | v).to_le_bytes());
-                    }
-                    BitOrder::BigEndian => {
-                        let old = u64::from_be_bytes(bytes);
-                        w.copy_from_slice(&((old & !m) | v).to_be_bytes());
-                    }
-                }
+                let old = word_load(self.order, (&*w).try_into().expect("8 bytes"));
+                w.copy_from_slice(&word_store(self.order, (old & !m) | ((raw << sh) & m)));
                 return;
             }
         }
@@ -285,9 +291,10 @@ impl SignalDef {
         Ok(())
     }
 
-    /// Encode a raw integer (already scaled) into `data`; used for counters and CRCs.
+    /// Encode a raw integer (already scaled) into `data`, its bits above the signal's size
+    /// dropped; used for counters and CRCs.
     pub fn encode_raw(&self, data: &mut [u8], raw: u64) {
-        self.put_raw_bits(data, raw & mask(self.size) as u64);
+        self.put_raw_bits(data, raw);
     }
 
     /// Label of a raw value from the signal's value table.
