@@ -5,7 +5,9 @@
 //! valid or the failure is named: `metrics.json` says why the run ended and `junit.xml` fails
 //! "run completes"; each child's report is there unless that child was SIGKILLed (the plant's
 //! too when interrupted before its cut); after a SIGKILL of `hil` itself, `bus.log` holds whole
-//! lines and `run.rrd` the readable prefix that README's "What survives a kill" promises.
+//! lines (the last one possibly cut at a page boundary, where the kernel stops a write when its
+//! process is killed) and `run.rrd` the readable prefix that README's "What survives a kill"
+//! promises.
 
 use can_protocol::candump::read_log;
 use std::path::Path;
@@ -175,9 +177,19 @@ fn case(
         bad.push(format!("{name}: orphans {:?}", pids_with(&run_dir)));
     }
     if target == Target::Hil && sig == libc::SIGKILL {
-        // Whole lines in bus.log, a readable prefix in run.rrd.
+        // Whole lines in bus.log, a readable prefix in run.rrd. A SIGKILL during a write ends
+        // it where the kernel stopped copying, between two pages of the file: the last line
+        // can be cut there, and only there (seen: a file of 7 430 144 bytes, 1814 pages,
+        // ending inside a line).
         let log = std::fs::read(out.join("bus.log")).unwrap_or_default();
-        match read_log(log.as_slice(), "bus.log") {
+        let whole = log.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+        if whole < log.len() && !log.len().is_multiple_of(4096) {
+            bad.push(format!(
+                "{name}: bus.log ends inside a line at byte {}, not at a page boundary",
+                log.len()
+            ));
+        }
+        match read_log(&log[..whole], "bus.log") {
             // Killed at startup, before the first write-through, it may hold nothing yet.
             Ok(frames) if !frames.is_empty() || matches!(moment, Moment::Startup) => {}
             Ok(_) => bad.push(format!("{name}: bus.log is empty")),

@@ -249,8 +249,9 @@ impl Capture {
             self.last_flush_wall = std::time::Instant::now();
         }
         // What a SIGKILL of the runner leaves: bus.log and run.rrd on disk up to at most
-        // DISK_SYNC ago (whole lines, whole messages: README, "What survives a kill"); the
-        // series were sent just above, so the recording is as far as bus.log.
+        // DISK_SYNC ago (whole lines but a last one cut by a kill during a write, whole
+        // messages: README, "What survives a kill"); the series were sent just above, so the
+        // recording is as far as bus.log.
         if sync_due {
             self.log.flush().context("bus.log")?;
             self.rec.sync()?;
