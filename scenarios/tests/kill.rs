@@ -40,6 +40,11 @@ fn pids_with(part: &str) -> Vec<i32> {
     common::pids_with(&[part])
 }
 
+/// Whether process `pid` runs (an exited process not yet reaped has an empty command line).
+fn running(pid: i32) -> bool {
+    std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| !c.is_empty())
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Target {
     Hil,
@@ -111,7 +116,9 @@ fn case(
     let mut bad = Vec::new();
     // The moments are placed by an earlier run's wall time; a run that comes out faster on a
     // noisy machine may end before a late kill. That case is then run again, killed sooner
-    // (the kill is what is tested; a run that ended first tests nothing).
+    // (the kill is what is tested; a run that ended first tests nothing). The run has ended
+    // for this purpose once the plant has: `hil` writes its outputs after that, longer than
+    // a quarter of the run when the lockstep is fast.
     let mut attempt = 0;
     let (mut hil, out, plant, controller) = loop {
         let out = dir.join(format!("{name}-{attempt}"));
@@ -139,7 +146,7 @@ fn case(
             Moment::Late => w.mul_f64(0.75),
         };
         std::thread::sleep(delay.mul_f64(0.6f64.powi(attempt)));
-        if hil.try_wait().unwrap().is_none() {
+        if hil.try_wait().unwrap().is_none() && running(plant) {
             break (hil, out, plant, controller);
         }
         attempt += 1;
