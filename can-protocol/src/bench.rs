@@ -287,6 +287,21 @@ impl ProfileCodec {
         self.duties.len()
     }
 
+    /// The least time a duty set of this profile can take on the wire, s: its frames
+    /// without a dynamic stuff bit, with the data-phase bitrate wherever FD allows it. No
+    /// duty set of this profile, whatever its values, arrives sooner after it is sent.
+    pub fn duty_wire_min(&self) -> f64 {
+        let rates = self.profile.bitrates();
+        self.duties
+            .iter()
+            .map(|b| {
+                let m = self.cat.message_at(b.msg);
+                crate::wire::best_case_frame_bits(m.fd, m.fd, m.id.is_extended(), m.len)
+                    .duration(rates)
+            })
+            .sum()
+    }
+
     fn encode_set(
         &self,
         bound: &[Bound],
@@ -488,6 +503,37 @@ mod tests {
         );
         assert_eq!("fd".parse::<Profile>(), Ok(Profile::Fd));
         assert_eq!("classic".parse::<Profile>(), Ok(Profile::Classic));
+    }
+
+    #[test]
+    fn no_duty_set_is_shorter_on_the_wire_than_the_least() {
+        // Many duty sets, their counters (and so CRCs) varying: the exact wire time of each
+        // (real stuff bits) is never below the bound, and the bound is within the stuff bits
+        // of the shortest seen (a bound of zero would pass the first test only).
+        for p in [Profile::Classic, Profile::Fd] {
+            let c = ProfileCodec::new(Catalog::amb(), p).unwrap();
+            let least = c.duty_wire_min();
+            let mut shortest = f64::INFINITY;
+            let mut frames = Vec::new();
+            for k in 0..4000u32 {
+                let x = f64::from(k);
+                let d = DutySet {
+                    duties: std::array::from_fn(|i| ((x * 0.37 + i as f64) * 1.3).sin()),
+                };
+                frames.clear();
+                c.encode_duties(&d, k as u8, &mut frames).unwrap();
+                let t = crate::wire::wire_time(&frames, p.bitrates());
+                assert!(t >= least, "{p:?}: {t} < {least}");
+                shortest = shortest.min(t);
+            }
+            let bits = if p == Profile::Fd { 5e6 } else { 1e6 };
+            let stuffable: f64 = frames
+                .iter()
+                .map(|f| f64::from(crate::wire::worst_case_bits(f.is_fd(), false, f.len())))
+                .sum();
+            assert!(shortest - least < 0.25 * stuffable / bits, "{p:?}");
+            assert!(least > 0.0);
+        }
     }
 
     fn sample() -> SensorSet {

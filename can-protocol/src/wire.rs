@@ -304,21 +304,63 @@ fn region_bits(fd: bool, extended: bool, len: usize) -> (u32, u32) {
 
 /// Worst-case bits of a frame of `len` bytes split by phase (for a given BRS setting).
 pub fn worst_case_frame_bits(fd: bool, brs: bool, extended: bool, len: usize) -> FrameBits {
-    let total = worst_case_bits(fd, extended, len);
+    // Arbitration part up to BRS: SOF..BRS is 1+11+1+1+1+1+1 = 17 (29-bit: 36) unstuffed.
+    let arb = arbitration_bits(extended);
+    split_by_phase(
+        fd,
+        brs,
+        extended,
+        len,
+        worst_case_bits(fd, extended, len),
+        arb + (arb - 1) / 4,
+    )
+}
+
+/// Fewest bits a frame of `len` bytes takes, split by phase (for a given BRS setting): no
+/// dynamic stuff bit (an FD frame's stuff count and fixed stuff bits included). Every frame
+/// of this format, whatever its payload, takes at least this many bits in each phase.
+pub fn best_case_frame_bits(fd: bool, brs: bool, extended: bool, len: usize) -> FrameBits {
+    split_by_phase(
+        fd,
+        brs,
+        extended,
+        len,
+        unstuffed_bits(fd, extended, len),
+        arbitration_bits(extended),
+    )
+}
+
+/// Unstuffed bits of an FD frame's arbitration phase, SOF to BRS.
+fn arbitration_bits(extended: bool) -> u32 {
+    if extended {
+        36
+    } else {
+        17
+    }
+}
+
+/// `total` bits of a frame split into the nominal and the data phase, the arbitration phase
+/// taking `arb_stuffed` of them (FD with BRS; otherwise all at the nominal rate).
+fn split_by_phase(
+    fd: bool,
+    brs: bool,
+    extended: bool,
+    len: usize,
+    total: u32,
+    arb_stuffed: u32,
+) -> FrameBits {
+    let stuff = total - unstuffed_bits(fd, extended, len);
     if !(fd && brs) {
         return FrameBits {
             nominal: total,
             data: 0,
-            stuff: total - unstuffed_bits(fd, extended, len),
+            stuff,
         };
     }
-    // Arbitration part up to BRS: SOF..BRS is 1+11+1+1+1+1+1 = 17 (29-bit: 36) unstuffed.
-    let arb = if extended { 36 } else { 17 };
-    let arb_stuffed = arb + (arb - 1) / 4;
     FrameBits {
         nominal: arb_stuffed + FOOTER_BITS + INTERMISSION_BITS,
         data: total - arb_stuffed - FOOTER_BITS - INTERMISSION_BITS,
-        stuff: total - unstuffed_bits(fd, extended, len),
+        stuff,
     }
 }
 
@@ -623,6 +665,34 @@ mod tests {
         assert_eq!(b.data, b.total() - 31);
     }
 
+    /// `b` is no shorter than the best case in either phase, and no faster on the wire.
+    fn assert_within_best_case(b: &FrameBits, fd: bool, brs: bool, ext: bool, len: usize) {
+        let best = best_case_frame_bits(fd, brs, ext, len);
+        assert!(
+            b.nominal >= best.nominal && b.data >= best.data,
+            "{b:?} {best:?}"
+        );
+        assert_eq!(best.nominal + best.data, unstuffed_bits(fd, ext, len));
+        for rates in [Bitrates::CLASSIC_1M, Bitrates::FD_1M_5M] {
+            assert!(b.duration(rates) >= best.duration(rates));
+        }
+    }
+
+    #[test]
+    fn best_case_of_an_fd_frame_by_hand() {
+        // 24 bytes, 11-bit id, BRS: SOF..BRS 17 bits, then ESI, DLC (5), 192 data bits and the
+        // CRC-21 field (stuff count 4, CRC 21, 7 fixed stuff bits, delimiter: 33) at the data
+        // rate; ACK, delimiter, EOF (9) and intermission (3) at the nominal rate again.
+        let b = best_case_frame_bits(true, true, false, 24);
+        assert_eq!(b.nominal, 17 + 9 + 3);
+        assert_eq!(b.data, 5 + 192 + 33);
+        assert_eq!(b.stuff, 0);
+        assert!((b.duration(Bitrates::FD_1M_5M) - (29e-6 + 230.0 / 5e6)).abs() < 1e-15);
+        // Classic, 8 bytes: 19 + 64 + 15 stuffed-region bits, CRC delimiter, ACK, EOF, IFS.
+        let c = best_case_frame_bits(false, false, false, 8);
+        assert_eq!((c.nominal, c.data), (19 + 64 + 15 + 1 + 9 + 3, 0));
+    }
+
     #[test]
     fn concrete_frames_within_kernel_bounds() {
         for len in [0usize, 1, 5, 8] {
@@ -635,6 +705,7 @@ mod tests {
                     };
                     let f = CanFrame::classic(id, &vec![pat; len]).unwrap();
                     let b = frame_bits(&f);
+                    assert_within_best_case(&b, false, false, ext, len);
                     assert!(b.total() >= unstuffed_bits(false, ext, len));
                     assert!(b.total() <= worst_case_bits(false, ext, len), "{f:?}");
                     assert_eq!(b.total() - b.stuff, unstuffed_bits(false, ext, len));
@@ -645,6 +716,10 @@ mod tests {
             for pat in [0x00u8, 0xFF, 0xAA, 0x0F] {
                 let f = CanFrame::fd(CanId::Standard(0x120), &vec![pat; len], true).unwrap();
                 let b = frame_bits(&f);
+                assert_within_best_case(&b, true, true, false, len);
+                let slow = CanFrame::fd(CanId::Extended(0x1ABC_DEF0), &vec![pat; len], false);
+                let slow = slow.unwrap();
+                assert_within_best_case(&frame_bits(&slow), true, false, true, len);
                 assert!(b.total() <= worst_case_bits(true, false, len), "{f:?}");
                 assert_eq!(
                     b.total() - b.stuff,

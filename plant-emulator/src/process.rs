@@ -81,6 +81,12 @@ struct Node {
     period_wall: Instant,
     /// Simulated time the host has acknowledged (pacing), s.
     host_ack: f64,
+    /// Simulated time of the period being run, s: what frames received in it are stamped
+    /// with and act at. The physics may already be integrated beyond it (lockstep integrates
+    /// ahead while the controller computes; see `Node::lockstep`).
+    event_t: f64,
+    /// The least wire time of a duty set of the profile, s (`ProfileCodec::duty_wire_min`).
+    duty_wire_min: f64,
 }
 
 const CNT_STATUS: usize = 0;
@@ -306,8 +312,7 @@ impl Node {
         let frame = r.frame;
         if self.codec.is_duty_frame(&frame) {
             self.raw_duty_frames += 1;
-            let t_now = self.plant.t;
-            let out = self.faults.incoming(t_now, frame);
+            let out = self.faults.incoming(self.event_t, frame);
             if out.is_empty() || out.iter().any(|f| *f != frame) {
                 // Our own fault injection spoiled this reply: it will not complete.
                 self.reply_spoiled = true;
@@ -320,7 +325,7 @@ impl Node {
         let id = frame.id();
         match () {
             _ if is_host_command(id) => {
-                let t = self.log_time(self.plant.t);
+                let t = self.log_time(self.event_t);
                 self.log_frame(t, &frame);
                 self.host_frame(&frame);
             }
@@ -368,7 +373,7 @@ impl Node {
             }
             Err(Rejection::NotControl) => return,
         };
-        match self.duty_rx[k].classify_counter(counter, self.plant.t) {
+        match self.duty_rx[k].classify_counter(counter, self.event_t) {
             E2eStatus::Repeated => {
                 self.report.rejected.repeated += 1;
                 return;
@@ -382,7 +387,7 @@ impl Node {
         let wire = wire::frame_bits(&f).duration(self.cfg.profile.bitrates());
         if let Some(duty_wire) = self.assembler.add(k, counter, wire) {
             let set = self.assembler.set;
-            let extra = self.faults.extra_latency(self.plant.t);
+            let extra = self.faults.extra_latency(self.event_t);
             let arrival = self.period_start + self.sensor_wire + rx_offset + duty_wire + extra;
             self.latency_sum += arrival - self.period_start;
             self.pending.push((arrival, set));
@@ -414,7 +419,7 @@ impl Node {
             }
         };
         // E2E first (a repeated frame is one whatever it carries), then the value tables.
-        if self.host_rx.classify(m, frame, self.plant.t) == E2eStatus::Repeated {
+        if self.host_rx.classify(m, frame, self.event_t) == E2eStatus::Repeated {
             self.report.rejected.repeated += 1;
             return;
         }
@@ -427,7 +432,7 @@ impl Node {
                 return;
             }
         };
-        let t = self.plant.t;
+        let t = self.event_t;
         match msg {
             AnyMessage::HostMode(m) => match m.command {
                 HostCommand::ResetFault => {
@@ -472,7 +477,8 @@ impl Node {
         }
     }
 
-    /// Integrate the period [t_k, t_k + T], applying duty sets at their arrival times.
+    /// Integrate to `t_end` (the end of the period, or a point within it), applying duty
+    /// sets at their arrival times.
     fn integrate(&mut self, t_end: f64) {
         let apply = !self.bridges_latched_off;
         self.plant.run_period(t_end, &mut self.pending, apply);
@@ -572,6 +578,8 @@ pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
         sensor_wire: 0.0,
         period_wall: Instant::now(),
         host_ack: 0.0,
+        event_t: 0.0,
+        duty_wire_min: codec.duty_wire_min(),
         codec,
         cfg,
     };

@@ -369,45 +369,93 @@ fn lockstep_runs_write_byte_identical_logs() {
                 o
             })
             .collect();
-        let read = |d: &Path, f: &str| std::fs::read(d.join(f)).ok();
-        let (a, b) = (
-            read(&dirs[0], "bus.log").unwrap(),
-            read(&dirs[1], "bus.log").unwrap(),
-        );
-        let (la, lb) = (String::from_utf8(a).unwrap(), String::from_utf8(b).unwrap());
-        // A whole run's frames, the host's among them (HB_HOST, HOST_MODE).
-        assert!(la.lines().count() > 10_000, "{name}");
-        for id in [" 700#", " 050#"] {
-            assert!(la.contains(id), "{name}: no{id} in bus.log");
+        assert_same_run(name, &dirs[0], &dirs[1]);
+        for d in dirs {
+            let _ = std::fs::remove_dir_all(d);
         }
-        if let Some((k, (x, y))) = la
-            .lines()
-            .zip(lb.lines())
-            .enumerate()
-            .find(|(_, (x, y))| x != y)
-        {
-            panic!("{name}: bus.log line {}: {x} vs {y}", k + 1);
+    }
+}
+
+/// Two runs of scenario `name`, written to `a` and `b`, are the same: bus.log (every frame
+/// on the bus, the runner's own included) and surface.csv byte for byte, metrics.json equal
+/// but for the fields that are wall time or name the run's private bus by definition.
+fn assert_same_run(name: &str, a: &Path, b: &Path) {
+    let dirs = [a, b];
+    let read = |d: &Path, f: &str| std::fs::read(d.join(f)).ok();
+    let (a, b) = (
+        read(dirs[0], "bus.log").unwrap(),
+        read(dirs[1], "bus.log").unwrap(),
+    );
+    let (la, lb) = (String::from_utf8(a).unwrap(), String::from_utf8(b).unwrap());
+    // A whole run's frames, the host's among them (HB_HOST, HOST_MODE).
+    assert!(la.lines().count() > 10_000, "{name}");
+    for id in [" 700#", " 050#"] {
+        assert!(la.contains(id), "{name}: no{id} in bus.log");
+    }
+    if let Some((k, (x, y))) = la
+        .lines()
+        .zip(lb.lines())
+        .enumerate()
+        .find(|(_, (x, y))| x != y)
+    {
+        panic!("{name}: bus.log line {}: {x} vs {y}", k + 1);
+    }
+    assert_eq!(la.len(), lb.len(), "{name}: bus.log lengths");
+    assert_eq!(
+        read(dirs[0], "surface.csv"),
+        read(dirs[1], "surface.csv"),
+        "{name}: surface.csv"
+    );
+    let metrics = |d: &Path| {
+        let mut m: serde_json::Value =
+            serde_json::from_slice(&read(d, "metrics.json").unwrap()).unwrap();
+        let o = m.as_object_mut().unwrap();
+        for k in ["bus", "wall_time_s", "real_time_factor"] {
+            assert!(o.remove(k).is_some(), "{k}");
         }
-        assert_eq!(la.len(), lb.len(), "{name}: bus.log lengths");
-        assert_eq!(
-            read(&dirs[0], "surface.csv"),
-            read(&dirs[1], "surface.csv"),
-            "{name}: surface.csv"
-        );
-        let metrics = |d: &Path| {
-            let mut m: serde_json::Value =
-                serde_json::from_slice(&read(d, "metrics.json").unwrap()).unwrap();
-            let o = m.as_object_mut().unwrap();
-            for k in ["bus", "wall_time_s", "real_time_factor"] {
-                assert!(o.remove(k).is_some(), "{k}");
-            }
-            o["metrics"].as_object_mut().unwrap().retain(|k, _| {
-                !k.parse::<scenarios::metrics::Metric>()
-                    .is_ok_and(|m| m.wall_clock())
-            });
-            m
-        };
-        assert_eq!(metrics(&dirs[0]), metrics(&dirs[1]), "{name}: metrics.json");
+        o["metrics"].as_object_mut().unwrap().retain(|k, _| {
+            !k.parse::<scenarios::metrics::Metric>()
+                .is_ok_and(|m| m.wall_clock())
+        });
+        m
+    };
+    assert_eq!(metrics(dirs[0]), metrics(dirs[1]), "{name}: metrics.json");
+}
+
+#[test]
+fn integrating_ahead_changes_nothing() {
+    // The lockstep plant integrates each period up to the earliest arrival of its duty set
+    // while the controller computes it; integrating only once the set is in must give the
+    // same run. The scenarios: the paper's cut; a killed controller whose missing sets trip
+    // the watchdog (the period that trips it zeroes the duties from its start) and a host
+    // reset re-arming the drive; an extra latency and a random latency jitter (both move
+    // the sets' arrivals and draw from the fault layer's generator).
+    for name in [
+        "paper_compensated",
+        "actions_recovery",
+        "fault_extra_latency",
+        "fault_latency_jitter",
+    ] {
+        let file = root()
+            .join("scenarios/catalog")
+            .join(format!("{name}.toml"));
+        let dirs: Vec<PathBuf> = [false, true]
+            .into_iter()
+            .map(|after_reply| {
+                let o = out(&format!("ahead-{name}-{after_reply}"));
+                let _ = std::fs::remove_dir_all(&o);
+                let mut c = hil_run(&file, &o);
+                if after_reply {
+                    c.env("AMB_PLANT_INTEGRATE_AFTER_REPLY", "1");
+                } else {
+                    c.env_remove("AMB_PLANT_INTEGRATE_AFTER_REPLY");
+                }
+                let r = c.output().unwrap();
+                assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
+                o
+            })
+            .collect();
+        assert_same_run(name, &dirs[0], &dirs[1]);
         for d in dirs {
             let _ = std::fs::remove_dir_all(d);
         }

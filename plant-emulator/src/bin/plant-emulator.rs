@@ -72,6 +72,12 @@ struct Cli {
     /// Lockstep: wall-clock wait for a missing duty set, ms.
     #[arg(long, default_value_t = 200)]
     lockstep_timeout_ms: u64,
+    /// Lockstep: integrate each period only once its duty set is in, not up to the set's
+    /// earliest arrival while the controller computes it (slower, the same results: for
+    /// checking that). Also set by the environment variable AMB_PLANT_INTEGRATE_AFTER_REPLY
+    /// (any value), which reaches a plant that `hil` starts.
+    #[arg(long)]
+    integrate_after_reply: bool,
     /// Wall-clock wait for the controller's heartbeat before starting, s.
     #[arg(long, default_value_t = 10.0)]
     wait_controller: f64,
@@ -154,6 +160,8 @@ fn try_main() -> anyhow::Result<()> {
         cfg.telemetry_every = n;
     }
     cfg.lockstep_timeout = Duration::from_millis(cli.lockstep_timeout_ms);
+    cfg.integrate_ahead = !(cli.integrate_after_reply
+        || std::env::var_os("AMB_PLANT_INTEGRATE_AFTER_REPLY").is_some());
     anyhow::ensure!(
         cli.wait_controller.is_finite() && cli.wait_controller >= 0.0,
         "--wait-controller must be ≥ 0"

@@ -97,6 +97,25 @@ impl Node {
         Ok(())
     }
 
+    /// Whether integrating this period up to the earliest arrival of its duty set before
+    /// that set is in gives what integrating it afterwards gives. Only frames handled while
+    /// waiting could make a difference, and of what they do, only two things act on the
+    /// physics from the period's start rather than from a later period or the set's arrival:
+    /// the watchdog (a missing set latches the bridges off and zeroes the duties from the
+    /// period's start) and a host reset (it re-enables applying duty sets). Neither can act
+    /// when the bridges are on and one missing set would not trip the watchdog.
+    fn ahead_is_exact(&self) -> bool {
+        !self.bridges_latched_off
+            && (!self.ever_duty || self.since_duty.saturating_add(1) < self.cfg.watchdog_periods)
+    }
+
+    /// The lockstep period loop. Period k's integration runs in two parts, split at
+    /// `t_first`, the earliest simulated time its duty set can arrive (sensor frames' wire
+    /// time, modelled compute time, the least wire time of a duty set; a fault's extra latency
+    /// only delays it): the duty set in force until then is known when the sensor set goes
+    /// out, so the plant integrates that part while the controller computes, and the rest
+    /// once the set is in. Frames received meanwhile act at the period's start
+    /// (`event_t`), as if nothing had been integrated yet.
     pub(super) async fn lockstep(&mut self) -> anyhow::Result<&'static str> {
         let period = self.cfg.profile.period();
         let mut k: u64 = 0;
@@ -104,6 +123,7 @@ impl Node {
             if let Some(why) = self.done(k) {
                 return Ok(why);
             }
+            self.event_t = self.plant.t;
             if self.cfg.pace_host {
                 self.wait_for_host(k as f64 * period).await?;
             }
@@ -114,6 +134,14 @@ impl Node {
             let sets_before = self.report.duty_sets;
             let n_duty = self.codec.duty_frames();
             let wait = reply_due && self.expect_controller;
+            let t_end = (k + 1) as f64 * period;
+            let t_first =
+                (self.period_start + self.sensor_wire + self.cfg.compute_time + self.duty_wire_min)
+                    .min(t_end);
+            let ahead = wait && self.cfg.integrate_ahead && self.ahead_is_exact();
+            if ahead {
+                self.integrate(t_first);
+            }
             let deadline = Instant::now() + self.cfg.lockstep_timeout;
             // Wait for the reply if one is due (until a valid set completes, or the fault
             // layer spoiled all of it, or the timeout), then drain what is already there.
@@ -151,7 +179,11 @@ impl Node {
             let got = self.report.duty_sets > sets_before;
             self.watchdog(got);
             k += 1;
-            self.integrate(k as f64 * period);
+            if !ahead {
+                self.integrate(t_first);
+            }
+            debug_assert!(self.pending.iter().all(|(t, _)| *t >= t_first));
+            self.integrate(t_end);
             self.report.cycles = k;
         }
     }
@@ -175,6 +207,7 @@ impl Node {
             jitters.add(jitter);
             self.report.jitter_max_s = self.report.jitter_max_s.max(jitter);
             self.period_wall = now;
+            self.event_t = self.plant.t;
             self.update_inputs();
             self.send_period(k).await?;
             self.raw_duty_frames = 0;

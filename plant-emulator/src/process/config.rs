@@ -149,6 +149,10 @@ pub struct PlantConfig {
     pub telemetry_every: u32,
     /// Wall-clock wait for a missing duty set in lockstep.
     pub lockstep_timeout: Duration,
+    /// Lockstep: integrate a period up to the earliest arrival of its duty set while the
+    /// controller computes that set (false: only once the set is in; the same results, for
+    /// checking exactly that).
+    pub integrate_ahead: bool,
     /// Wall-clock wait for the controller's heartbeat before starting (lockstep).
     pub wait_controller: Duration,
     /// Wait for the host's heartbeat before starting.
@@ -190,6 +194,7 @@ impl PlantConfig {
             compute_time: can_protocol::bench::NOMINAL_COMPUTE_TIME,
             telemetry_every: 1,
             lockstep_timeout: Duration::from_millis(200),
+            integrate_ahead: true,
             wait_controller: Duration::from_secs(10),
             wait_host: false,
             pace_host: false,
