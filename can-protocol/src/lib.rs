@@ -13,6 +13,7 @@ pub mod dbc;
 pub mod e2e;
 pub mod error;
 pub mod frame;
+pub mod hash;
 pub mod mapping;
 pub mod messages;
 pub mod rt;

@@ -35,7 +35,7 @@ pub use config::{
     MAX_FEED_M_PER_MIN,
 };
 use frames::DutyAssembler;
-pub use report::{write_surface, Rejections, RunReport};
+pub use report::{state_digest, write_surface, Rejections, RunReport};
 
 /// The running plant node.
 struct Node {

@@ -21,12 +21,7 @@ pub fn splitmix64(x: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// FNV-1a 64 of the bytes (offset basis 0xCBF29CE484222325, prime 0x100000001B3).
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xCBF2_9CE4_8422_2325, |h, &b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01B3)
-    })
-}
+pub use can_protocol::hash::fnv1a64;
 
 /// The stable hash of a run id: FNV-1a, then splitmix64 so that ids differing only in their
 /// last digit spread over all shards (FNV's low bits alone follow the last byte closely).
@@ -157,10 +152,6 @@ mod tests {
 
     #[test]
     fn hashes_match_published_vectors() {
-        // FNV-1a 64 test vectors (Fowler–Noll–Vo reference): "" and "a", "foobar".
-        assert_eq!(fnv1a64(b""), 0xCBF2_9CE4_8422_2325);
-        assert_eq!(fnv1a64(b"a"), 0xAF63_DC4C_8601_EC8C);
-        assert_eq!(fnv1a64(b"foobar"), 0x8594_4171_F739_67E8);
         // splitmix64 from state 0: first outputs of the reference generator.
         assert_eq!(splitmix64(0), 0xE220_A839_7B1D_CDAF);
         assert_eq!(splitmix64(0x9E37_79B9_7F4A_7C15), 0x6E78_9E6A_A1B9_65F4);

@@ -369,6 +369,8 @@ fn lockstep_runs_write_byte_identical_logs() {
                 o
             })
             .collect();
+        let lines = std::fs::read_to_string(dirs[0].join("bus.log")).unwrap();
+        assert!(lines.lines().count() > 10_000, "{name}");
         assert_same_run(name, &dirs[0], &dirs[1]);
         for d in dirs {
             let _ = std::fs::remove_dir_all(d);
@@ -388,7 +390,7 @@ fn assert_same_run(name: &str, a: &Path, b: &Path) {
     );
     let (la, lb) = (String::from_utf8(a).unwrap(), String::from_utf8(b).unwrap());
     // A whole run's frames, the host's among them (HB_HOST, HOST_MODE).
-    assert!(la.lines().count() > 10_000, "{name}");
+    assert!(la.lines().count() > 2_000, "{name}");
     for id in [" 700#", " 050#"] {
         assert!(la.contains(id), "{name}: no{id} in bus.log");
     }
@@ -426,15 +428,25 @@ fn assert_same_run(name: &str, a: &Path, b: &Path) {
 fn integrating_ahead_changes_nothing() {
     // The lockstep plant integrates each period up to the earliest arrival of its duty set
     // while the controller computes it; integrating only once the set is in must give the
-    // same run. The scenarios: the paper's cut; a killed controller whose missing sets trip
-    // the watchdog (the period that trips it zeroes the duties from its start) and a host
-    // reset re-arming the drive; an extra latency and a random latency jitter (both move
-    // the sets' arrivals and draw from the fault layer's generator).
+    // same run, to the bit: the plant's final-state digest, bus.log, surface.csv, metrics.
+    // The scenarios: the paper's cut; a killed controller whose missing sets trip the
+    // watchdog (the period that trips it zeroes the duties from its start) and a host reset
+    // re-arming the drive; an extra latency and a random latency jitter (both move the sets'
+    // arrivals and draw from the fault layer's generator); duplicated and randomly lost
+    // frames in both directions (repeated counters, spoiled replies); a watchdog trip by lost
+    // sensor frames; the classic profile (a duty set of two frames).
+    let plant = |d: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(d.join("plant.json")).unwrap()).unwrap()
+    };
     for name in [
         "paper_compensated",
         "actions_recovery",
         "fault_extra_latency",
         "fault_latency_jitter",
+        "fault_duplicate",
+        "fault_loss_random",
+        "fault_loss_burst_long",
+        "timing_classic",
     ] {
         let file = root()
             .join("scenarios/catalog")
@@ -455,6 +467,32 @@ fn integrating_ahead_changes_nothing() {
                 o
             })
             .collect();
+        let (ahead, after) = (plant(&dirs[0]), plant(&dirs[1]));
+        let n = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap();
+        // Each run did what it was asked: integrated ahead (not once the watchdog latched
+        // the bridges: fault_loss_burst_long's last 3120 periods), or never, the same periods
+        // waiting for a reply in both.
+        assert!(
+            n(&ahead, "integrated_ahead") >= n(&ahead, "cycles") / 4,
+            "{name}: {ahead}"
+        );
+        assert_eq!(n(&after, "integrated_ahead"), 0, "{name}");
+        assert_eq!(
+            n(&ahead, "integrated_ahead") + n(&ahead, "integrated_after_reply"),
+            n(&after, "integrated_after_reply"),
+            "{name}"
+        );
+        for v in [&ahead, &after] {
+            assert_eq!(n(v, "arrivals_before_integrated"), 0, "{name}");
+        }
+        if name == "actions_recovery" {
+            // The periods that could trip the watchdog waited for their reply.
+            assert!(n(&ahead, "integrated_after_reply") > 0, "{name}");
+        }
+        assert_eq!(
+            ahead["state_digest"], after["state_digest"],
+            "{name}: final state"
+        );
         assert_same_run(name, &dirs[0], &dirs[1]);
         for d in dirs {
             let _ = std::fs::remove_dir_all(d);

@@ -135,12 +135,19 @@ impl Node {
             let n_duty = self.codec.duty_frames();
             let wait = reply_due && self.expect_controller;
             let t_end = (k + 1) as f64 * period;
+            // 1 ns below the bound: a set arriving at the bound itself would otherwise be
+            // applied before the last (rounding-sized) step of the first part in one order and
+            // after it in the other.
             let t_first =
-                (self.period_start + self.sensor_wire + self.cfg.compute_time + self.duty_wire_min)
+                (self.period_start + self.sensor_wire + self.cfg.compute_time + self.duty_wire_min
+                    - 1e-9)
                     .min(t_end);
             let ahead = wait && self.cfg.integrate_ahead && self.ahead_is_exact();
             if ahead {
                 self.integrate(t_first);
+                self.report.integrated_ahead += 1;
+            } else if wait {
+                self.report.integrated_after_reply += 1;
             }
             let deadline = Instant::now() + self.cfg.lockstep_timeout;
             // Wait for the reply if one is due (until a valid set completes, or the fault
@@ -182,7 +189,11 @@ impl Node {
             if !ahead {
                 self.integrate(t_first);
             }
-            debug_assert!(self.pending.iter().all(|(t, _)| *t >= t_first));
+            let early = self.pending.iter().filter(|(t, _)| *t < t_first).count();
+            if early > 0 {
+                tracing::error!(k, early, "duty set arriving before its earliest arrival");
+                self.report.arrivals_before_integrated += early as u64;
+            }
             self.integrate(t_end);
             self.report.cycles = k;
         }
@@ -283,6 +294,7 @@ impl Node {
             0.0
         };
         r.bus = self.bus.stats();
+        r.state_digest = state_digest(&self.plant);
         r.end = end;
         // The report first: it is what a run interrupted before its cut still has to give.
         if let Some(p) = &self.cfg.report {

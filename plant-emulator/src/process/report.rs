@@ -60,8 +60,34 @@ pub struct RunReport {
     pub latency_mean_s: f64,
     /// Bus counters.
     pub bus: can_protocol::bus::BusStats,
+    /// Lockstep periods integrated up to the earliest arrival of their duty set while the
+    /// controller computed it.
+    pub integrated_ahead: u64,
+    /// Lockstep periods with a reply due whose integration waited for it (the bridges
+    /// latched, one more missed set would trip the watchdog, or `--integrate-after-reply`).
+    pub integrated_after_reply: u64,
+    /// Duty sets whose modelled arrival fell before the part of the period already integrated
+    /// (applied there instead; 0 unless the earliest-arrival bound is wrong).
+    pub arrivals_before_integrated: u64,
+    /// FNV-1a 64 (hex) of the bits of the final state: time, the 20 state variables, the
+    /// probe filters and the duties in force. Two runs that simulated the same give the same
+    /// digest; one bit of difference anywhere in the trajectory almost always shows in it.
+    pub state_digest: String,
     /// Why the run ended.
     pub end: String,
+}
+
+/// The digest of a plant's final state ([`RunReport::state_digest`]).
+pub fn state_digest(plant: &Plant) -> String {
+    let mut bytes = Vec::with_capacity(8 * 34);
+    let words = std::iter::once(plant.t)
+        .chain(plant.x)
+        .chain(plant.filtered_probes())
+        .chain(plant.inputs.duty);
+    for w in words {
+        bytes.extend_from_slice(&w.to_bits().to_le_bytes());
+    }
+    format!("{:016x}", can_protocol::hash::fnv1a64(&bytes))
 }
 
 /// Write the generated surface as CSV (u_m,height_m) over the board.
