@@ -32,6 +32,10 @@ use std::time::{Duration, Instant};
 /// about this much wall time (the plant runs on meanwhile, up to [`PACE`] ahead).
 const RECORDER_BATCH: Duration = Duration::from_millis(1);
 
+/// The recorder looks at its wall-clock watches once per this many frames (and whenever no
+/// frame is queued).
+const CLOCK_EVERY: u32 = 32;
+
 /// Options of one run.
 #[derive(Clone, Debug)]
 pub struct RunOptions {
@@ -449,13 +453,9 @@ async fn supervise(
     // recorder behind by up to PACE would otherwise lose the end of the run).
     let mut plant_gone: Option<RunEnd> = None;
     let mut quiet = false;
+    // Frames taken since the clocks were last looked at.
+    let mut unclocked = 0u32;
     loop {
-        if cap.sim != sim_moved.0 {
-            sim_moved = (cap.sim, Instant::now());
-        } else if sim_moved.1.elapsed() > Duration::from_secs(20) {
-            let why = format!("stalled: simulated time stuck at {:.4} s for 20 s", cap.sim);
-            return Ok(RunEnd::Failed(why));
-        }
         if can_protocol::shell::stop_requested() {
             return Ok(RunEnd::Interrupted);
         }
@@ -463,16 +463,36 @@ async fn supervise(
             // The timeline killed the plant: nothing simulates any more.
             return Ok(RunEnd::PlantKilled { at: cap.sim });
         }
-        if kids_seen.elapsed() >= Duration::from_millis(2) {
-            kids_seen = Instant::now();
-            if let Some(end) = watch_children(kids, cap, &mut plant_gone) {
-                return Ok(end);
+        // The wall-clock watches (a stall, the children, the heartbeat) once per CLOCK_EVERY
+        // frames and whenever the queue ran dry: a clock read costs about as much as
+        // recording a frame, and a batch of frames takes well under a millisecond.
+        if unclocked == 0 {
+            let now = Instant::now();
+            if cap.sim != sim_moved.0 {
+                sim_moved = (cap.sim, now);
+            } else if now - sim_moved.1 > Duration::from_secs(20) {
+                let why = format!("stalled: simulated time stuck at {:.4} s for 20 s", cap.sim);
+                return Ok(RunEnd::Failed(why));
             }
+            if now - kids_seen >= Duration::from_millis(2) {
+                kids_seen = now;
+                if let Some(end) = watch_children(kids, cap, &mut plant_gone) {
+                    return Ok(end);
+                }
+            }
+            // Heartbeat with the acknowledged time (pacing), also while waiting for the start.
+            pacer.keep_alive(host, cap.started).await?;
+            log_sent(pacer, cap)?;
         }
-        // Heartbeat with the acknowledged time (pacing), also while waiting for the start.
-        pacer.keep_alive(host, cap.started).await?;
-        log_sent(pacer, cap)?;
+        unclocked = (unclocked + 1) % CLOCK_EVERY;
+        if unclocked == 0 {
+            // A batch is long work beside a spinning plant or controller: give the core to
+            // whichever waits on it between every CLOCK_EVERY frames (the critical path
+            // waits for at most that many frames' work, not a scheduler slice).
+            std::thread::yield_now();
+        }
         let Some(item) = host.try_recv()? else {
+            unclocked = 0;
             match &plant_gone {
                 // The plant is gone and its frames are in: what is left can only be queued,
                 // but the controller's answer to its last frames may still be on its way: the

@@ -254,9 +254,11 @@ pub(crate) fn run_trial(
     Ok(o)
 }
 
-/// The runtime of one trial run on its own thread (`-j`, campaigns, sharded studies): a
-/// current-thread runtime, so a run's children are forked by, and die with, that thread.
-pub(crate) fn trial_runtime() -> std::io::Result<tokio::runtime::Runtime> {
+/// The runtime of one run recorded to a file, on its own thread (`hil run`, `-j`, campaigns,
+/// sharded studies, `hil bench`): a current-thread runtime, so a run's children are forked
+/// by, and die with, that thread, and the recorder's naps between batches are that thread's
+/// own sleep rather than a worker's timer waking it.
+pub fn trial_runtime() -> std::io::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

@@ -284,13 +284,24 @@ struct MergeArgs {
 }
 
 /// The runner's runtime: multi-threaded, because Rerun's gRPC client (a live viewer,
-/// `--spawn`) blocks on its sends, which a current-thread runtime cannot allow (it panicked);
-/// one worker is enough, the run loop itself is a single task driven by `block_on`.
+/// `--spawn`, `--connect`) blocks on its sends, which a current-thread runtime cannot allow
+/// (it panicked); one worker is enough, the run loop itself is a single task driven by
+/// `block_on`.
 fn runtime() -> std::io::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()
+}
+
+/// The runtime of one run: current-thread when the recording goes to a file
+/// ([`scenarios::study::trial_runtime`]), multi-threaded for a live viewer ([`runtime`]).
+fn run_runtime(viewer: bool) -> std::io::Result<tokio::runtime::Runtime> {
+    if viewer {
+        runtime()
+    } else {
+        scenarios::study::trial_runtime()
+    }
 }
 
 fn catalog(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
@@ -320,7 +331,7 @@ fn try_main() -> anyhow::Result<()> {
             out,
         } => {
             let sc = Scenario::from_file(&scenario)?;
-            let rt = runtime()?;
+            let rt = run_runtime(false)?;
             let ways = scenarios::speed::bench(&rt, &sc, usize::from(runs), &out)?;
             print!("{}", scenarios::speed::table(&sc, &ways));
             Ok(())
@@ -721,7 +732,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
                 connect: connect.clone(),
                 progress: jobs == 1,
             };
-            let o = runtime()?
+            let o = run_runtime(spawn || connect.is_some())?
                 .block_on(run(sc, &opts))
                 .with_context(|| format!("scenario {}", sc.name))?;
             let mut text = Vec::new();

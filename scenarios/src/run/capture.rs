@@ -241,8 +241,9 @@ impl Capture {
             self.rec.push("bus/load_pct", sim, load * 100.0);
             self.load_mark = (self.control_frames.len(), sim);
         }
-        let sync_due = self.last_sync.elapsed() >= DISK_SYNC;
-        if sim > self.last_flush && (sync_due || self.last_flush_wall.elapsed() >= SERIES_FLUSH) {
+        let now = std::time::Instant::now();
+        let sync_due = now - self.last_sync >= DISK_SYNC;
+        if sim > self.last_flush && (sync_due || now - self.last_flush_wall >= SERIES_FLUSH) {
             feed_recording(&mut self.rec, &self.tables, sc, self.last_flush, sim)?;
             self.rec.flush(&self.events)?;
             self.last_flush = sim;
