@@ -254,10 +254,10 @@ pub(crate) fn run_trial(
     Ok(o)
 }
 
-/// The runtime of one run recorded to a file, on its own thread (`hil run`, `-j`, campaigns,
-/// sharded studies, `hil bench`): a current-thread runtime, so a run's children are forked
-/// by, and die with, that thread, and the recorder's naps between batches are that thread's
-/// own sleep rather than a worker's timer waking it.
+/// The runtime of one run on its own thread (`hil run` to a file, `-j`, campaigns, sharded
+/// studies, `hil bench`): a current-thread runtime, so a run's children are forked by, and
+/// die with, that thread, and the recorder's naps between batches are that thread's own
+/// sleep rather than a worker's timer waking it.
 pub fn trial_runtime() -> std::io::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
