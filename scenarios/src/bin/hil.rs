@@ -283,10 +283,11 @@ struct MergeArgs {
     out: PathBuf,
 }
 
-/// The runner's runtime: multi-threaded, because Rerun's gRPC client (a live viewer,
-/// `--spawn`, `--connect`) blocks on its sends, which a current-thread runtime cannot allow
-/// (it panicked); one worker is enough, the run loop itself is a single task driven by
-/// `block_on`.
+/// The multi-threaded runtime: what Rerun's gRPC client (a live viewer, `--spawn`,
+/// `--connect`) needs, because it blocks on its sends, which a current-thread runtime cannot
+/// allow (it panicked); one worker is enough, the run loop itself is a single task driven by
+/// `block_on`. `hil report`, `observe` and the coordinate and bisection studies use it too;
+/// a run recorded to a file uses [`run_runtime`].
 fn runtime() -> std::io::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
