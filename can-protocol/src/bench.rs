@@ -526,7 +526,7 @@ mod tests {
                 assert!(t >= least, "{p:?}: {t} < {least}");
                 shortest = shortest.min(t);
             }
-            let bits = if p == Profile::Fd { 5e6 } else { 1e6 };
+            let bits = p.bitrates().data;
             let stuffable: f64 = frames
                 .iter()
                 .map(|f| f64::from(crate::wire::worst_case_bits(f.is_fd(), false, f.len())))

@@ -388,7 +388,7 @@ impl Node {
         if let Some(duty_wire) = self.assembler.add(k, counter, wire) {
             let set = self.assembler.set;
             let extra = self.faults.extra_latency(self.event_t);
-            let arrival = self.period_start + self.sensor_wire + rx_offset + duty_wire + extra;
+            let arrival = self.arrival(rx_offset, duty_wire, extra);
             self.latency_sum += arrival - self.period_start;
             self.pending.push((arrival, set));
             self.report.duty_sets += 1;
@@ -475,6 +475,14 @@ impl Node {
             }
             _ => {}
         }
+    }
+
+    /// The modelled arrival of a duty set in this period (docs/architecture.md §5): the sensor
+    /// frames' wire time, then `rx_offset` (the compute time), the set's own wire time and a
+    /// fault's extra latency. Also the lockstep loop's earliest arrival, with the least wire
+    /// time and no extra: one expression, so that bound and arrivals round alike.
+    fn arrival(&self, rx_offset: f64, duty_wire: f64, extra: f64) -> f64 {
+        self.period_start + self.sensor_wire + rx_offset + duty_wire + extra
     }
 
     /// Integrate to `t_end` (the end of the period, or a point within it), applying duty

@@ -139,9 +139,7 @@ impl Node {
             // applied before the last (rounding-sized) step of the first part in one order and
             // after it in the other.
             let t_first =
-                (self.period_start + self.sensor_wire + self.cfg.compute_time + self.duty_wire_min
-                    - 1e-9)
-                    .min(t_end);
+                (self.arrival(self.cfg.compute_time, self.duty_wire_min, 0.0) - 1e-9).min(t_end);
             let ahead = wait && self.cfg.integrate_ahead && self.ahead_is_exact();
             if ahead {
                 self.integrate(t_first);
