@@ -636,3 +636,53 @@ fn the_sweep_takes_a_node_killed_while_it_joined_but_not_one_joining_now() {
     );
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// A causal reader (the runner's recorder) never delivers an answer before the frame it
+/// answers, also when that frame came from a node that joined a moment ago and whose hello
+/// the reader has not taken in yet. Twenty late joiners, each asking once, while the reader
+/// polls all the time: a reader that delivered what it read before it looked at its sockets
+/// again would hand out some answers first (it knows only the answering node then).
+#[test]
+fn a_causal_reader_gives_an_answer_to_a_late_joiner_after_the_frame_it_answers() {
+    const ROUNDS: u8 = 20;
+    let base = tmp_base("causal");
+    let causal = BusOptions {
+        causal_order: true,
+        ..Default::default()
+    };
+    let reader_rt = rt();
+    let mut reader = {
+        let _in = reader_rt.enter();
+        ShmBus::open_in(&base, "c", causal).unwrap()
+    };
+    let side = base.clone();
+    let asking = std::thread::spawn(move || {
+        rt().block_on(async {
+            let mut answerer = ShmBus::open_in(&side, "c", BusOptions::default()).unwrap();
+            for i in 0..ROUNDS {
+                let mut joiner = ShmBus::open_in(&side, "c", BusOptions::default()).unwrap();
+                let question = CanFrame::classic(CanId::Standard(0x100), &[i]).unwrap();
+                joiner.send(&question).unwrap();
+                assert_eq!(recv_frame(&mut answerer).await, question);
+                let answer = CanFrame::classic(CanId::Standard(0x200), &[i]).unwrap();
+                answerer.send(&answer).unwrap();
+                // The next joiner comes after the reader has had a moment for this one.
+                tokio::time::sleep(Duration::from_millis(3)).await;
+                drop(joiner);
+            }
+        })
+    });
+    let mut seen = Vec::new();
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while seen.len() < 2 * usize::from(ROUNDS) {
+        assert!(std::time::Instant::now() < deadline, "{seen:x?}");
+        if let Some(BusItem::Frame(r)) = reader.try_recv().unwrap() {
+            seen.push((r.frame.id().raw(), r.frame.data()[0]));
+        }
+    }
+    asking.join().unwrap();
+    let expected: Vec<(u32, u8)> = (0..ROUNDS).flat_map(|i| [(0x100, i), (0x200, i)]).collect();
+    assert_eq!(seen, expected, "every question before its answer");
+    drop(reader);
+    let _ = std::fs::remove_dir_all(&base);
+}

@@ -476,14 +476,15 @@ impl ShmBus {
         Ok(())
     }
 
-    /// Read every peer's ring into `pending`; whether any frame was there.
+    /// Read every peer's ring into the batch (see [`Self::flush_read`]); whether any frame
+    /// was there.
     ///
     /// The rings are read one after the other, so a frame read from a later ring may answer
     /// one that an earlier ring received after it was read (the controller's duty set to a
     /// sensor set). A second look at all rings but the last catches those: every frame
     /// delivered comes with the frames of other senders it could have been a reaction to,
     /// and the merge by send time puts them first.
-    fn poll_rings(&mut self) -> bool {
+    fn read_rings(&mut self) -> bool {
         let mut any = false;
         for p in &mut self.peers {
             any |= Self::read_peer(&mut self.rx, p, &mut self.slot_buf);
@@ -503,6 +504,12 @@ impl ShmBus {
                 }
             }
         }
+        any
+    }
+
+    /// Deliver what was read: merged by send time, or in causal order up to what every
+    /// peer's ring has been read past.
+    fn flush_read(&mut self) {
         if self.rx.opts.causal_order {
             // What every peer's ring has been read past (its newest packet, or the look at it
             // minus the clocks' possible disagreement): nothing that caused a packet sent
@@ -518,7 +525,6 @@ impl ShmBus {
         } else {
             self.rx.flush();
         }
-        any
     }
 
     /// Whether frames that were read wait for [`BusOptions::causal_order`].
@@ -620,12 +626,27 @@ impl ShmBus {
 
     /// One non-waiting look: the sockets when due (or asked), then the rings.
     fn poll(&mut self, sockets: bool) -> Result<(), BusError> {
-        // In causal order the hellos first: a peer not known yet is not waited for, and what
-        // answers its frames could come before them.
-        if sockets || self.rx.opts.causal_order || self.last_socket_poll.elapsed() >= SOCKET_POLL {
+        let due = sockets || self.last_socket_poll.elapsed() >= SOCKET_POLL;
+        if self.rx.opts.causal_order {
+            // A peer not known yet is not waited for, so what answers its frames could come
+            // before them: a packet is delivered only once the sockets have been looked at
+            // after it was read. It was published before that look began, and so was the
+            // hello of every node whose frame caused it (a node says hello to every node
+            // before it sends). The rings are read at every poll, the sockets only every
+            // SOCKET_POLL: a causal reader's frames come in batches that old, and it makes no
+            // system call per poll (three before, one accept and one receive per connection).
+            self.read_rings();
+            if due {
+                self.poll_sockets()?;
+                self.flush_read();
+            }
+            return Ok(());
+        }
+        if due {
             self.poll_sockets()?;
         }
-        self.poll_rings();
+        self.read_rings();
+        self.flush_read();
         Ok(())
     }
 
