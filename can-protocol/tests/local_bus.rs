@@ -656,7 +656,7 @@ fn a_causal_reader_gives_an_answer_to_a_late_joiner_after_the_frame_it_answers()
         ShmBus::open_in(&base, "c", causal).unwrap()
     };
     let side = base.clone();
-    let asking = std::thread::spawn(move || {
+    let mut asking = Some(std::thread::spawn(move || {
         rt().block_on(async {
             let mut answerer = ShmBus::open_in(&side, "c", BusOptions::default()).unwrap();
             for i in 0..ROUNDS {
@@ -671,16 +671,26 @@ fn a_causal_reader_gives_an_answer_to_a_late_joiner_after_the_frame_it_answers()
                 drop(joiner);
             }
         })
-    });
+    }));
     let mut seen = Vec::new();
     let deadline = std::time::Instant::now() + Duration::from_secs(30);
     while seen.len() < 2 * usize::from(ROUNDS) {
         assert!(std::time::Instant::now() < deadline, "{seen:x?}");
+        if asking.as_ref().is_some_and(|a| a.is_finished()) {
+            // A panic there fails the test at once (its message is above), not at the deadline.
+            asking
+                .take()
+                .unwrap()
+                .join()
+                .expect("the asking side failed");
+        }
         if let Some(BusItem::Frame(r)) = reader.try_recv().unwrap() {
             seen.push((r.frame.id().raw(), r.frame.data()[0]));
         }
     }
-    asking.join().unwrap();
+    if let Some(a) = asking {
+        a.join().expect("the asking side failed");
+    }
     let expected: Vec<(u32, u8)> = (0..ROUNDS).flat_map(|i| [(0x100, i), (0x200, i)]).collect();
     assert_eq!(seen, expected, "every question before its answer");
     drop(reader);

@@ -499,7 +499,8 @@ async fn supervise(
                 // run ends after one batch time without a frame.
                 Some(RunEnd::PlantFinished) if quiet => return Ok(plant_end(sc, cap.sim)),
                 Some(e) if quiet => return Ok(e.clone()),
-                // Frames held for their causes are not quiet (they come within the margin).
+                // Frames held for their causes are not quiet (they come within the margin and
+                // the next look at the sockets).
                 Some(_) => quiet = !host.held(),
                 None if wall0.elapsed() > Duration::from_secs(30) && !cap.started => {
                     return Ok(RunEnd::Failed("the plant never started".into()));

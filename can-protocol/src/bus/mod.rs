@@ -162,8 +162,10 @@ pub struct BusOptions {
     /// `local:` only: deliver a frame only once every frame that can have caused it has been
     /// read, so that frames of several senders come in an order that respects cause and
     /// effect (a recorder's): a frame is held until every other sender's ring has been read
-    /// past its send time, or read [`CAUSAL_MARGIN`] after it. Off (the default) frames come
-    /// as soon as they are read, merged by send time within each read.
+    /// past its send time, or read [`CAUSAL_MARGIN`] after it, and until the next look at
+    /// the sockets after it was read (every 1 ms: so that a node that joined a moment ago
+    /// is known and waited for). Off (the default) frames come as soon as they are read,
+    /// merged by send time within each read.
     pub causal_order: bool,
 }
 
@@ -370,7 +372,8 @@ impl Bus {
     }
 
     /// Whether frames that were read are held back by [`BusOptions::causal_order`] (they come
-    /// once the other senders' rings are read past them, within [`CAUSAL_MARGIN`]).
+    /// once the other senders' rings are read past them, within [`CAUSAL_MARGIN`], at the
+    /// next look at the sockets, every 1 ms).
     pub fn held(&self) -> bool {
         match self {
             Bus::Local(b) => b.held(),

@@ -112,6 +112,9 @@ pub struct ShmBus {
     ring_fd: OwnedFd,
     peers: Vec<Peer>,
     last_socket_poll: Instant,
+    /// Causal order: when the sockets were last looked at before a delivery (looks made to
+    /// send do not deliver, so they do not count).
+    last_delivery_look: Instant,
     /// [`BusOptions::pace_to_readers`].
     pace: bool,
     rx: Rx,
@@ -191,6 +194,7 @@ impl ShmBus {
             ring_fd,
             peers: Vec::new(),
             last_socket_poll: Instant::now(),
+            last_delivery_look: Instant::now(),
             pace: opts.pace_to_readers,
             rx: Rx::new(opts),
             packet: [0; HEADER + CANFD_MTU],
@@ -371,7 +375,8 @@ impl ShmBus {
     }
 
     /// Accept connections, take in hellos (of nodes that joined after us), drain doorbells; a peer whose every connection closed is read to the end and let go.
-    fn poll_sockets(&mut self) -> Result<(), BusError> {
+    /// Whether a peer was let go (its ring was read during this look).
+    fn poll_sockets(&mut self) -> Result<bool, BusError> {
         self.last_socket_poll = Instant::now();
         let ioerr = |name: &str, err: io::Error| BusError::Io {
             bus: format!("local:{name}"),
@@ -473,7 +478,7 @@ impl ShmBus {
                 }
             }
         }
-        Ok(())
+        Ok(gone)
     }
 
     /// Read every peer's ring into the batch (see [`Self::flush_read`]); whether any frame
@@ -626,23 +631,26 @@ impl ShmBus {
 
     /// One non-waiting look: the sockets when due (or asked), then the rings.
     fn poll(&mut self, sockets: bool) -> Result<(), BusError> {
-        let due = sockets || self.last_socket_poll.elapsed() >= SOCKET_POLL;
         if self.rx.opts.causal_order {
             // A peer not known yet is not waited for, so what answers its frames could come
             // before them: a packet is delivered only once the sockets have been looked at
             // after it was read. It was published before that look began, and so was the
             // hello of every node whose frame caused it (a node says hello to every node
             // before it sends). The rings are read at every poll, the sockets only every
-            // SOCKET_POLL: a causal reader's frames come in batches that old, and it makes no
-            // system call per poll (three before, one accept and one receive per connection).
+            // SOCKET_POLL: a causal reader's frames come in batches about that old, and it
+            // makes no system call per poll (before: one accept and one receive per
+            // connection at every poll).
             self.read_rings();
-            if due {
-                self.poll_sockets()?;
+            if sockets || self.last_delivery_look.elapsed() >= SOCKET_POLL {
+                // A look that let a peer go read its ring while it looked: look once more,
+                // so that what it read was read before a look too.
+                while self.poll_sockets()? {}
+                self.last_delivery_look = self.last_socket_poll;
                 self.flush_read();
             }
             return Ok(());
         }
-        if due {
+        if sockets || self.last_socket_poll.elapsed() >= SOCKET_POLL {
             self.poll_sockets()?;
         }
         self.read_rings();

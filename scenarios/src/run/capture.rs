@@ -269,7 +269,8 @@ impl Capture {
         sc: &Scenario,
         end: &RunEnd,
     ) -> anyhow::Result<()> {
-        // Frames held for their causes come within the clocks' margin: wait for them too.
+        // Frames held for their causes come within the clocks' margin and the bus's next look
+        // at its sockets (1 ms each): wait for them too.
         let until = std::time::Instant::now() + 10 * can_protocol::bus::CAUSAL_MARGIN;
         loop {
             match host.try_recv() {
