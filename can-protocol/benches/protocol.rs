@@ -1,4 +1,4 @@
-//! Benchmarks: codec of each profile's sensor set, E2E check, wire-bit count, and the
+//! Benchmarks: codec of each profile's sensor set, E2E check, wire-bit count, a bus.log line, and the
 //! round trip between two processes on `local:` (sleeping or spinning) and on `local-sock:`
 //! (with p50/p99 printed).
 
@@ -42,6 +42,13 @@ fn codec(c: &mut Criterion) {
     // The two telemetry frames sent every lockstep period, each on its sender's critical path.
     telemetry_encode::<can_protocol::messages::TelPlant>(c);
     telemetry_encode::<can_protocol::messages::TelCtl>(c);
+    // One bus.log line of a 64-byte FD frame (the telemetry's): the recorder writes four
+    // lines a lockstep period, beside plant and controller on the same two cores.
+    let tel = CanFrame::fd(CanId::Standard(0x300), &[0xA5; 64], true).unwrap();
+    let mut log = can_protocol::candump::LogWriter::new(std::io::sink());
+    c.bench_function("bus.log line (FD, 64 B)", |b| {
+        b.iter(|| log.write_frame(black_box(1_234_567_890), "paper_compensated", &tel))
+    });
 }
 
 /// Encoding message `M` (typed, E2E-protected) from mid-range values of every signal (a

@@ -105,9 +105,15 @@ const HEX: &[u8; 16] = b"0123456789ABCDEF";
 
 /// Bytes in upper-case hex, two digits each.
 fn hex_upper(out: &mut String, bytes: &[u8]) {
-    for &b in bytes {
-        out.push(HEX[usize::from(b >> 4)] as char);
-        out.push(HEX[usize::from(b & 15)] as char);
+    // Digits into a buffer, then one append: a push per digit (a capacity check and a char
+    // encoding each) made formatting an FD frame's line cost several times its write.
+    let mut buf = [0u8; 2 * 64];
+    for chunk in bytes.chunks(64) {
+        for (d, &b) in buf.chunks_exact_mut(2).zip(chunk) {
+            d[0] = HEX[usize::from(b >> 4)];
+            d[1] = HEX[usize::from(b & 15)];
+        }
+        out.push_str(std::str::from_utf8(&buf[..2 * chunk.len()]).expect("hex digits are ASCII"));
     }
 }
 
@@ -131,9 +137,7 @@ fn decimal(out: &mut String, v: u64, width: usize) {
             break;
         }
     }
-    for &d in &buf[k..] {
-        out.push(d as char);
-    }
+    out.push_str(std::str::from_utf8(&buf[k..]).expect("decimal digits are ASCII"));
 }
 
 /// Append the frame part of a log line to `s` (see [`format_frame`]).

@@ -86,7 +86,10 @@ impl Capture {
         out: &Path,
         mut rec: Recording,
     ) -> anyhow::Result<Capture> {
-        let log = LogWriter::new(BufWriter::new(
+        // 64 KiB a write: 14 MB of lines (the paper run's) cost 8.3 ms of CPU in writes of
+        // 8 KiB (the default), 3.8 ms in writes of 64 KiB on this machine's ext4.
+        let log = LogWriter::new(BufWriter::with_capacity(
+            64 << 10,
             std::fs::File::create(out.join("bus.log")).context("bus.log")?,
         ));
         Ok(Capture {
