@@ -12,7 +12,10 @@
 //! end-to-end wall time of each run is printed next to it, and the CPU time each run cost per
 //! simulated second: the runner's (this process: recorder, Rerun's threads) and its children's
 //! (plant and controller, or the in-process loop). CPU time is far less noisy than wall time on
-//! a shared machine, and on 2 cores it says which process bounds the lockstep.
+//! a shared machine, and on 2 cores it says which process bounds the lockstep. Each way's
+//! line ends with the steal time during its runs: on a virtual machine the share of the CPU
+//! time the host gave to others while this one waited (from `/proc/stat`), which slows every
+//! way at once and swings within minutes.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -39,6 +42,39 @@ pub struct Way {
     /// CPU time of the runner's run loop alone per simulated second (recording as the run
     /// goes; not the start of the processes, nor the outputs written after), of each run.
     pub loop_cpu: Vec<f64>,
+    /// Steal time during each run, as a share of all CPU time (`None` where the kernel does
+    /// not say).
+    pub steal: Vec<Option<f64>>,
+}
+
+/// The aggregate CPU times of `/proc/stat`'s first line, in clock ticks: (steal, all).
+fn cpu_ticks(stat: &str) -> Option<(u64, u64)> {
+    let line = stat.lines().next()?;
+    let mut fields = line.split_whitespace();
+    if fields.next()? != "cpu" {
+        return None;
+    }
+    // user nice system idle iowait irq softirq steal (guest time is counted in user already).
+    let v: Vec<u64> = fields
+        .take(8)
+        .map(|f| f.parse().ok())
+        .collect::<Option<_>>()?;
+    if v.len() < 8 {
+        return None;
+    }
+    Some((v[7], v.iter().sum()))
+}
+
+/// This machine's CPU ticks now ([`cpu_ticks`] of `/proc/stat`).
+fn ticks_now() -> Option<(u64, u64)> {
+    cpu_ticks(&std::fs::read_to_string("/proc/stat").ok()?)
+}
+
+/// The steal time between two readings of [`ticks_now`], as a share of all CPU time.
+fn steal_between(before: Option<(u64, u64)>, after: Option<(u64, u64)>) -> Option<f64> {
+    let ((s0, t0), (s1, t1)) = (before?, after?);
+    let all = t1.checked_sub(t0).filter(|&d| d > 0)?;
+    Some(s1.saturating_sub(s0) as f64 / all as f64)
 }
 
 /// CPU time used so far, s: by this process (all its threads) and by its children that
@@ -123,12 +159,15 @@ pub fn bench(
         own_cpu: vec![],
         child_cpu: vec![],
         loop_cpu: vec![],
+        steal: vec![],
     })
     .collect();
     for i in 0..runs {
         let t = Instant::now();
         let cpu = cpu_times();
+        let ticks = ticks_now();
         let f = in_process(sc.duration)?;
+        ways[0].steal.push(steal_between(ticks, ticks_now()));
         ways[0].factors.push(f);
         ways[0].walls.push(t.elapsed().as_secs_f64());
         ways[0].cpu_since(cpu, sc.duration);
@@ -147,7 +186,9 @@ pub fn bench(
             };
             let t = Instant::now();
             let cpu = cpu_times();
+            let ticks = ticks_now();
             let o = rt.block_on(run(sc, &opts))?;
+            ways[k].steal.push(steal_between(ticks, ticks_now()));
             if !o.pass {
                 anyhow::bail!(
                     "{} on {scheme}: the run failed ({:?}); a benchmark of a failing run means \
@@ -175,7 +216,8 @@ pub fn table(sc: &Scenario, ways: &[Way]) -> String {
     let _ = writeln!(
         s,
         "{}: {:.2} s simulated, {} runs each (median real-time factor; all runs; end-to-end \
-         wall s; median CPU s per simulated s: runner (its run loop) + children)",
+         wall s; median CPU s per simulated s: runner (its run loop) + children; steal time, \
+         all runs)",
         sc.name,
         sc.duration,
         ways.first().map_or(0, |w| w.factors.len())
@@ -184,9 +226,15 @@ pub fn table(sc: &Scenario, ways: &[Way]) -> String {
     for w in ways {
         let all: Vec<String> = w.factors.iter().map(|f| format!("{f:.1}")).collect();
         let walls: Vec<String> = w.walls.iter().map(|f| format!("{f:.2}")).collect();
+        let steal: Vec<String> = w
+            .steal
+            .iter()
+            .map(|x| x.map_or("?".to_string(), |x| format!("{:.0}", 100.0 * x)))
+            .collect();
         let _ = writeln!(
             s,
-            "  {:<28} {:>7.1}×  ({:.2} of in-process)  [{}]  [{}]  cpu {:.3} ({}) + {:.3}",
+            "  {:<28} {:>7.1}×  ({:.2} of in-process)  [{}]  [{}]  cpu {:.3} ({}) + {:.3}  \
+             steal [{}] %",
             w.name,
             w.median(),
             w.median() / base,
@@ -198,7 +246,8 @@ pub fn table(sc: &Scenario, ways: &[Way]) -> String {
             } else {
                 format!("{:.3}", median(&w.loop_cpu))
             },
-            median(&w.child_cpu)
+            median(&w.child_cpu),
+            steal.join(" ")
         );
     }
     if let (Some(new), Some(old)) = (ways.get(1), ways.get(2)) {
@@ -214,6 +263,22 @@ pub fn table(sc: &Scenario, ways: &[Way]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn steal_is_the_eighth_field_of_the_cpu_line_over_their_sum() {
+        // Two readings by hand: 960 ticks pass in all, 50 of them stolen.
+        let a = "cpu  100 0 50 800 10 0 5 20 0 0\ncpu0 50 0 25 400 5 0 2 10 0 0\n";
+        let b = "cpu  400 0 150 1300 10 0 15 70 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n";
+        assert_eq!(cpu_ticks(a), Some((20, 985)));
+        assert_eq!(cpu_ticks(b), Some((70, 1945)));
+        let st = steal_between(cpu_ticks(a), cpu_ticks(b)).unwrap();
+        assert!((st - 50.0 / 960.0).abs() < 1e-12, "{st}");
+        // No aggregate line, a short one, or no time between the two: not known.
+        assert_eq!(cpu_ticks("cpu0 1 2 3 4 5 6 7 8\n"), None);
+        assert_eq!(cpu_ticks("cpu 1 2 3\n"), None);
+        assert_eq!(steal_between(cpu_ticks(a), cpu_ticks(a)), None);
+        assert_eq!(steal_between(None, cpu_ticks(a)), None);
+    }
 
     #[test]
     fn median_of_odd_and_even_counts() {
