@@ -42,8 +42,9 @@ fn codec(c: &mut Criterion) {
     // The two telemetry frames sent every lockstep period, each on its sender's critical path.
     telemetry_encode::<can_protocol::messages::TelPlant>(c);
     telemetry_encode::<can_protocol::messages::TelCtl>(c);
-    // One bus.log line of a 64-byte FD frame (the telemetry's): the recorder writes four
-    // lines a lockstep period, beside plant and controller on the same two cores.
+    // One bus.log line of a 64-byte FD frame (the telemetry's), stamped as lockstep logs
+    // are (simulated seconds, a few digits): the recorder writes four lines a lockstep
+    // period, beside plant and controller on the same two cores.
     let tel = CanFrame::fd(CanId::Standard(0x300), &[0xA5; 64], true).unwrap();
     let mut log = can_protocol::candump::LogWriter::new(std::io::sink());
     c.bench_function("bus.log line (FD, 64 B)", |b| {

@@ -86,8 +86,9 @@ impl Capture {
         out: &Path,
         mut rec: Recording,
     ) -> anyhow::Result<Capture> {
-        // 64 KiB a write: 14 MB of lines (the paper run's) cost 8.3 ms of CPU in writes of
-        // 8 KiB (the default), 3.8 ms in writes of 64 KiB on this machine's ext4.
+        // 64 KiB a write: 14 MB (the paper run's bus.log) written with os.write from Python
+        // took 8.3 ms of CPU in writes of 8 KiB (the default) and 3.8 ms in writes of 64 KiB
+        // on the 2-core VM's ext4.
         let log = LogWriter::new(BufWriter::with_capacity(
             64 << 10,
             std::fs::File::create(out.join("bus.log")).context("bus.log")?,
