@@ -296,7 +296,7 @@ impl ProfileCodec {
             .iter()
             .map(|b| {
                 let m = self.cat.message_at(b.msg);
-                crate::wire::best_case_frame_bits(m.fd, m.fd, m.id.is_extended(), m.len)
+                crate::wire::best_case_frame_bits(m.fd, m.brs(), m.id.is_extended(), m.len)
                     .duration(rates)
             })
             .sum()
@@ -380,7 +380,8 @@ impl ProfileCodec {
             .chain(&self.duties)
             .map(|b| {
                 let m = self.cat.message_at(b.msg);
-                wire::worst_case_frame_bits(m.fd, m.fd, m.id.is_extended(), m.len).duration(rates)
+                wire::worst_case_frame_bits(m.fd, m.brs(), m.id.is_extended(), m.len)
+                    .duration(rates)
             })
             .sum();
         per_cycle * self.profile.rate_hz()

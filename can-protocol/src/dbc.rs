@@ -359,11 +359,17 @@ impl MessageDef {
         Ok(&self.signals[self.signal_index(name)?])
     }
 
+    /// Whether its frames switch to the data bitrate (BRS): every FD frame of the bench's
+    /// catalog does, and its wire-time bounds count on that.
+    pub fn brs(&self) -> bool {
+        self.fd
+    }
+
     /// An all-zero frame of this message's id, length and format.
     pub fn empty_frame(&self) -> CanFrame {
         let zeros = [0u8; 64];
         if self.fd {
-            CanFrame::fd(self.id, &zeros[..self.len], true).expect("length validated at load")
+            CanFrame::fd(self.id, &zeros[..self.len], self.brs()).expect("length validated at load")
         } else {
             CanFrame::classic(self.id, &zeros[..self.len]).expect("length validated at load")
         }

@@ -629,7 +629,8 @@ impl ShmBus {
             .any(|p| p.ring.header().head.load(Ordering::Acquire) > p.cursor)
     }
 
-    /// One non-waiting look: the sockets when due (or asked), then the rings.
+    /// One non-waiting look: the sockets when due (or asked), then the rings; in causal
+    /// order the rings, then the sockets when due, then what may be delivered.
     fn poll(&mut self, sockets: bool) -> Result<(), BusError> {
         if self.rx.opts.causal_order {
             // A peer not known yet is not waited for, so what answers its frames could come
