@@ -52,22 +52,45 @@ fn codec(c: &mut Criterion) {
     });
 }
 
-/// Encoding message `M` (typed, E2E-protected) from mid-range values of every signal (a
-/// value table's first code).
+/// Encoding message `M` (typed, E2E-protected), 64 messages in turn whose values are spread
+/// over each signal's range (a value table's first code): a run's values change every
+/// period, so the rounding's branches see no repeating pattern.
 fn telemetry_encode<M: Message>(c: &mut Criterion) {
     let m = M::def();
-    let mid: Vec<f64> = m
-        .signals
-        .iter()
-        .map(|s| match s.values.first() {
-            Some(&(code, _)) => code as f64,
-            None => 0.5 * (s.min + s.max),
+    let mut seed = 0x2545_f491_4f6c_dd1d_u64;
+    let msgs: Vec<M> = (0..64)
+        .map(|_| {
+            let values: Vec<f64> = m
+                .signals
+                .iter()
+                .map(|s| match s.values.first() {
+                    Some(&(code, _)) => code as f64,
+                    None => {
+                        // xorshift64: a uniform fraction of the range.
+                        seed ^= seed << 13;
+                        seed ^= seed >> 7;
+                        seed ^= seed << 17;
+                        let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+                        s.min + u * (s.max - s.min)
+                    }
+                })
+                .collect();
+            M::from_values(&values).unwrap()
         })
         .collect();
-    let msg = M::from_values(&mid).unwrap();
+    let mut k = 0;
     c.bench_function(
-        &format!("{} encode ({} signals)", m.name, m.signals.len()),
-        |b| b.iter(|| black_box(black_box(&msg).encode(7))),
+        &format!(
+            "{} encode ({} signals, varied values)",
+            m.name,
+            m.signals.len()
+        ),
+        |b| {
+            b.iter(|| {
+                k = (k + 1) % msgs.len();
+                black_box(black_box(&msgs[k]).encode(7))
+            })
+        },
     );
 }
 

@@ -312,11 +312,12 @@ impl ProfileCodec {
         for b in bound {
             let m = self.cat.message_at(b.msg);
             let mut f = m.empty_frame();
+            let data = f.data_mut();
             for &(si, field) in &b.fields {
                 let v = value(field);
                 // Clamp to the signal's range: a sensor saturates, a duty is limited.
                 let s = &m.signals[si];
-                s.encode(f.data_mut(), v.clamp(s.min, s.max), &m.name)?;
+                s.encode(data, v.clamp(s.min, s.max), &m.name)?;
             }
             e2e::protect(m, &mut f, counter);
             out.push(f);

@@ -257,38 +257,70 @@ impl SignalDef {
     /// `message` is only used to name the message in the error.
     #[inline]
     pub fn encode(&self, data: &mut [u8], value: f64, message: &str) -> Result<(), CodecError> {
-        let out_of_range = || CodecError::OutOfRange {
-            message: message.to_string(),
-            signal: self.name.clone(),
-            value,
-            min: self.min,
-            max: self.max,
+        match self.raw_of(value) {
+            Some(bits) => {
+                self.put_raw_bits(data, bits);
+                Ok(())
+            }
+            None => Err(self.out_of_range(value, message)),
+        }
+    }
+
+    /// Encode `value` as a measured quantity: NaN as 0, anything else saturated at the
+    /// signal's range; a value that still rounds outside the raw range leaves the bits as
+    /// they are (what [`SignalDef::encode`] refuses).
+    #[inline]
+    pub(crate) fn encode_saturating(&self, data: &mut [u8], value: f64) {
+        let v = if value.is_nan() {
+            0.0
+        } else {
+            value.clamp(self.min, self.max)
         };
+        if let Some(bits) = self.raw_of(v) {
+            self.put_raw_bits(data, bits);
+        }
+    }
+
+    /// The raw bits that encode `value`, or `None` for a value outside the signal's range
+    /// (see [`SignalDef::encode`]).
+    #[inline]
+    fn raw_of(&self, value: f64) -> Option<u64> {
         let half = 0.5 * self.factor.abs();
         if !(value >= self.min - half && value <= self.max + half) {
-            return Err(out_of_range());
+            return None;
         }
         let scaled = (value - self.offset) / self.factor;
-        let bits = match self.kind {
+        Some(match self.kind {
             SignalKind::Float32 => u64::from((scaled as f32).to_bits()),
             SignalKind::Float64 => scaled.to_bits(),
             SignalKind::Unsigned => {
                 let r = round_half_away(scaled);
                 if !(self.raw_min..=self.raw_max).contains(&r) {
-                    return Err(out_of_range());
+                    return None;
                 }
                 r as u64
             }
             SignalKind::Signed => {
                 let r = round_half_away(scaled);
                 if !(self.raw_min..=self.raw_max).contains(&r) {
-                    return Err(out_of_range());
+                    return None;
                 }
                 (r as i64) as u64 & mask64(self.size)
             }
-        };
-        self.put_raw_bits(data, bits);
-        Ok(())
+        })
+    }
+
+    /// The error of a value outside the range (out of line: the encoder's loop stays small).
+    #[cold]
+    #[inline(never)]
+    fn out_of_range(&self, value: f64, message: &str) -> CodecError {
+        CodecError::OutOfRange {
+            message: message.to_string(),
+            signal: self.name.clone(),
+            value,
+            min: self.min,
+            max: self.max,
+        }
     }
 
     /// Encode a raw integer (already scaled) into `data`, its bits above the signal's size

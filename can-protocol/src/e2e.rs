@@ -28,13 +28,43 @@ const fn crc8_table() -> [u8; 256] {
     t
 }
 
-static CRC8_TABLE: [u8; 256] = crc8_table();
+/// The tables of the CRC over eight bytes at a time: `[k][x]` is the state after byte `x`
+/// followed by `k` zero bytes, from state 0 (`[0]` is the byte-at-a-time table). The CRC is
+/// linear, so the state after eight bytes is the xor of `[7][state ^ b0]`, `[6][b1]`, …,
+/// `[0][b7]`: eight independent look-ups instead of a chain of eight.
+const fn crc8_tables() -> [[u8; 256]; 8] {
+    let mut t = [crc8_table(); 8];
+    let mut k = 1;
+    while k < 8 {
+        let mut i = 0;
+        while i < 256 {
+            t[k][i] = t[0][t[k - 1][i] as usize];
+            i += 1;
+        }
+        k += 1;
+    }
+    t
+}
+
+static CRC8_TABLES: [[u8; 256]; 8] = crc8_tables();
 
 /// Continue a CRC-8/SAE-J1850 computation (state before the final xor).
 #[inline]
 pub fn crc8_update(mut state: u8, bytes: &[u8]) -> u8 {
-    for &b in bytes {
-        state = CRC8_TABLE[usize::from(state ^ b)];
+    let t = &CRC8_TABLES;
+    let mut chunks = bytes.chunks_exact(8);
+    for c in &mut chunks {
+        state = t[7][usize::from(state ^ c[0])]
+            ^ t[6][usize::from(c[1])]
+            ^ t[5][usize::from(c[2])]
+            ^ t[4][usize::from(c[3])]
+            ^ t[3][usize::from(c[4])]
+            ^ t[2][usize::from(c[5])]
+            ^ t[1][usize::from(c[6])]
+            ^ t[0][usize::from(c[7])];
+    }
+    for &b in chunks.remainder() {
+        state = t[0][usize::from(state ^ b)];
     }
     state
 }
@@ -223,6 +253,45 @@ mod tests {
         assert_eq!(crc8_sae_j1850(&[0xF2, 0x01, 0x83]), 0x37);
         assert_eq!(crc8_sae_j1850(&[0x0F, 0xAA, 0x00, 0x55]), 0x79);
         assert_eq!(crc8_sae_j1850(&[0xFF, 0xFF, 0xFF, 0xFF]), 0x74);
+    }
+
+    /// The CRC's definition bit by bit (a shift register, poly 0x1D, MSB first), no table.
+    fn crc8_bitwise(mut state: u8, bytes: &[u8]) -> u8 {
+        for &b in bytes {
+            state ^= b;
+            for _ in 0..8 {
+                state = if state & 0x80 != 0 {
+                    (state << 1) ^ 0x1D
+                } else {
+                    state << 1
+                };
+            }
+        }
+        state
+    }
+
+    #[test]
+    fn eight_bytes_at_a_time_is_the_shift_register_for_every_length_and_start() {
+        // Lengths across the chunk boundaries up to a 64-byte FD payload and more, from
+        // every starting state, over bytes that are not a pattern (xorshift).
+        let mut x = 0x9E37_79B9_7F4A_7C15_u64;
+        let bytes: Vec<u8> = (0..80)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x >> 56) as u8
+            })
+            .collect();
+        for len in 0..=bytes.len() {
+            for start in 0..=255u8 {
+                assert_eq!(
+                    crc8_update(start, &bytes[..len]),
+                    crc8_bitwise(start, &bytes[..len]),
+                    "length {len}, start {start:#04x}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -169,10 +169,12 @@ impl CanFrame {
     }
 
     /// The identifier.
+    #[inline]
     pub fn id(&self) -> CanId {
         self.id
     }
     /// Payload bytes (empty for remote frames).
+    #[inline]
     pub fn data(&self) -> &[u8] {
         if self.rtr {
             &[]
@@ -181,19 +183,23 @@ impl CanFrame {
         }
     }
     /// Mutable payload bytes.
+    #[inline]
     pub fn data_mut(&mut self) -> &mut [u8] {
         let n = if self.rtr { 0 } else { usize::from(self.len) };
         &mut self.data[..n]
     }
     /// Payload length in bytes (for remote frames: the requested DLC).
+    #[inline]
     pub fn len(&self) -> usize {
         usize::from(self.len)
     }
     /// True when the payload is empty.
+    #[inline]
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
     /// True for CAN FD frames.
+    #[inline]
     pub fn is_fd(&self) -> bool {
         self.fd
     }

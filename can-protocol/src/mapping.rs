@@ -476,12 +476,10 @@ impl MappedCodec {
         for dm in &self.duties {
             let msg = self.cat.message_at(dm.msg);
             let mut f = msg.empty_frame();
+            let data = f.data_mut();
             for (c, b) in &dm.fields {
-                let s = &msg.signals[b.signal];
-                let v = ((d.duties[*c] - b.offset) / b.scale).clamp(s.min, s.max);
-                let v = if v.is_nan() { 0.0 } else { v };
-                // In range by construction.
-                let _ = s.encode(f.data_mut(), v, &msg.name);
+                let v = (d.duties[*c] - b.offset) / b.scale;
+                msg.signals[b.signal].encode_saturating(data, v);
             }
             if msg.e2e.is_some() {
                 e2e::protect(msg, &mut f, counter);

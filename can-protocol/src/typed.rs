@@ -51,15 +51,9 @@ pub trait Message: Sized {
     fn encode(&self, counter: u8) -> CanFrame {
         let m = Self::def();
         let mut f = m.empty_frame();
+        let data = f.data_mut();
         for (i, v) in self.values() {
-            let s = &m.signals[i];
-            let v = if v.is_nan() {
-                0.0
-            } else {
-                v.clamp(s.min, s.max)
-            };
-            // In range by construction: encoding cannot fail.
-            let _ = s.encode(f.data_mut(), v, &m.name);
+            m.signals[i].encode_saturating(data, v);
         }
         e2e::protect(m, &mut f, counter);
         f
@@ -70,8 +64,9 @@ pub trait Message: Sized {
     fn encode_checked(&self, counter: u8) -> Result<CanFrame, CodecError> {
         let m = Self::def();
         let mut f = m.empty_frame();
+        let data = f.data_mut();
         for (i, v) in self.values() {
-            m.signals[i].encode(f.data_mut(), v, &m.name)?;
+            m.signals[i].encode(data, v, &m.name)?;
         }
         e2e::protect(m, &mut f, counter);
         Ok(f)
