@@ -1,13 +1,14 @@
 /* What a lockstep handover costs on this machine, the ways plant and controller can hand a
- * period to each other: a system call, sched_yield with nothing else to run, two processes on
+ * period to each other: a system call, sched_yield with no partner process, two processes on
  * one core handing over by sched_yield (a context switch each way), and two processes on two
  * cores spinning on a shared word (no system call). Each figure is the median of REPEATS
- * measurements of N handovers, in ns. Built and run by tests/handover.sh. */
+ * measurements, in ns; the machine should be otherwise quiet. Built and run by
+ * tests/handover.sh. */
 #define _GNU_SOURCE
 #include <sched.h>
+#include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
-#include <string.h>
 #include <sys/mman.h>
 #include <sys/syscall.h>
 #include <sys/wait.h>
@@ -16,20 +17,20 @@
 
 enum { REPEATS = 5 };
 
+/* The child's answer when it could not take its core. */
+#define CHILD_FAILED (-1L)
+
 static double now(void) {
   struct timespec t;
   clock_gettime(CLOCK_MONOTONIC, &t);
   return t.tv_sec + t.tv_nsec * 1e-9;
 }
 
-static void pin(int cpu) {
+static int pin(int cpu) {
   cpu_set_t s;
   CPU_ZERO(&s);
   CPU_SET(cpu, &s);
-  if (sched_setaffinity(0, sizeof s, &s) != 0) {
-    perror("handover: sched_setaffinity");
-    exit(2);
-  }
+  return sched_setaffinity(0, sizeof s, &s);
 }
 
 static int cmp(const void *a, const void *b) {
@@ -44,39 +45,64 @@ static double median(double *v) {
 
 /* ns per handover of `n` round trips between this process on `cpu_a` and a child on `cpu_b`
  * over a shared word, each side yielding between polls when `yield` is set. */
-static double ping_pong(volatile long *word, int cpu_a, int cpu_b, int yield, long n) {
-  *word = 0;
+static double ping_pong(_Atomic long *word, int cpu_a, int cpu_b, int yield, long n) {
+  atomic_store(word, 0);
+  fflush(stdout); /* the child must not print the parent's buffered lines again */
   pid_t p = fork();
   if (p < 0) {
     perror("handover: fork");
     exit(2);
   }
   if (p == 0) {
-    pin(cpu_b);
+    if (pin(cpu_b) != 0) {
+      atomic_store_explicit(word, CHILD_FAILED, memory_order_release);
+      _exit(2);
+    }
     for (long i = 0; i < n; i++) {
-      while (*word != 2 * i + 1)
+      while (atomic_load_explicit(word, memory_order_acquire) != 2 * i + 1)
         if (yield) sched_yield();
-      *word = 2 * i + 2;
+      atomic_store_explicit(word, 2 * i + 2, memory_order_release);
     }
     _exit(0);
   }
-  pin(cpu_a);
-  /* The child is pinned and running before the clock starts: one round first. */
+  if (pin(cpu_a) != 0) {
+    perror("handover: sched_setaffinity");
+    exit(2);
+  }
+  /* The clock starts after the first round trip: the child is pinned and running. */
   double t0 = 0;
   for (long i = 0; i < n; i++) {
     if (i == 1) t0 = now();
-    *word = 2 * i + 1;
-    while (*word != 2 * i + 2)
+    atomic_store_explicit(word, 2 * i + 1, memory_order_release);
+    long w;
+    while ((w = atomic_load_explicit(word, memory_order_acquire)) != 2 * i + 2) {
+      if (w == CHILD_FAILED) {
+        fprintf(stderr, "handover: the child could not be pinned to CPU %d\n", cpu_b);
+        exit(2);
+      }
       if (yield) sched_yield();
+    }
   }
   double t1 = now();
-  waitpid(p, NULL, 0);
+  int status;
+  if (waitpid(p, &status, 0) != p || !WIFEXITED(status) || WEXITSTATUS(status) != 0) {
+    fprintf(stderr, "handover: the child did not finish cleanly\n");
+    exit(2);
+  }
   return (t1 - t0) / (2.0 * (n - 1)) * 1e9;
 }
 
 int main(void) {
-  long cpus = sysconf(_SC_NPROCESSORS_ONLN);
-  volatile long *word =
+  /* The CPUs this process may run on (a cgroup or taskset may allow fewer than are online). */
+  cpu_set_t allowed;
+  if (sched_getaffinity(0, sizeof allowed, &allowed) != 0) {
+    perror("handover: sched_getaffinity");
+    return 2;
+  }
+  int cpu[2] = {-1, -1}, found = 0;
+  for (int c = 0; c < CPU_SETSIZE && found < 2; c++)
+    if (CPU_ISSET(c, &allowed)) cpu[found++] = c;
+  _Atomic long *word =
       mmap(NULL, 4096, PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
   if (word == MAP_FAILED) {
     perror("handover: mmap");
@@ -84,7 +110,10 @@ int main(void) {
   }
   double v[REPEATS];
   const long n = 200000;
-  pin(0);
+  if (pin(cpu[0]) != 0) {
+    perror("handover: sched_setaffinity");
+    return 2;
+  }
   for (int r = 0; r < REPEATS; r++) {
     double t0 = now();
     for (long i = 0; i < n; i++) syscall(SYS_getppid);
@@ -96,14 +125,14 @@ int main(void) {
     for (long i = 0; i < n; i++) sched_yield();
     v[r] = (now() - t0) / n * 1e9;
   }
-  printf("sched_yield, nothing else to run                     %8.0f ns\n", median(v));
-  for (int r = 0; r < REPEATS; r++) v[r] = ping_pong(word, 0, 0, 1, 50000);
+  printf("sched_yield, no partner process                      %8.0f ns\n", median(v));
+  for (int r = 0; r < REPEATS; r++) v[r] = ping_pong(word, cpu[0], cpu[0], 1, 50000);
   printf("handover on one core, two processes, sched_yield     %8.0f ns\n", median(v));
-  if (cpus >= 2) {
-    for (int r = 0; r < REPEATS; r++) v[r] = ping_pong(word, 0, 1, 0, 200000);
+  if (found == 2) {
+    for (int r = 0; r < REPEATS; r++) v[r] = ping_pong(word, cpu[0], cpu[1], 0, 200000);
     printf("handover across two cores, two processes, spinning   %8.0f ns\n", median(v));
   } else {
-    printf("handover across two cores: skipped, one CPU online\n");
+    printf("handover across two cores: skipped, one CPU allowed\n");
   }
   return 0;
 }

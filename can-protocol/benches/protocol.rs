@@ -58,7 +58,8 @@ fn codec(c: &mut Criterion) {
 fn telemetry_encode<M: Message>(c: &mut Criterion) {
     let m = M::def();
     let mut seed = 0x2545_f491_4f6c_dd1d_u64;
-    let msgs: Vec<M> = (0..64)
+    const N: usize = 64;
+    let msgs: Vec<M> = (0..N)
         .map(|_| {
             let values: Vec<f64> = m
                 .signals
@@ -71,7 +72,7 @@ fn telemetry_encode<M: Message>(c: &mut Criterion) {
                         seed ^= seed >> 7;
                         seed ^= seed << 17;
                         let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
-                        s.min + u * (s.max - s.min)
+                        s.min * (1.0 - u) + s.max * u
                     }
                 })
                 .collect();
@@ -87,7 +88,7 @@ fn telemetry_encode<M: Message>(c: &mut Criterion) {
         ),
         |b| {
             b.iter(|| {
-                k = (k + 1) % msgs.len();
+                k = (k + 1) % N;
                 black_box(black_box(&msgs[k]).encode(7))
             })
         },
