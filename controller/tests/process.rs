@@ -24,19 +24,28 @@ async fn next_named(b: &mut Bus, name: &str, wait: Duration) -> Option<Vec<f64>>
     }
 }
 
+/// The controller's report file, removed when the test ends (passed or not).
+struct Report(std::path::PathBuf);
+
+impl Report {
+    /// The report the controller wrote at its end.
+    fn read(&self) -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(&self.0).unwrap()).unwrap()
+    }
+}
+
+impl Drop for Report {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 /// The controller process on a fresh `local:` bus named after `name`, with a report file;
 /// the runtime and this test's own node on the bus.
-fn start(
-    name: &str,
-) -> (
-    tokio::runtime::Runtime,
-    Bus,
-    std::process::Child,
-    std::path::PathBuf,
-) {
+fn start(name: &str) -> (tokio::runtime::Runtime, Bus, std::process::Child, Report) {
     let pid = std::process::id();
     let bus: BusSpec = format!("local:{name}-{pid}").parse().unwrap();
-    let report = std::env::temp_dir().join(format!("amb-{name}-{pid}.json"));
+    let report = Report(std::env::temp_dir().join(format!("amb-{name}-{pid}.json")));
     let rt = tokio::runtime::Runtime::new().unwrap();
     let b = rt.block_on(Bus::open(&bus, BusOptions::default())).unwrap();
     let child = Command::new(env!("CARGO_BIN_EXE_controller"))
@@ -44,7 +53,7 @@ fn start(
             "--bus",
             &bus.to_string(),
             "--report",
-            report.to_str().unwrap(),
+            report.0.to_str().unwrap(),
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -158,8 +167,7 @@ fn bad_frames_are_counted_and_the_watchdog_fires() {
     assert!(status.success());
     assert_eq!(duty_sets, 50);
     assert!(states.contains(&(6.0, 4.0)), "{states:?}");
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let r = report.read();
     // The short FD_SENS and the remote frame with its id.
     assert_eq!(r["malformed"], 2, "{r}");
     assert!(r["bad_crc"].as_u64().unwrap() >= 1, "{r}");
@@ -241,8 +249,7 @@ fn a_burst_of_bad_frames_beside_every_genuine_set_is_no_lost_period() {
         after_gap.contains(&(6.0, 5.0)),
         "E2E fault after the gap: {after_gap:?}"
     );
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let r = report.read();
     assert_eq!(r["bad_crc"], 41 * 12, "{r}");
     // The nine periods of the gap, and nothing for the bursts.
     assert_eq!(r["bad_sets"], 9, "{r}");

@@ -10,12 +10,8 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+mod common;
+use common::root;
 
 /// Every YAML document of a file as JSON, or None without python3 + PyYAML.
 fn yaml_docs(path: &Path) -> Option<Vec<Value>> {
@@ -72,7 +68,7 @@ fn validate(tool: &str, files: &[&Path]) -> Option<(bool, String)> {
 /// validator that accepts everything fails this test).
 #[test]
 fn the_manifests_and_the_workflow_pass_their_schemas() {
-    let dir = std::env::temp_dir().join(format!("amb-hil-deploy-{}", std::process::id()));
+    let dir = common::tmp("deploy", "schemas");
     std::fs::create_dir_all(&dir).unwrap();
     let cases = [
         (

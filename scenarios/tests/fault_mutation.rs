@@ -4,15 +4,11 @@
 //!
 //! Prints the table (scenario, checks failed without the fault) with `--nocapture`.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+mod common;
+use common::root;
 
 /// The ride-through fault scenarios whose checks once passed with the fault switched off
 /// (issue 16): each must be in the catalog and caught by the check below.
@@ -54,8 +50,7 @@ fn every_fault_scenario_fails_without_its_fault() {
     let mut survivors = Vec::new();
     println!("{:<32} checks failed without the fault", "scenario");
     for (name, path) in &with_faults {
-        let out =
-            std::env::temp_dir().join(format!("amb-hil-mutation-{}-{name}", std::process::id()));
+        let out = common::tmp("mutation", name);
         let o = Command::new(env!("CARGO_BIN_EXE_hil"))
             .current_dir(root())
             .args(["run", path.to_str().unwrap(), "--without-faults", "--out"])

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn out(name: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("amb-hil-test-{}-{name}", std::process::id()))
+    common::tmp("test", name)
 }
 
 /// A fresh scratch directory for this test with a scenario file `NAME.toml` in it.

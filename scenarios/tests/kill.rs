@@ -251,8 +251,7 @@ fn case(
 
 #[test]
 fn every_process_killed_or_interrupted_at_any_moment_leaves_no_orphan_and_a_named_failure() {
-    let dir = std::env::temp_dir().join(format!("amb-hil-kill-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = common::tmp("kill", "runs");
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("kill.toml");
     std::fs::write(&file, SCENARIO).unwrap();

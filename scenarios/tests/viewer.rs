@@ -29,8 +29,7 @@ fn a_run_streamed_to_a_rerun_server_holds_the_blueprint_and_the_panels_data() {
         println!("SKIPPED: the rerun CLI (pip rerun-sdk==0.36.3) is not installed");
         return;
     }
-    let dir = std::env::temp_dir().join(format!("amb-hil-viewer-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = common::tmp("viewer", "stream");
     std::fs::create_dir_all(&dir).unwrap();
     // A free port: bound, read, released.
     let port = std::net::TcpListener::bind("127.0.0.1:0")

@@ -28,7 +28,7 @@ fn controller_drives_a_foreign_layout_from_its_toml() {
             Bus::open(&bus_b, BusOptions::default()).await.unwrap(),
         )
     });
-    let report = std::env::temp_dir().join(format!("amb-fd-plant-{pid}.json"));
+    let report = amb_tests::Scratch::new("amb-fd-plant");
     let mut ctl = Command::new(bin("controller"))
         .args([
             "--config",

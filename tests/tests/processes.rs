@@ -3,23 +3,18 @@
 use amb_tests::bin;
 use can_protocol::bench::{decode_named, encode_named};
 use can_protocol::{Bus, BusItem, BusOptions, BusSpec, Catalog};
-use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("amb-e2e-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
-}
 
 #[test]
 fn controller_levitates_the_emulated_spindle_in_lockstep() {
     let bus: BusSpec = format!("local:e2e-{}", std::process::id()).parse().unwrap();
     let rt = tokio::runtime::Runtime::new().unwrap();
     let mut host = rt.block_on(Bus::open(&bus, BusOptions::default())).unwrap();
-    let ctl_report = tmp("ctl.json");
-    let plant_report = tmp("plant.json");
+    let scratch = amb_tests::Scratch::new("amb-e2e");
+    std::fs::create_dir_all(&scratch).unwrap();
+    let ctl_report = scratch.join("ctl.json");
+    let plant_report = scratch.join("plant.json");
     let mut ctl = Command::new(bin("controller"))
         .args([
             "--bus",

@@ -14,10 +14,44 @@ pub fn root() -> PathBuf {
 }
 
 /// A fresh (removed) scratch path for this test process: `<tmp>/amb-hil-<what>-<pid>-<name>`.
+/// Whatever is there when the test process exits is removed, whether its tests passed or not
+/// (set `AMB_KEEP_TEST_FILES` to keep it for a look after a failure).
 pub fn tmp(what: &str, name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("amb-hil-{what}-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
+    remove_at_exit(&d);
     d
+}
+
+/// The scratch paths [`tmp`] handed out, removed by [`remove_scratch`] at exit.
+static SCRATCH: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+/// Remove `p` (file or directory) when this process exits.
+fn remove_at_exit(p: &Path) {
+    static REGISTER: std::sync::Once = std::sync::Once::new();
+    // SAFETY: atexit takes a plain function that runs once, after main (the test harness
+    // returns from main or calls exit, both run it).
+    REGISTER.call_once(|| unsafe {
+        libc::atexit(remove_scratch);
+    });
+    SCRATCH
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .push(p.to_path_buf());
+}
+
+extern "C" fn remove_scratch() {
+    if std::env::var_os("AMB_KEEP_TEST_FILES").is_some() {
+        return;
+    }
+    let paths = std::mem::take(&mut *SCRATCH.lock().unwrap_or_else(|e| e.into_inner()));
+    for p in paths {
+        if p.is_dir() {
+            let _ = std::fs::remove_dir_all(&p);
+        } else {
+            let _ = std::fs::remove_file(&p);
+        }
+    }
 }
 
 /// `hil ARGS` from the repository root, without the Indexed Job variables of the caller's
