@@ -25,7 +25,7 @@ async fn next_named(b: &mut Bus, name: &str, wait: Duration) -> Option<Vec<f64>>
 }
 
 /// The controller's report file, removed when the test ends (passed or not).
-struct Report(std::path::PathBuf);
+struct Report(tempfile::TempPath);
 
 impl Report {
     /// The report the controller wrote at its end.
@@ -34,18 +34,17 @@ impl Report {
     }
 }
 
-impl Drop for Report {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
-}
-
 /// The controller process on a fresh `local:` bus named after `name`, with a report file;
 /// the runtime and this test's own node on the bus.
 fn start(name: &str) -> (tokio::runtime::Runtime, Bus, std::process::Child, Report) {
     let pid = std::process::id();
     let bus: BusSpec = format!("local:{name}-{pid}").parse().unwrap();
-    let report = Report(std::env::temp_dir().join(format!("amb-{name}-{pid}.json")));
+    let report = Report(
+        tempfile::TempPath::try_from_path(
+            std::env::temp_dir().join(format!("amb-{name}-{pid}.json")),
+        )
+        .unwrap(),
+    );
     let rt = tokio::runtime::Runtime::new().unwrap();
     let b = rt.block_on(Bus::open(&bus, BusOptions::default())).unwrap();
     let child = Command::new(env!("CARGO_BIN_EXE_controller"))

@@ -7,35 +7,17 @@ use can_protocol::{
     Bus, BusItem, BusOptions, BusSpec, CanFrame, CanId, Catalog, DutySet, Profile, ProfileCodec,
     SensorSet,
 };
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-/// A scratch file `<tmp>/amb-plant-test-<pid>-<name>`, removed when the guard goes out of
-/// scope (the test passed or not).
-struct Scratch(PathBuf);
-
-impl std::ops::Deref for Scratch {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl AsRef<Path> for Scratch {
-    fn as_ref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
-}
-
-fn tmp(name: &str) -> Scratch {
-    Scratch(std::env::temp_dir().join(format!("amb-plant-test-{}-{name}", std::process::id())))
+/// A scratch file `<tmp>/amb-plant-test-<pid>-<name>`, removed when it goes out of scope (the
+/// test passed or not).
+fn tmp(name: &str) -> tempfile::TempPath {
+    tempfile::TempPath::try_from_path(
+        std::env::temp_dir().join(format!("amb-plant-test-{}-{name}", std::process::id())),
+    )
+    .unwrap()
 }
 
 fn unique_bus(tag: &str) -> BusSpec {

@@ -25,40 +25,6 @@ pub fn bin(name: &str) -> std::path::PathBuf {
     p
 }
 
-/// A path in the system's temporary directory, named `NAME-PID`, removed (file or directory)
-/// when the guard goes out of scope, whether the test passed or not.
-pub struct Scratch(std::path::PathBuf);
-
-impl Scratch {
-    /// The path for `name` in this test process (nothing is created).
-    pub fn new(name: &str) -> Scratch {
-        Scratch(std::env::temp_dir().join(format!("{name}-{}", std::process::id())))
-    }
-}
-
-impl std::ops::Deref for Scratch {
-    type Target = std::path::Path;
-    fn deref(&self) -> &std::path::Path {
-        &self.0
-    }
-}
-
-impl AsRef<std::path::Path> for Scratch {
-    fn as_ref(&self) -> &std::path::Path {
-        &self.0
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if self.0.is_dir() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        } else {
-            let _ = std::fs::remove_file(&self.0);
-        }
-    }
-}
-
 /// Plant and controller in one process, frames in between.
 pub struct Loop {
     /// The plant.

@@ -28,7 +28,10 @@ fn controller_drives_a_foreign_layout_from_its_toml() {
             Bus::open(&bus_b, BusOptions::default()).await.unwrap(),
         )
     });
-    let report = amb_tests::Scratch::new("amb-fd-plant");
+    let report = tempfile::TempPath::try_from_path(
+        std::env::temp_dir().join(format!("amb-fd-plant-{pid}.json")),
+    )
+    .unwrap();
     let mut ctl = Command::new(bin("controller"))
         .args([
             "--config",

@@ -11,10 +11,12 @@ fn controller_levitates_the_emulated_spindle_in_lockstep() {
     let bus: BusSpec = format!("local:e2e-{}", std::process::id()).parse().unwrap();
     let rt = tokio::runtime::Runtime::new().unwrap();
     let mut host = rt.block_on(Bus::open(&bus, BusOptions::default())).unwrap();
-    let scratch = amb_tests::Scratch::new("amb-e2e");
-    std::fs::create_dir_all(&scratch).unwrap();
-    let ctl_report = scratch.join("ctl.json");
-    let plant_report = scratch.join("plant.json");
+    let scratch = tempfile::Builder::new()
+        .prefix("amb-e2e-")
+        .tempdir()
+        .unwrap();
+    let ctl_report = scratch.path().join("ctl.json");
+    let plant_report = scratch.path().join("plant.json");
     let mut ctl = Command::new(bin("controller"))
         .args([
             "--bus",

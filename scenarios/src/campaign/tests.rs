@@ -43,15 +43,6 @@ fn campaign(extra: &str) -> Result<Campaign, ScenarioError> {
     c
 }
 
-/// A scratch directory removed when the test ends, passed or not.
-struct Scratch(PathBuf);
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 #[test]
 fn draws_follow_the_documented_order() {
     let c = campaign(
@@ -155,10 +146,11 @@ equals = 3
             duration: Some(0.002)
         }]
     );
-    let dir = Scratch(
-        std::env::temp_dir().join(format!("amb-hil-campaign-render-{}", std::process::id())),
-    );
-    let path = dir.0.join("c-00004.toml");
+    let dir = tempfile::Builder::new()
+        .prefix("amb-hil-campaign-render-")
+        .tempdir()
+        .unwrap();
+    let path = dir.path().join("c-00004.toml");
     let r = c.render(&s, &path).unwrap();
     let sc = &r.scenario;
     assert_eq!(sc.name, "c-00004");
@@ -170,7 +162,7 @@ equals = 3
     assert_eq!(sc.events.len(), 3);
     assert_eq!(sc.plant_faults()[0].to_string(), "loss_burst:1:0@0.5+0.002");
     // What is written loads to the same scenario.
-    write(&dir.0, "c-00004.toml", &r.text);
+    write(dir.path(), "c-00004.toml", &r.text);
     let again = Scenario::from_file(&path).unwrap();
     assert_eq!(again.events, sc.events);
     assert_eq!(again.checks, sc.checks);
