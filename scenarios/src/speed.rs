@@ -104,6 +104,11 @@ impl Way {
         self.own_cpu.push((now.0 - before.0) / sim);
         self.child_cpu.push((now.1 - before.1) / sim);
     }
+
+    /// The steal time since `before` ([`ticks_now`]).
+    fn steal_since(&mut self, before: Option<(u64, u64)>) {
+        self.steal.push(steal_between(before, ticks_now()));
+    }
 }
 
 fn median(v: &[f64]) -> f64 {
@@ -167,7 +172,7 @@ pub fn bench(
         let cpu = cpu_times();
         let ticks = ticks_now();
         let f = in_process(sc.duration)?;
-        ways[0].steal.push(steal_between(ticks, ticks_now()));
+        ways[0].steal_since(ticks);
         ways[0].factors.push(f);
         ways[0].walls.push(t.elapsed().as_secs_f64());
         ways[0].cpu_since(cpu, sc.duration);
@@ -188,7 +193,7 @@ pub fn bench(
             let cpu = cpu_times();
             let ticks = ticks_now();
             let o = rt.block_on(run(sc, &opts))?;
-            ways[k].steal.push(steal_between(ticks, ticks_now()));
+            ways[k].steal_since(ticks);
             if !o.pass {
                 anyhow::bail!(
                     "{} on {scheme}: the run failed ({:?}); a benchmark of a failing run means \
