@@ -20,7 +20,7 @@
 //! di/dt = (u − R i − ∂λ/∂g · ġ) / (∂λ/∂i): the motion-induced voltage is included.
 
 use crate::workpiece::{CutForce, Edges};
-use spindle::{Kind, Magnets, Pose, Spindle, COILS, G};
+use spindle::{Magnets, Pose, Spindle, COILS, G};
 
 /// Number of state variables.
 pub const NX: usize = 20;
@@ -111,6 +111,44 @@ pub struct Model {
     j2: f64,
     r_coil: [f64; COILS],
     backup_planes: [f64; 2],
+    /// The probes' target runout as [`Runout::at`] evaluates it.
+    runout: Vec<Runout>,
+}
+
+/// One harmonic of a probe's target runout, a cos(h φ + p), kept as (probe, h, a cos p,
+/// a sin p): a cos(h φ + p) = (a cos p) cos h φ − (a sin p) sin h φ, where cos h φ and sin h φ
+/// come from one sin_cos of φ for all harmonics (the plant evaluates this every substep).
+#[derive(Clone, Debug)]
+struct Runout {
+    probe: usize,
+    harmonic: u32,
+    a_cos_p: f64,
+    a_sin_p: f64,
+}
+
+impl Runout {
+    /// The displacement a cos(h φ + p), m, from (sin φ, cos φ).
+    #[inline]
+    fn at(&self, (s1, c1): (f64, f64)) -> f64 {
+        let (sh, ch) = rotate_n((s1, c1), self.harmonic);
+        self.a_cos_p * ch - self.a_sin_p * sh
+    }
+}
+
+/// (sin n φ, cos n φ) from (sin φ, cos φ): the rotation by φ applied n times, by squaring
+/// (log₂ n complex products, so the rounding grows with log n, not n).
+#[inline]
+fn rotate_n((s1, c1): (f64, f64), mut n: u32) -> (f64, f64) {
+    let (mut s, mut c) = (0.0, 1.0);
+    let (mut bs, mut bc) = (s1, c1);
+    while n > 0 {
+        if n & 1 == 1 {
+            (s, c) = (s * bc + c * bs, c * bc - s * bs);
+        }
+        (bs, bc) = (2.0 * bs * bc, bc * bc - bs * bs);
+        n >>= 1;
+    }
+    (s, c)
 }
 
 impl Model {
@@ -128,6 +166,30 @@ impl Model {
             j2: s.rotor.transverse_inertia,
             r_coil,
             backup_planes: [s.layout.front_backup, s.layout.rear_backup],
+            runout: s
+                .sensors
+                .runout
+                .iter()
+                .map(|r| Runout {
+                    probe: r.probe,
+                    harmonic: r.harmonic,
+                    a_cos_p: r.amplitude * r.phase.cos(),
+                    a_sin_p: r.amplitude * r.phase.sin(),
+                })
+                .collect(),
+        }
+    }
+
+    /// Each probe's target runout at spin angle `phi` (rad), added to `v` (front y, front z,
+    /// rear y, rear z, axial), m.
+    #[inline]
+    pub fn add_runout(&self, phi: f64, v: &mut [f64]) {
+        if self.runout.is_empty() {
+            return;
+        }
+        let sc = phi.sin_cos();
+        for r in &self.runout {
+            v[r.probe] += r.at(sc);
         }
     }
 
@@ -209,25 +271,29 @@ impl Model {
         dx[..5].copy_from_slice(&x[5..10]);
         dx[10] = omega;
 
-        let gaps = self.magnets.gaps(&p);
+        // The eight magnets: currents, gaps (kept off zero), the gaps' rates.
+        let i: [f64; COILS] = std::array::from_fn(|c| x[I0 + c]);
+        let mut g = self.magnets.gaps(&p);
+        for g in &mut g {
+            *g = g.max(1e-6);
+        }
+        let mut gdot = [0.0; COILS];
         // Generalised forces on the rotor: F_x, F_y, F_z, T_ψ, T_θ.
         let mut w = Wrench::default();
+        let mag = self.magnets.all(&i, &g);
 
-        // Radial magnets and their coils.
+        // Radial magnets.
         for (j, &a) in self.magnets.planes.iter().enumerate() {
             let r = a - p.x;
             let (vyj, vzj) = Self::plane_velocity(&p, &v, a);
             let (mut byj, mut bzj) = (0.0, 0.0);
             for (k, &(ny, nz)) in self.magnets.normals.iter().enumerate() {
                 let c = 3 * j + k;
-                let i = x[I0 + c];
-                let g = gaps[c].max(1e-6);
-                let force = self.magnets.force(Kind::Radial, i, g);
+                let force = mag[c].force;
                 f.magnet[c] = force;
                 byj += force * ny;
                 bzj += force * nz;
-                let gdot = -(ny * vyj + nz * vzj);
-                dx[I0 + c] = self.coil_rate(c, Kind::Radial, i, g, gdot, inp);
+                gdot[c] = -(ny * vyj + nz * vzj);
             }
             f.bearing[2 * j] = byj;
             f.bearing[2 * j + 1] = bzj;
@@ -239,15 +305,14 @@ impl Model {
         // Axial magnets: 7 pulls towards +x (gap s − x), 8 towards −x (gap s + x).
         let mut bx = 0.0;
         for (c, sign) in [(6usize, 1.0), (7usize, -1.0)] {
-            let i = x[I0 + c];
-            let g = gaps[c].max(1e-6);
-            let force = self.magnets.force(Kind::Axial, i, g);
+            let force = mag[c].force;
             f.magnet[c] = force;
             bx += sign * force;
-            dx[I0 + c] = self.coil_rate(c, Kind::Axial, i, g, -sign * v.x, inp);
+            gdot[c] = -sign * v.x;
         }
         f.bearing[4] = bx;
         w.x += bx;
+        self.coil_rates(&i, &gdot, &mag, inp, &mut dx[I0..I0 + COILS]);
 
         // Backup bearings (radial, at two planes, and axial).
         self.backup_contacts(&p, &v, omega, f, &mut w);
@@ -342,20 +407,34 @@ impl Model {
         }
     }
 
+    /// The coils' current rates di/dt = (u − R i − ∂λ/∂g ġ) / (∂λ/∂i) into `di`, from their
+    /// currents `i`, the gaps' rates `gdot` and the magnets' flux `mag`. The eight divisions
+    /// go in a pass of their own, which the compiler turns into vector divisions.
     #[inline]
-    fn coil_rate(&self, c: usize, kind: Kind, i: f64, g: f64, gdot: f64, inp: &Inputs) -> f64 {
-        if inp.coil_open[c] {
-            return 0.0;
+    fn coil_rates(
+        &self,
+        i: &[f64; COILS],
+        gdot: &[f64; COILS],
+        mag: &[spindle::MagnetState; COILS],
+        inp: &Inputs,
+        di: &mut [f64],
+    ) {
+        let mut num = [0.0; COILS];
+        for (c, n) in num.iter_mut().enumerate() {
+            let u = self.bridge_voltage(c, i[c], inp);
+            *n = u - self.r_coil[c] * i[c] - mag[c].dldg * gdot[c];
         }
-        let u = self.bridge_voltage(c, i, inp);
-        let (_, dldi, dldg) = self.magnets.flux(kind, i, g);
-        let di = (u - self.r_coil[c] * i - dldg * gdot) / dldi;
-        // The drive's cycle-by-cycle current limit: the bridge stops driving the current
-        // further once it reaches the limit.
-        if inp.bridge_on[c] && i.abs() >= self.spindle.drive.current_limit && di * i > 0.0 {
-            0.0
-        } else {
-            di
+        let mut rate = [0.0; COILS];
+        for ((r, n), m) in rate.iter_mut().zip(&num).zip(mag) {
+            *r = n / m.dldi;
+        }
+        let limit = self.spindle.drive.current_limit;
+        for (c, (d, r)) in di.iter_mut().zip(rate).enumerate() {
+            // An open coil carries nothing; the drive's cycle-by-cycle current limit: the
+            // bridge stops driving the current further once it reaches the limit.
+            let held =
+                inp.coil_open[c] || (inp.bridge_on[c] && i[c].abs() >= limit && r * i[c] > 0.0);
+            *d = if held { 0.0 } else { r };
         }
     }
 
@@ -451,4 +530,57 @@ impl Model {
 #[inline]
 pub fn current_index(c: usize) -> usize {
     I0 + c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotation_by_squaring_is_sin_and_cos_of_the_multiple_angle() {
+        for &phi in &[
+            0.0,
+            0.3,
+            -1.7,
+            2.0 * std::f64::consts::PI,
+            123.456,
+            1.0e4 + 0.1,
+        ] {
+            for n in 0..=12u32 {
+                let (s, c) = rotate_n(f64::sin_cos(phi), n);
+                let a = f64::from(n) * phi;
+                // The reference's own argument is rounded to an ulp of n φ.
+                let tol = 1e-13 * a.abs().max(1.0);
+                assert!(
+                    (s - a.sin()).abs() <= tol,
+                    "sin {n}·{phi}: {s} vs {}",
+                    a.sin()
+                );
+                assert!(
+                    (c - a.cos()).abs() <= tol,
+                    "cos {n}·{phi}: {c} vs {}",
+                    a.cos()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn runout_is_the_sum_of_the_configured_harmonics() {
+        let s = Spindle::nominal();
+        assert!(!s.sensors.runout.is_empty());
+        let m = Model::new(&s);
+        for k in 0..200 {
+            let phi = 0.37 * f64::from(k);
+            let mut got = [0.0; 5];
+            m.add_runout(phi, &mut got);
+            let mut want = [0.0; 5];
+            for r in &s.sensors.runout {
+                want[r.probe] += r.amplitude * (f64::from(r.harmonic) * phi + r.phase).cos();
+            }
+            for (g, w) in got.iter().zip(want) {
+                assert!((g - w).abs() <= 1e-12 * 1e-6, "φ {phi}: {g} vs {w}");
+            }
+        }
+    }
 }

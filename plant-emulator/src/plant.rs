@@ -141,10 +141,7 @@ impl Plant {
         let (yf, zf) = p.at(s.layout.front_sensor);
         let (yr, zr) = p.at(s.layout.rear_sensor);
         let mut v = [yf, zf, yr, zr, p.x];
-        let phi = self.x[10];
-        for r in &s.sensors.runout {
-            v[r.probe] += r.amplitude * (f64::from(r.harmonic) * phi + r.phase).cos();
-        }
+        self.model.add_runout(self.x[10], &mut v);
         for (k, b) in s.sensors.bias.iter().enumerate() {
             v[k] += b;
         }

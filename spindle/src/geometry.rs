@@ -76,6 +76,36 @@ struct Constants {
     saturation: Option<f64>,
 }
 
+impl Constants {
+    /// The unsaturated laws at current `i` and reciprocal gap `r` = 1/g: force μ i² r²
+    /// (eq. 7) and, of λ = (2μ r + L_leak) i, ∂λ/∂i and ∂λ/∂g. Taking 1/g as given lets one
+    /// division serve force and flux, and eight of them go in one pass ([`Magnets::all`]).
+    #[inline]
+    fn linear(&self, i: f64, r: f64) -> MagnetState {
+        let l = 2.0 * self.mu * r;
+        MagnetState {
+            force: self.mu * i * i * (r * r),
+            lambda: l * i + self.leakage * i,
+            dldi: l + self.leakage,
+            dldg: -l * i * r,
+        }
+    }
+}
+
+/// One magnet's force and flux linkage at a current and gap (see [`Magnets::force`],
+/// [`Magnets::flux`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MagnetState {
+    /// Attractive force, N.
+    pub force: f64,
+    /// Flux linkage λ, Wb.
+    pub lambda: f64,
+    /// ∂λ/∂i (differential inductance), H.
+    pub dldi: f64,
+    /// ∂λ/∂g, Wb/m.
+    pub dldg: f64,
+}
+
 /// All magnets of one spindle.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Magnets {
@@ -168,7 +198,7 @@ impl Magnets {
     pub fn force(&self, kind: Kind, i: f64, g: f64) -> f64 {
         let k = self.k(kind);
         match k.saturation {
-            None => k.mu * i * i / (g * g),
+            None => k.linear(i, 1.0 / g).force,
             Some(isat) => {
                 // λ(i, g) = (2μ i_sat/s) tanh(u), u = i s/(i_sat g) (flux density limited);
                 // co-energy W' = 2μ (i_sat/s)² g ln cosh u; F = −∂W'/∂g
@@ -200,8 +230,8 @@ impl Magnets {
         let k = self.k(kind);
         match k.saturation {
             None => {
-                let l = 2.0 * k.mu / g;
-                (l * i + k.leakage * i, l + k.leakage, -l * i / g)
+                let m = k.linear(i, 1.0 / g);
+                (m.lambda, m.dldi, m.dldg)
             }
             Some(isat) => {
                 let a = isat / k.gap;
@@ -214,6 +244,36 @@ impl Magnets {
                 (lam, dldi, dldg)
             }
         }
+    }
+
+    /// All eight magnets at currents `i` (A) and gaps `g` (m): the values of
+    /// [`Magnets::force`] and [`Magnets::flux`], bit for bit. Without saturation the eight
+    /// reciprocal gaps are taken in one pass first, which the compiler turns into vector
+    /// divisions (the plant evaluates this four times a substep).
+    #[inline]
+    pub fn all(&self, i: &[f64; COILS], g: &[f64; COILS]) -> [MagnetState; COILS] {
+        let mut out = [MagnetState::default(); COILS];
+        if self.radial.saturation.is_none() && self.axial.saturation.is_none() {
+            let mut r = [0.0; COILS];
+            for (r, g) in r.iter_mut().zip(g) {
+                *r = 1.0 / g;
+            }
+            for (c, o) in out.iter_mut().enumerate() {
+                *o = self.k(Self::kind(c)).linear(i[c], r[c]);
+            }
+        } else {
+            for (c, o) in out.iter_mut().enumerate() {
+                let kind = Self::kind(c);
+                let (lambda, dldi, dldg) = self.flux(kind, i[c], g[c]);
+                *o = MagnetState {
+                    force: self.force(kind, i[c], g[c]),
+                    lambda,
+                    dldi,
+                    dldg,
+                };
+            }
+        }
+        out
     }
 
     /// Radial bearing forces (F_y, F_z) of one bearing from its three magnet forces:
@@ -273,6 +333,39 @@ mod tests {
             ..Pose::default()
         });
         assert!((g[0] - 0.3e-3).abs() < 1e-12 && (g[3] - 0.7e-3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn all_eight_at_once_are_force_and_flux_bit_for_bit() {
+        let (mut s, _) = nominal();
+        let mut rng = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for sat in [None, Some(3.0)] {
+            s.radial.saturation_current = sat;
+            s.axial.saturation_current = sat;
+            s.radial.leakage_inductance = 1e-3;
+            let m = s.magnets();
+            for _ in 0..1000 {
+                let i: [f64; COILS] = std::array::from_fn(|_| 10.0 * next() - 5.0);
+                let g: [f64; COILS] = std::array::from_fn(|_| 1e-6 + 1e-3 * next());
+                for (c, got) in m.all(&i, &g).iter().enumerate() {
+                    let kind = Magnets::kind(c);
+                    let (lambda, dldi, dldg) = m.flux(kind, i[c], g[c]);
+                    let want = MagnetState {
+                        force: m.force(kind, i[c], g[c]),
+                        lambda,
+                        dldi,
+                        dldg,
+                    };
+                    assert_eq!(*got, want, "coil {c} at {} A, {} m", i[c], g[c]);
+                }
+            }
+        }
     }
 
     #[test]

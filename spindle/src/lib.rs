@@ -19,7 +19,7 @@ pub mod geometry;
 pub mod workpiece;
 
 pub use file::SpindleError;
-pub use geometry::{Bearing, Kind, Magnets, Pose, COILS, RADIAL_MAGNETS};
+pub use geometry::{Bearing, Kind, MagnetState, Magnets, Pose, COILS, RADIAL_MAGNETS};
 
 /// Standard gravity, m/s².
 pub const G: f64 = 9.81;
