@@ -7,11 +7,13 @@ mod children;
 mod observe;
 mod outputs;
 mod pace;
+mod replay;
 
 pub use children::bin_dir;
 pub use observe::observe;
 pub use outputs::{junit, summary, xml};
 pub use pace::{hold_point, PACE};
+pub use replay::{replay, RecorderCost};
 
 use crate::evaluate::{read_surface, sensitivity_curve, CheckResult, RunData, SensitivityPoint};
 use crate::record::{Recording, Sink};

@@ -5,7 +5,11 @@
 //! - the in-process loop (`inprocess-loop`: plant and controller library joined through real
 //!   frames, no bus, no recorder) for the scenario's simulated time;
 //! - the scenario on `local:` (shared-memory rings, three processes, full recording);
-//! - the scenario on `local-sock:` (Unix sockets, the transport before the rings).
+//! - the scenario on `local-sock:` (Unix sockets, the transport before the rings);
+//!
+//! and the recording alone: each `local:` run's `bus.log` replayed through a recorder
+//! ([`crate::run::replay`]), no plant, controller or bus. On two cores its CPU time per
+//! simulated second is what the recording takes from a lockstep run's critical pair.
 //!
 //! The real-time factor of a run is the one in its metrics.json (simulated time over the
 //! wall time of the run loop: process start and the writing of the recording excluded); the
@@ -155,6 +159,7 @@ pub fn bench(
         "in-process loop",
         "local: (shared memory)",
         "local-sock: (Unix sockets)",
+        "recorder alone (replay)",
     ]
     .iter()
     .map(|n| Way {
@@ -207,6 +212,18 @@ pub fn bench(
             ways[k].cpu_since(cpu, o.sim_time_s);
             ways[k].loop_cpu.push(o.loop_cpu_s / o.sim_time_s);
         }
+        // The local: run's recording work again, alone: its bus.log through a recorder.
+        let ticks = ticks_now();
+        let r = crate::run::replay(
+            sc,
+            &out.join(format!("local-{i}")).join("bus.log"),
+            &out.join(format!("replay-{i}")),
+        )?;
+        ways[3].steal_since(ticks);
+        ways[3].factors.push(r.sim_s / r.wall_s.max(1e-9));
+        ways[3].walls.push(r.wall_s);
+        ways[3].own_cpu.push(r.cpu_s / r.sim_s);
+        ways[3].child_cpu.push(0.0);
         if can_protocol::shell::stop_requested() {
             anyhow::bail!("interrupted");
         }

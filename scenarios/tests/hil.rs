@@ -372,7 +372,33 @@ fn lockstep_runs_write_byte_identical_logs() {
         let lines = std::fs::read_to_string(dirs[0].join("bus.log")).unwrap();
         assert!(lines.lines().count() > 10_000, "{name}");
         assert_same_run(name, &dirs[0], &dirs[1]);
-        for d in dirs {
+        // The recorder alone (`hil bench`'s replay) takes the run's frames in the run's order
+        // and writes the same bus.log: its stamps come from the frames, not from the clock.
+        let sc = scenarios::scenario::Scenario::from_file(&file).unwrap();
+        let o = out(&format!("identical-{name}-replay"));
+        let _ = std::fs::remove_dir_all(&o);
+        let r = scenarios::run::replay(&sc, &dirs[0].join("bus.log"), &o).unwrap();
+        let again = std::fs::read_to_string(o.join("bus.log")).unwrap();
+        assert!(
+            again == lines,
+            "{name}: the replay's bus.log differs from the run's"
+        );
+        assert_eq!(
+            r.frames,
+            lines.lines().count() as u64,
+            "{name}: frames replayed"
+        );
+        let m: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dirs[0].join("metrics.json")).unwrap()).unwrap();
+        // (serde_json reads a float to within an ulp, not always exactly.)
+        let sim = m["sim_time_s"].as_f64().unwrap();
+        assert!(
+            (r.sim_s - sim).abs() <= 1e-12,
+            "{name}: simulated time {} vs {sim}",
+            r.sim_s
+        );
+        assert!(r.cpu_s > 0.0 && r.wall_s > 0.0, "{name}: {r:?}");
+        for d in dirs.into_iter().chain([o]) {
             let _ = std::fs::remove_dir_all(d);
         }
     }

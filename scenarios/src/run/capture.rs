@@ -290,8 +290,14 @@ impl Capture {
                 _ => break,
             }
         }
-        self.log.flush().context("bus.log")?;
         self.missed += host.stats().rx_missed;
+        self.close_record(sc, end)
+    }
+
+    /// The end of the record (of a run or a replay): `bus.log` written out, the rest of the
+    /// series, and the line that says how the run ended.
+    pub(super) fn close_record(&mut self, sc: &Scenario, end: &RunEnd) -> anyhow::Result<()> {
+        self.log.flush().context("bus.log")?;
         feed_recording(
             &mut self.rec,
             &self.tables,
