@@ -273,7 +273,7 @@ impl ControllerConfig {
                 let text =
                     std::fs::read_to_string(path).map_err(|e| spindle::SpindleError::Io {
                         file: path.display().to_string(),
-                        source: e,
+                        err: e,
                     })?;
                 let dir = path.parent().unwrap_or(Path::new("."));
                 ControllerConfig::parse(&text, &path.display().to_string(), dir, profile, settings)

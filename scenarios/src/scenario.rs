@@ -212,7 +212,7 @@ impl Scenario {
     pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
         let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
             file: path.display().to_string(),
-            source: e,
+            err: e,
         })?;
         Scenario::from_toml_str(&text, path)
     }

@@ -157,6 +157,20 @@ fn bad_scenario_files_name_file_and_place() {
         !o.status.success() && e.contains("bad.toml") && e.contains("event[0].action"),
         "{e}"
     );
+    // A file that is not there: its name and the system's reason, once (the reason used to
+    // print twice, as the message's and again as its source's).
+    let missing = out("no-such-scenario.toml");
+    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
+        .args(["run", missing.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("no-such-scenario.toml"),
+        "{e}"
+    );
+    assert_eq!(e.matches("os error 2").count(), 1, "{e}");
+    assert_eq!(e.trim().lines().count(), 1, "{e}");
     let o = Command::new(env!("CARGO_BIN_EXE_hil"))
         .current_dir(root())
         .args(["list"])

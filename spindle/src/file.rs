@@ -8,12 +8,12 @@ use serde::Deserialize;
 #[derive(Debug, thiserror::Error)]
 pub enum SpindleError {
     /// The file could not be read.
-    #[error("{file}: {source}")]
+    #[error("{file}: {err}")]
     Io {
         /// File.
         file: String,
-        /// Cause.
-        source: std::io::Error,
+        /// Cause (in the message, so not also a source: it would print twice in a chain).
+        err: std::io::Error,
     },
     /// TOML syntax error, unknown key or wrong type (with line and column).
     #[error("{file}: {message}")]

@@ -268,7 +268,7 @@ impl Spindle {
             Some(p) => {
                 let text = std::fs::read_to_string(p).map_err(|e| SpindleError::Io {
                     file: p.display().to_string(),
-                    source: e,
+                    err: e,
                 })?;
                 Spindle::from_toml_str_with(&text, &p.display().to_string(), settings)
             }

@@ -15,7 +15,7 @@ impl Campaign {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
             file: file.clone(),
-            source: e,
+            err: e,
         })?;
         let f: File = spindle::file::parse_toml(&text, &file)?;
         let bad = |key: &str, message: String| ScenarioError::Invalid {
