@@ -270,11 +270,7 @@ impl ControllerConfig {
     ) -> Result<ControllerConfig, ConfigError> {
         match path {
             Some(path) => {
-                let text =
-                    std::fs::read_to_string(path).map_err(|e| spindle::SpindleError::Io {
-                        file: path.display().to_string(),
-                        err: e,
-                    })?;
+                let text = spindle::file::read_text(path)?;
                 let dir = path.parent().unwrap_or(Path::new("."));
                 ControllerConfig::parse(&text, &path.display().to_string(), dir, profile, settings)
             }

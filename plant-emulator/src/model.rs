@@ -16,7 +16,8 @@
 //! θ equation, which would make the gyroscopic coupling do work (the energy test below
 //! fails with it); the sign here is the conservative one.
 //!
-//! Coils: λ(i, g) from `spindle::Magnets::flux`, dλ/dt = u − R i, so
+//! Coils: λ(i, g) from `spindle::Magnets::flux` (all eight at once: `Magnets::all`),
+//! dλ/dt = u − R i, so
 //! di/dt = (u − R i − ∂λ/∂g · ġ) / (∂λ/∂i): the motion-induced voltage is included.
 
 use crate::workpiece::{CutForce, Edges};
@@ -111,7 +112,9 @@ pub struct Model {
     j2: f64,
     r_coil: [f64; COILS],
     backup_planes: [f64; 2],
-    /// The probes' target runout as [`Runout::at`] evaluates it.
+    /// The probes' target runout as [`Runout::at`] evaluates it: made from
+    /// `spindle.sensors.runout` by [`Model::new`] (like `magnets`, not updated if that field
+    /// is changed afterwards).
     runout: Vec<Runout>,
 }
 
@@ -136,7 +139,9 @@ impl Runout {
 }
 
 /// (sin n φ, cos n φ) from (sin φ, cos φ): the rotation by φ applied n times, by squaring
-/// (log₂ n complex products, so the rounding grows with log n, not n).
+/// (log₂ n complex products instead of n; the relative error still grows about as n times
+/// that of sin φ, which working from sin_cos φ cannot avoid: 1e-16 at n = 2, 1e-13 at
+/// n = 4096).
 #[inline]
 fn rotate_n((s1, c1): (f64, f64), mut n: u32) -> (f64, f64) {
     let (mut s, mut c) = (0.0, 1.0);
@@ -409,7 +414,7 @@ impl Model {
 
     /// The coils' current rates di/dt = (u − R i − ∂λ/∂g ġ) / (∂λ/∂i) into `di`, from their
     /// currents `i`, the gaps' rates `gdot` and the magnets' flux `mag`. The eight divisions
-    /// go in a pass of their own, which the compiler turns into vector divisions.
+    /// go in a pass of their own, independent of each other, so that they overlap.
     #[inline]
     fn coil_rates(
         &self,

@@ -22,7 +22,7 @@ use anyhow::Context;
 use can_protocol::messages::{HbCtl, HbPlant, TelPlant};
 use can_protocol::values::PlantState;
 use can_protocol::{Bus, BusItem, BusOptions, BusSpec, Message};
-use capture::{edge_path, traces, Capture, LogClock};
+use capture::{edge_path, run_recording, traces, Capture, FlushTiming, LogClock};
 use children::{exited, Children};
 use pace::Pacer;
 use plant_emulator::process::Clock;
@@ -328,8 +328,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         (None, true) => Sink::Spawn,
         (None, false) => Sink::File(&rrd),
     };
-    let mut rec = Recording::new(&sc.name, sink)?;
-    rec.as_points("error/in_window")?;
+    let rec = run_recording(sc, sink)?;
     // In lockstep bus.log is stamped in simulated time and names the scenario as its
     // interface (what two runs of it have in common); in real time, the transport's stamps
     // and the bus's name.
@@ -337,7 +336,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         Clock::Lockstep => LogClock::Simulated(safe_name(&sc.name)),
         Clock::Realtime => LogClock::Transport(bus.iface_name().to_string()),
     };
-    let mut cap = Capture::new(sc, log_clock, out, rec)?;
+    let mut cap = Capture::new(sc, log_clock, FlushTiming::Wall, out, rec)?;
 
     let mut kids = Children::for_run(sc, &bus, out, clock);
     // Lockstep on `local:` loses no frame: the start is a handshake of frames, not of

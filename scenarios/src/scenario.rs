@@ -210,10 +210,7 @@ pub struct Scenario {
 impl Scenario {
     /// Read a scenario file.
     pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
-            file: path.display().to_string(),
-            err: e,
-        })?;
+        let text = spindle::file::read_text(path)?;
         Scenario::from_toml_str(&text, path)
     }
 

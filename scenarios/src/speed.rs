@@ -8,8 +8,10 @@
 //! - the scenario on `local-sock:` (Unix sockets, the transport before the rings);
 //!
 //! and the recording alone: each `local:` run's `bus.log` replayed through a recorder
-//! ([`crate::run::replay`]), no plant, controller or bus. On two cores its CPU time per
-//! simulated second is what the recording takes from a lockstep run's critical pair.
+//! ([`crate::run::replay`]), no plant, controller or bus, its series flushed at the run's
+//! pace. Its line's real-time factor is the recorder's throughput alone, and its CPU time per
+//! simulated second (in brackets: while the frames go through, which a run's loop spends
+//! too) estimates what recording takes from plant and controller on two cores.
 //!
 //! The real-time factor of a run is the one in its metrics.json (simulated time over the
 //! wall time of the run loop: process start and the writing of the recording excluded); the
@@ -148,7 +150,9 @@ fn in_process(seconds: f64) -> anyhow::Result<f64> {
 }
 
 /// Measure `sc` `runs` times each way, runs interleaved (in-process, `local:`, `local-sock:`,
-/// then again) so that a change of the machine's load hits every way alike.
+/// the `local:` run's recording replayed, then again) so that a change of the machine's load
+/// hits every way alike. A scenario on the real-time clock has no replay (its log is stamped
+/// in wall time).
 pub fn bench(
     rt: &tokio::runtime::Runtime,
     sc: &Scenario,
@@ -172,6 +176,7 @@ pub fn bench(
         steal: vec![],
     })
     .collect();
+    let lockstep = sc.clock == plant_emulator::process::Clock::Lockstep;
     for i in 0..runs {
         let t = Instant::now();
         let cpu = cpu_times();
@@ -212,18 +217,23 @@ pub fn bench(
             ways[k].cpu_since(cpu, o.sim_time_s);
             ways[k].loop_cpu.push(o.loop_cpu_s / o.sim_time_s);
         }
-        // The local: run's recording work again, alone: its bus.log through a recorder.
-        let ticks = ticks_now();
-        let r = crate::run::replay(
-            sc,
-            &out.join(format!("local-{i}")).join("bus.log"),
-            &out.join(format!("replay-{i}")),
-        )?;
-        ways[3].steal_since(ticks);
-        ways[3].factors.push(r.sim_s / r.wall_s.max(1e-9));
-        ways[3].walls.push(r.wall_s);
-        ways[3].own_cpu.push(r.cpu_s / r.sim_s);
-        ways[3].child_cpu.push(0.0);
+        // The local: run's recording work again, alone: its bus.log through a recorder
+        // flushed at the run's pace (a lockstep run's log only: stamped in simulated time).
+        if let Some(&rtf) = ways[1].factors.last().filter(|_| lockstep) {
+            let ticks = ticks_now();
+            let r = crate::run::replay(
+                sc,
+                &out.join(format!("local-{i}")).join("bus.log"),
+                &out.join(format!("replay-{i}")),
+                rtf,
+            )?;
+            ways[3].steal_since(ticks);
+            ways[3].factors.push(r.sim_s / r.loop_wall_s.max(1e-9));
+            ways[3].walls.push(r.loop_wall_s);
+            ways[3].own_cpu.push(r.cpu_s / r.sim_s);
+            ways[3].loop_cpu.push(r.loop_cpu_s / r.sim_s);
+            ways[3].child_cpu.push(0.0);
+        }
         if can_protocol::shell::stop_requested() {
             anyhow::bail!("interrupted");
         }
@@ -245,7 +255,7 @@ pub fn table(sc: &Scenario, ways: &[Way]) -> String {
         ways.first().map_or(0, |w| w.factors.len())
     );
     let base = ways.first().map_or(f64::NAN, Way::median);
-    for w in ways {
+    for w in ways.iter().filter(|w| !w.factors.is_empty()) {
         let all: Vec<String> = w.factors.iter().map(|f| format!("{f:.1}")).collect();
         let walls: Vec<String> = w.walls.iter().map(|f| format!("{f:.2}")).collect();
         let steal: Vec<String> = w

@@ -169,7 +169,8 @@ fn bad_scenario_files_name_file_and_place() {
         !o.status.success() && e.contains("no-such-scenario.toml"),
         "{e}"
     );
-    assert_eq!(e.matches("os error 2").count(), 1, "{e}");
+    let why = std::io::Error::from_raw_os_error(2).to_string();
+    assert_eq!(e.matches(why.as_str()).count(), 1, "{e}");
     assert_eq!(e.trim().lines().count(), 1, "{e}");
     let o = Command::new(env!("CARGO_BIN_EXE_hil"))
         .current_dir(root())
@@ -389,9 +390,12 @@ fn lockstep_runs_write_byte_identical_logs() {
         // The recorder alone (`hil bench`'s replay) takes the run's frames in the run's order
         // and writes the same bus.log: its stamps come from the frames, not from the clock.
         let sc = scenarios::scenario::Scenario::from_file(&file).unwrap();
+        let m: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dirs[0].join("metrics.json")).unwrap()).unwrap();
         let o = out(&format!("identical-{name}-replay"));
         let _ = std::fs::remove_dir_all(&o);
-        let r = scenarios::run::replay(&sc, &dirs[0].join("bus.log"), &o).unwrap();
+        let rtf = m["real_time_factor"].as_f64().unwrap();
+        let r = scenarios::run::replay(&sc, &dirs[0].join("bus.log"), &o, rtf).unwrap();
         let again = std::fs::read_to_string(o.join("bus.log")).unwrap();
         assert!(
             again == lines,
@@ -400,10 +404,8 @@ fn lockstep_runs_write_byte_identical_logs() {
         assert_eq!(
             r.frames,
             lines.lines().count() as u64,
-            "{name}: frames replayed"
+            "{name}: frames, bus.log's lines"
         );
-        let m: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(dirs[0].join("metrics.json")).unwrap()).unwrap();
         // (serde_json reads a float to within an ulp, not always exactly.)
         let sim = m["sim_time_s"].as_f64().unwrap();
         assert!(
@@ -411,7 +413,20 @@ fn lockstep_runs_write_byte_identical_logs() {
             "{name}: simulated time {} vs {sim}",
             r.sim_s
         );
-        assert!(r.cpu_s > 0.0 && r.wall_s > 0.0, "{name}: {r:?}");
+        assert!(
+            r.loop_cpu_s > 0.0 && r.cpu_s >= r.loop_cpu_s,
+            "{name}: {r:?}"
+        );
+        // Another scenario's log is not taken for this one's.
+        let other = scenarios::scenario::Scenario::from_file(
+            &root().join("scenarios/catalog/timing_classic.toml"),
+        )
+        .unwrap();
+        let e = scenarios::run::replay(&other, &dirs[0].join("bus.log"), &o, rtf).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("only a lockstep run's bus.log"),
+            "{e:#}"
+        );
         for d in dirs.into_iter().chain([o]) {
             let _ = std::fs::remove_dir_all(d);
         }

@@ -35,6 +35,15 @@ pub enum SpindleError {
     },
 }
 
+/// The text of a configuration file (spindle, controller, scenario, campaign); a file that
+/// cannot be read is an error naming it and the system's reason.
+pub fn read_text(path: &std::path::Path) -> Result<String, SpindleError> {
+    std::fs::read_to_string(path).map_err(|err| SpindleError::Io {
+        file: path.display().to_string(),
+        err,
+    })
+}
+
 /// Parse TOML text into `T`; syntax errors, unknown keys and wrong types become
 /// [`SpindleError::Parse`] naming `file`, line and column.
 pub fn parse_toml<T: serde::de::DeserializeOwned>(

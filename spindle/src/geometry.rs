@@ -219,6 +219,8 @@ impl Magnets {
 
     /// Inductance L(g) = 2μ/g + L_leak at small current, H.
     pub fn inductance(&self, kind: Kind, g: f64) -> f64 {
+        // ∂λ/∂i of `Constants::linear`, but with 2μ/g divided directly: the controller's
+        // current-loop gains are set from it, and 2μ·(1/g) rounds differently.
         let k = self.k(kind);
         2.0 * k.mu / g + k.leakage
     }
@@ -248,8 +250,10 @@ impl Magnets {
 
     /// All eight magnets at currents `i` (A) and gaps `g` (m): the values of
     /// [`Magnets::force`] and [`Magnets::flux`], bit for bit. Without saturation the eight
-    /// reciprocal gaps are taken in one pass first, which the compiler turns into vector
-    /// divisions (the plant evaluates this four times a substep).
+    /// reciprocal gaps are taken in one pass first: eight divisions that depend on nothing
+    /// but the gaps, so they overlap in the divider instead of each waiting in its coil's
+    /// chain (scalar `divsd` on the x86-64 baseline; the plant evaluates this four times a
+    /// substep).
     #[inline]
     pub fn all(&self, i: &[f64; COILS], g: &[f64; COILS]) -> [MagnetState; COILS] {
         let mut out = [MagnetState::default(); COILS];

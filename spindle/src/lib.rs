@@ -266,10 +266,7 @@ impl Spindle {
     pub fn load(path: Option<&Path>, settings: &[file::Setting]) -> Result<Spindle, SpindleError> {
         match path {
             Some(p) => {
-                let text = std::fs::read_to_string(p).map_err(|e| SpindleError::Io {
-                    file: p.display().to_string(),
-                    err: e,
-                })?;
+                let text = file::read_text(p)?;
                 Spindle::from_toml_str_with(&text, &p.display().to_string(), settings)
             }
             None => Spindle::from_toml_str_with(NOMINAL_TOML, "spindle/nominal.toml", settings),

@@ -13,10 +13,7 @@ impl Campaign {
     /// each invariant loaded as a check of the base. Errors name the file and the key.
     pub fn from_file(path: &Path) -> Result<Campaign, ScenarioError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
-            file: file.clone(),
-            err: e,
-        })?;
+        let text = spindle::file::read_text(path)?;
         let f: File = spindle::file::parse_toml(&text, &file)?;
         let bad = |key: &str, message: String| ScenarioError::Invalid {
             file: file.clone(),

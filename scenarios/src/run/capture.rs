@@ -52,8 +52,11 @@ pub(super) struct Capture {
     last_flush: f64,
     /// When the Rerun series were last sent (wall time).
     last_flush_wall: std::time::Instant,
-    /// When bus.log and the recording were last written through to disk.
+    /// When bus.log and the recording were last written through to disk: wall time, and the
+    /// simulated time then.
     last_sync: std::time::Instant,
+    last_sync_sim: f64,
+    timing: FlushTiming,
     last_state: Option<f64>,
 }
 
@@ -65,6 +68,27 @@ pub(super) const SERIES_FLUSH: std::time::Duration = std::time::Duration::from_m
 /// How often a run's bus.log and recording are written through to disk (wall time): what a
 /// SIGKILL of the runner can lose at most.
 const DISK_SYNC: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// What times the recorder's flushes: how often the Rerun series go out ([`SERIES_FLUSH`])
+/// and the files are written through ([`DISK_SYNC`]).
+#[derive(Clone, Copy, Debug)]
+pub(super) enum FlushTiming {
+    /// A run: the wall clock.
+    Wall,
+    /// A replay of a run ([`super::replay`]): the run's wall time, its simulated time over the
+    /// real-time factor it ran at, so that the recording is cut into the same chunks.
+    Replayed {
+        /// The run's real-time factor.
+        rtf: f64,
+    },
+}
+
+/// A run's recording of scenario `sc` into `sink`: the stream and the series' styles.
+pub(super) fn run_recording(sc: &Scenario, sink: crate::record::Sink) -> anyhow::Result<Recording> {
+    let mut rec = Recording::new(&sc.name, sink)?;
+    rec.as_points("error/in_window")?;
+    Ok(rec)
+}
 
 /// How `bus.log` stamps and names its frames.
 #[derive(Clone, Debug)]
@@ -79,10 +103,11 @@ pub(super) enum LogClock {
 
 impl Capture {
     /// A capture of scenario `sc` into `out` (`bus.log`, stamped as `log_clock` says) and
-    /// `rec`.
+    /// `rec`, flushed as `timing` says.
     pub(super) fn new(
         sc: &Scenario,
         log_clock: LogClock,
+        timing: FlushTiming,
         out: &Path,
         mut rec: Recording,
     ) -> anyhow::Result<Capture> {
@@ -113,6 +138,8 @@ impl Capture {
             last_flush: 0.0,
             last_flush_wall: std::time::Instant::now(),
             last_sync: std::time::Instant::now(),
+            last_sync_sim: 0.0,
+            timing,
             last_state: None,
         })
     }
@@ -245,9 +272,20 @@ impl Capture {
             self.rec.push("bus/load_pct", sim, load * 100.0);
             self.load_mark = (self.control_frames.len(), sim);
         }
-        let now = std::time::Instant::now();
-        let sync_due = now - self.last_sync >= DISK_SYNC;
-        if sim > self.last_flush && (sync_due || now - self.last_flush_wall >= SERIES_FLUSH) {
+        let (series_due, sync_due) = match self.timing {
+            FlushTiming::Wall => {
+                let now = std::time::Instant::now();
+                (
+                    now - self.last_flush_wall >= SERIES_FLUSH,
+                    now - self.last_sync >= DISK_SYNC,
+                )
+            }
+            FlushTiming::Replayed { rtf } => (
+                (sim - self.last_flush) / rtf >= SERIES_FLUSH.as_secs_f64(),
+                (sim - self.last_sync_sim) / rtf >= DISK_SYNC.as_secs_f64(),
+            ),
+        };
+        if sim > self.last_flush && (sync_due || series_due) {
             feed_recording(&mut self.rec, &self.tables, sc, self.last_flush, sim)?;
             self.rec.flush(&self.events)?;
             self.last_flush = sim;
@@ -261,6 +299,7 @@ impl Capture {
             self.log.flush().context("bus.log")?;
             self.rec.sync()?;
             self.last_sync = std::time::Instant::now();
+            self.last_sync_sim = sim;
         }
         Ok(())
     }
