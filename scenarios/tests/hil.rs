@@ -148,27 +148,25 @@ fn bad_scenario_files_name_file_and_place() {
         "description = \"x\"\nduration_s = 1.0\n[[event]]\nat_s = 0.1\naction = \"levitat\"\n",
     )
     .unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
-        .args(["run", bad.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let e = String::from_utf8_lossy(&o.stderr);
+    // `hil run FILE` that must fail: its standard error.
+    let refused = |file: &Path| {
+        let o = Command::new(env!("CARGO_BIN_EXE_hil"))
+            .arg("run")
+            .arg(file)
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{}", file.display());
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let e = refused(&bad);
     assert!(
-        !o.status.success() && e.contains("bad.toml") && e.contains("event[0].action"),
+        e.contains("bad.toml") && e.contains("event[0].action"),
         "{e}"
     );
     // A file that is not there: its name and the system's reason, once (the reason used to
     // print twice, as the message's and again as its source's).
-    let missing = out("no-such-scenario.toml");
-    let o = Command::new(env!("CARGO_BIN_EXE_hil"))
-        .args(["run", missing.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && e.contains("no-such-scenario.toml"),
-        "{e}"
-    );
+    let e = refused(&out("no-such-scenario.toml"));
+    assert!(e.contains("no-such-scenario.toml"), "{e}");
     let why = std::io::Error::from_raw_os_error(2).to_string();
     assert_eq!(e.matches(why.as_str()).count(), 1, "{e}");
     assert_eq!(e.trim().lines().count(), 1, "{e}");
