@@ -51,6 +51,9 @@ pub struct Way {
     /// Steal time during each run, as a share of all CPU time (`None` where the kernel does
     /// not say).
     pub steal: Vec<Option<f64>>,
+    /// Whether this way runs plant and controller, so that its real-time factor compares
+    /// with the in-process loop's (the replay only records).
+    pub simulates: bool,
 }
 
 /// The aggregate CPU times of `/proc/stat`'s first line, in clock ticks: (steal, all).
@@ -160,13 +163,13 @@ pub fn bench(
     out: &Path,
 ) -> anyhow::Result<Vec<Way>> {
     let mut ways: Vec<Way> = [
-        "in-process loop",
-        "local: (shared memory)",
-        "local-sock: (Unix sockets)",
-        "recorder alone (replay)",
+        ("in-process loop", true),
+        ("local: (shared memory)", true),
+        ("local-sock: (Unix sockets)", true),
+        ("recorder alone (replay)", false),
     ]
     .iter()
-    .map(|n| Way {
+    .map(|&(n, simulates)| Way {
         name: n.to_string(),
         factors: vec![],
         walls: vec![],
@@ -174,6 +177,7 @@ pub fn bench(
         child_cpu: vec![],
         loop_cpu: vec![],
         steal: vec![],
+        simulates,
     })
     .collect();
     let lockstep = sc.clock == plant_emulator::process::Clock::Lockstep;
@@ -263,13 +267,16 @@ pub fn table(sc: &Scenario, ways: &[Way]) -> String {
             .iter()
             .map(|x| x.map_or("?".to_string(), |x| format!("{:.0}", 100.0 * x)))
             .collect();
+        let ratio = if w.simulates {
+            format!("{:.2} of in-process", w.median() / base)
+        } else {
+            "recording only".to_string()
+        };
         let _ = writeln!(
             s,
-            "  {:<28} {:>7.1}×  ({:.2} of in-process)  [{}]  [{}]  cpu {:.3} ({}) + {:.3}  \
-             steal [{}] %",
+            "  {:<28} {:>7.1}×  ({ratio})  [{}]  [{}]  cpu {:.3} ({}) + {:.3}  steal [{}] %",
             w.name,
             w.median(),
-            w.median() / base,
             all.join(" "),
             walls.join(" "),
             median(&w.own_cpu),
