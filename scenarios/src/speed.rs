@@ -190,6 +190,8 @@ pub fn bench(
         ways[0].factors.push(f);
         ways[0].walls.push(t.elapsed().as_secs_f64());
         ways[0].cpu_since(cpu, sc.duration);
+        // The local: run's bus.log and real-time factor, for the replay.
+        let mut local = None;
         for (k, scheme) in [(1, "local"), (2, "local-sock")] {
             let name = format!("bench-{}-{scheme}-{i}", std::process::id());
             let bus: BusSpec = format!("{scheme}:{name}")
@@ -220,17 +222,15 @@ pub fn bench(
             ways[k].walls.push(t.elapsed().as_secs_f64());
             ways[k].cpu_since(cpu, o.sim_time_s);
             ways[k].loop_cpu.push(o.loop_cpu_s / o.sim_time_s);
+            if k == 1 {
+                local = Some((opts.out.join("bus.log"), o.real_time_factor));
+            }
         }
         // The local: run's recording work again, alone: its bus.log through a recorder
         // flushed at the run's pace (a lockstep run's log only: stamped in simulated time).
-        if let Some(&rtf) = ways[1].factors.last().filter(|_| lockstep) {
+        if let Some((log, rtf)) = local.filter(|_| lockstep) {
             let ticks = ticks_now();
-            let r = crate::run::replay(
-                sc,
-                &out.join(format!("local-{i}")).join("bus.log"),
-                &out.join(format!("replay-{i}")),
-                rtf,
-            )?;
+            let r = crate::run::replay(sc, &log, &out.join(format!("replay-{i}")), rtf)?;
             ways[3].steal_since(ticks);
             ways[3].factors.push(r.sim_s / r.loop_wall_s.max(1e-9));
             ways[3].walls.push(r.loop_wall_s);

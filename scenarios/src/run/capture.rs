@@ -50,13 +50,13 @@ pub(super) struct Capture {
     /// Where the bus load was last measured: control frames and simulated time.
     load_mark: (usize, f64),
     last_flush: f64,
-    /// When the Rerun series were last sent (wall time).
-    last_flush_wall: std::time::Instant,
-    /// When bus.log and the recording were last written through to disk: wall time, and the
-    /// simulated time then.
-    last_sync: std::time::Instant,
-    last_sync_sim: f64,
+    /// What times the flushes, and from when.
     timing: FlushTiming,
+    clock0: std::time::Instant,
+    /// When the Rerun series were last sent, and bus.log and the recording written through to
+    /// disk: seconds on the flushes' clock ([`FlushTiming::now`]).
+    last_flush_at: f64,
+    last_sync_at: f64,
     last_state: Option<f64>,
 }
 
@@ -81,6 +81,17 @@ pub(super) enum FlushTiming {
         /// The run's real-time factor.
         rtf: f64,
     },
+}
+
+impl FlushTiming {
+    /// Seconds on this clock: since `clock0` of wall time, or the run's wall time at
+    /// simulated time `sim`.
+    fn now(self, clock0: std::time::Instant, sim: f64) -> f64 {
+        match self {
+            FlushTiming::Wall => clock0.elapsed().as_secs_f64(),
+            FlushTiming::Replayed { rtf } => sim / rtf,
+        }
+    }
 }
 
 /// A run's recording of scenario `sc` into `sink`: the stream and the series' styles.
@@ -136,10 +147,10 @@ impl Capture {
             last_sensor_ns: 0,
             load_mark: (0, 0.0),
             last_flush: 0.0,
-            last_flush_wall: std::time::Instant::now(),
-            last_sync: std::time::Instant::now(),
-            last_sync_sim: 0.0,
             timing,
+            clock0: std::time::Instant::now(),
+            last_flush_at: 0.0,
+            last_sync_at: 0.0,
             last_state: None,
         })
     }
@@ -272,24 +283,14 @@ impl Capture {
             self.rec.push("bus/load_pct", sim, load * 100.0);
             self.load_mark = (self.control_frames.len(), sim);
         }
-        let (series_due, sync_due) = match self.timing {
-            FlushTiming::Wall => {
-                let now = std::time::Instant::now();
-                (
-                    now - self.last_flush_wall >= SERIES_FLUSH,
-                    now - self.last_sync >= DISK_SYNC,
-                )
-            }
-            FlushTiming::Replayed { rtf } => (
-                (sim - self.last_flush) / rtf >= SERIES_FLUSH.as_secs_f64(),
-                (sim - self.last_sync_sim) / rtf >= DISK_SYNC.as_secs_f64(),
-            ),
-        };
+        let now = self.timing.now(self.clock0, sim);
+        let sync_due = now - self.last_sync_at >= DISK_SYNC.as_secs_f64();
+        let series_due = now - self.last_flush_at >= SERIES_FLUSH.as_secs_f64();
         if sim > self.last_flush && (sync_due || series_due) {
             feed_recording(&mut self.rec, &self.tables, sc, self.last_flush, sim)?;
             self.rec.flush(&self.events)?;
             self.last_flush = sim;
-            self.last_flush_wall = std::time::Instant::now();
+            self.last_flush_at = self.timing.now(self.clock0, sim);
         }
         // What a SIGKILL of the runner leaves: bus.log and run.rrd on disk up to at most
         // DISK_SYNC ago (whole lines but a last one cut by a kill during a write, whole
@@ -298,8 +299,7 @@ impl Capture {
         if sync_due {
             self.log.flush().context("bus.log")?;
             self.rec.sync()?;
-            self.last_sync = std::time::Instant::now();
-            self.last_sync_sim = sim;
+            self.last_sync_at = self.timing.now(self.clock0, sim);
         }
         Ok(())
     }

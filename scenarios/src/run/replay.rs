@@ -9,7 +9,8 @@
 //! as in a run.
 
 use super::capture::{run_recording, Capture, FlushTiming, LogClock};
-use super::{safe_name, RunEnd};
+use super::claim::safe_name;
+use super::RunEnd;
 use crate::record::Sink;
 use crate::scenario::Scenario;
 use anyhow::{bail, Context};
@@ -48,6 +49,8 @@ pub fn replay(sc: &Scenario, bus_log: &Path, out: &Path, rtf: f64) -> anyhow::Re
     }
     let file = std::fs::File::open(bus_log).with_context(|| name.clone())?;
     let iface = safe_name(&sc.name);
+    let cat = Catalog::amb();
+    // Each frame, and whether the runner sent it (its own frames are logged, not decoded).
     let mut frames = Vec::new();
     for rec in LogReader::new(std::io::BufReader::new(file), &name) {
         let rec = rec?;
@@ -62,25 +65,24 @@ pub fn replay(sc: &Scenario, bus_log: &Path, out: &Path, rtf: f64) -> anyhow::Re
         let KernelFrame::Data(frame) = rec.frame else {
             continue;
         };
-        frames.push(Received {
+        let host = cat
+            .by_id(frame.id())
+            .is_some_and(|m| m.transmitter.as_deref() == Some("HOST"));
+        let r = Received {
             frame,
             timestamp_ns: rec.timestamp_us.saturating_mul(1000),
             own: false,
-        });
+        };
+        frames.push((r, host));
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let cpu0 = crate::speed::cpu_times().0;
     let rec = run_recording(sc, Sink::File(&out.join("run.rrd")))?;
     let timing = FlushTiming::Replayed { rtf };
     let mut cap = Capture::new(sc, LogClock::Simulated(iface), timing, out, rec)?;
-    let cat = Catalog::amb();
     let (wall0, loop0) = (Instant::now(), crate::speed::cpu_times().0);
-    for r in &frames {
-        // The runner's own frames (host commands, heartbeats) are logged, not decoded.
-        let host = cat
-            .by_id(r.frame.id())
-            .is_some_and(|m| m.transmitter.as_deref() == Some("HOST"));
-        if host {
+    for (r, host) in &frames {
+        if *host {
             cap.own_frame(&r.frame)?;
             continue;
         }
