@@ -119,34 +119,72 @@ pub fn unlock_memory() {
 
 /// Run the calling thread on core `cpu` only.
 pub fn pin(cpu: usize) -> Result<(), RtError> {
-    let bad = |err| RtError::Affinity { cpu, err };
-    if cpu >= libc::CPU_SETSIZE as usize {
-        return Err(bad(std::io::Error::from_raw_os_error(libc::EINVAL)));
+    set_affinity(0, &[cpu]).map_err(|err| RtError::Affinity { cpu, err })
+}
+
+/// Let thread `tid` (0: the calling thread) run on `cores` only (`sched_setaffinity`).
+pub fn set_affinity(tid: libc::pid_t, cores: &[usize]) -> std::io::Result<()> {
+    if cores.is_empty() || cores.iter().any(|&c| c >= libc::CPU_SETSIZE as usize) {
+        return Err(std::io::Error::from_raw_os_error(libc::EINVAL));
     }
-    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes inside it (cpu checked).
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes inside it (cores checked).
     let ok = unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut set);
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        for &c in cores {
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &set)
     };
     if ok != 0 {
-        return Err(bad(std::io::Error::last_os_error()));
+        return Err(std::io::Error::last_os_error());
     }
     Ok(())
 }
 
-/// The cores this process may run on (`sched_getaffinity`), as `0-1` / `0,2,3`.
-pub fn allowed_cores() -> String {
+/// Let every thread of process `pid` run on `cores` only (its threads are listed in
+/// `/proc/PID/task`; threads it starts later inherit their starter's cores).
+pub fn set_process_affinity(pid: u32, cores: &[usize]) -> std::io::Result<()> {
+    for e in std::fs::read_dir(format!("/proc/{pid}/task"))? {
+        let tid = e?.file_name().to_str().and_then(|s| s.parse().ok());
+        match tid {
+            // A thread that ended since the listing is not an error.
+            Some(tid) => match set_affinity(tid, cores) {
+                Err(e) if e.raw_os_error() == Some(libc::ESRCH) => {}
+                r => r?,
+            },
+            None => return Err(std::io::Error::from(std::io::ErrorKind::InvalidData)),
+        }
+    }
+    Ok(())
+}
+
+/// The calling thread's thread id (`gettid`).
+pub fn thread_id() -> libc::pid_t {
+    // SAFETY: a plain syscall without arguments.
+    unsafe { libc::gettid() }
+}
+
+/// The cores the calling thread may run on (`sched_getaffinity`), in order; empty when the
+/// system does not say.
+pub fn allowed_core_list() -> Vec<usize> {
     // SAFETY: a zeroed cpu_set_t filled by sched_getaffinity; CPU_ISSET reads inside it.
-    let cores: Vec<usize> = unsafe {
+    unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return "unknown".into();
+            return Vec::new();
         }
         (0..libc::CPU_SETSIZE as usize)
             .filter(|&c| libc::CPU_ISSET(c, &set))
             .collect()
-    };
+    }
+}
+
+/// The cores this process may run on (`sched_getaffinity`), as `0-1` / `0,2,3`.
+pub fn allowed_cores() -> String {
+    let cores = allowed_core_list();
+    if cores.is_empty() {
+        return "unknown".into();
+    }
     let contiguous = cores.windows(2).all(|w| w[1] == w[0] + 1);
     match (cores.first(), cores.last()) {
         (Some(a), Some(b)) if contiguous && a != b => format!("{a}-{b}"),
@@ -390,6 +428,53 @@ pub enum CannotHold {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The kernel's own list of a task's cores (`Cpus_allowed_list` in its status file,
+    /// "0-1,4"), expanded.
+    fn kernel_list(status: &str) -> Vec<usize> {
+        let text = std::fs::read_to_string(status).unwrap();
+        let list = text
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .unwrap()
+            .trim();
+        list.split(',')
+            .flat_map(|r| {
+                let (a, b) = r.split_once('-').unwrap_or((r, r));
+                a.parse::<usize>().unwrap()..=b.parse::<usize>().unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn affinity_as_the_kernel_reports_it() {
+        let cores = allowed_core_list();
+        assert!(!cores.is_empty());
+        assert_eq!(cores, kernel_list("/proc/thread-self/status"));
+        // Every thread of a child goes to the first core; the caller keeps its own cores.
+        let mut child = std::process::Command::new("sleep")
+            .arg("5")
+            .spawn()
+            .unwrap();
+        set_process_affinity(child.id(), &cores[..1]).unwrap();
+        let pid = child.id();
+        for e in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+            let tid = e.unwrap().file_name();
+            let got = kernel_list(&format!(
+                "/proc/{pid}/task/{}/status",
+                tid.to_str().unwrap()
+            ));
+            assert_eq!(got, cores[..1]);
+        }
+        assert_eq!(allowed_core_list(), cores);
+        child.kill().unwrap();
+        child.wait().unwrap();
+        // A process that is gone, and a core that does not exist, are errors.
+        assert!(set_process_affinity(pid, &cores[..1]).is_err());
+        assert!(set_affinity(0, &[libc::CPU_SETSIZE as usize]).is_err());
+        assert!(set_affinity(0, &[]).is_err());
+        assert_eq!(allowed_core_list(), cores);
+    }
 
     #[test]
     fn nearest_rank_quantiles() {

@@ -140,6 +140,8 @@ pub fn report(rt: &tokio::runtime::Runtime, opts: &ReportOptions) -> anyhow::Res
             spawn: false,
             connect: None,
             progress: false,
+            // One at a time (the studies after them go several at a time, unplaced).
+            pin_cores: true,
         };
         let o = rt
             .block_on(run(&sc, &ro))

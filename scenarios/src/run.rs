@@ -5,6 +5,7 @@
 mod capture;
 mod children;
 mod claim;
+mod cores;
 mod observe;
 mod outputs;
 mod pace;
@@ -26,6 +27,7 @@ use can_protocol::{Bus, BusItem, BusOptions, BusSpec, Message};
 use capture::{edge_path, run_recording, traces, Capture, FlushTiming, LogClock};
 use children::{exited, Children};
 use claim::{lock_out, refuse_another_run, run_bus, safe_name, sweep_killed_runs};
+use cores::Layout;
 use pace::Pacer;
 use plant_emulator::process::Clock;
 use std::collections::BTreeMap;
@@ -56,6 +58,10 @@ pub struct RunOptions {
     pub connect: Option<String>,
     /// Print a progress line.
     pub progress: bool,
+    /// Place the run's processes on the cores (`run::cores`) when it is a lockstep run on
+    /// `local:` writing `run.rrd`, this process may use exactly two cores, and nothing else of
+    /// ours runs beside it (one run at a time); otherwise the scheduler places them.
+    pub pin_cores: bool,
 }
 
 /// Time series of a run kept for reports (not serialised).
@@ -145,6 +151,9 @@ pub struct RunOutcome {
     pub wall_time_s: f64,
     /// Simulated / wall.
     pub real_time_factor: f64,
+    /// Where the run's processes ran, when it placed them (`run::cores`; `null` when the
+    /// scheduler did): this machine's, not the run's, so it is not compared between runs.
+    pub cores: Option<String>,
     /// CPU time of the runner process (all its threads) during the run loop, s: wall-clock
     /// driven, so kept out of metrics.json. It is this run's only when the process runs one
     /// at a time, as `hil bench` does (which prints it); `hil run -j N` runs share it.
@@ -216,6 +225,13 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         (None, true) => Sink::Spawn,
         (None, false) => Sink::File(&rrd),
     };
+    // Before the recording and the children start: they inherit the recorder's core.
+    let layout = (opts.pin_cores
+        && clock == Clock::Lockstep
+        && matches!(bus, BusSpec::Local(_))
+        && matches!(sink, Sink::File(_)))
+    .then(Layout::take)
+    .flatten();
     let rec = run_recording(sc, sink)?;
     // In lockstep bus.log is stamped in simulated time and names the scenario as its
     // interface (what two runs of it have in common); in real time, the transport's stamps
@@ -227,6 +243,9 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let mut cap = Capture::new(sc, log_clock, FlushTiming::Wall, out, rec)?;
 
     let mut kids = Children::for_run(sc, &bus, out, clock);
+    if let Some(l) = layout {
+        kids.place(l);
+    }
     // Lockstep on `local:` loses no frame: the start is a handshake of frames, not of
     // wall-clock repeats. The controller is on the bus (its first heartbeat is in) before the
     // plant starts, so the plant's announcement reaches it and the runner, and each answers it
@@ -271,7 +290,12 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             n == name
         });
     }
-    let mut o = finish(sc, out, &plant_spindle, cap, end, bus.to_string(), wall)?;
+    let ran = Ran {
+        bus: bus.to_string(),
+        wall,
+        cores: kids.cores(),
+    };
+    let mut o = finish(sc, out, &plant_spindle, cap, end, ran)?;
     o.loop_cpu_s = loop_cpu;
     Ok(o)
 }
@@ -355,10 +379,11 @@ async fn supervise(
             log_sent(pacer, cap)?;
         }
         unclocked = (unclocked + 1) % CLOCK_EVERY;
-        if unclocked == 0 {
+        if unclocked == 0 && !kids.placed() {
             // A batch is long work beside a spinning plant or controller: give the core to
             // whichever waits on it between every CLOCK_EVERY frames (the critical path
-            // waits for at most that many frames' work, not a scheduler slice).
+            // waits for at most that many frames' work, not a scheduler slice). Under a
+            // layout the recorder has its core to itself during a batch.
             std::thread::yield_now();
         }
         let Some(item) = host.try_recv()? else {
@@ -378,11 +403,18 @@ async fn supervise(
                 None => {}
             }
             // Nothing queued: look again after RECORDER_BATCH. The recorder reads in batches,
-            // never woken per frame (a wake-up costs more than a frame).
-            tokio::time::sleep(RECORDER_BATCH).await;
+            // never woken per frame (a wake-up costs more than a frame). Under a layout the
+            // batch is over: the pair has a core each until the next.
+            if kids.placed() && plant_gone.is_none() {
+                kids.batch_ends();
+                tokio::time::sleep(cores::BATCH_GAP).await;
+            } else {
+                tokio::time::sleep(RECORDER_BATCH).await;
+            }
             continue;
         };
         quiet = false;
+        kids.batch_begins();
         let r = match item {
             BusItem::Frame(r) => r,
             BusItem::Event(e) => {
@@ -494,15 +526,25 @@ fn progress_line(sc: &Scenario, cap: &Capture, wall0: Instant) {
 
 /// After the processes are gone: the static parts of the recording, the metrics and checks,
 /// and the outputs (`metrics.json`, `junit.xml`, `sensitivity.csv`).
+/// What a run's outcome takes from the run beside its capture.
+struct Ran {
+    /// The bus, as `metrics.json` names it.
+    bus: String,
+    /// The run loop's wall time, s.
+    wall: f64,
+    /// Where the processes ran (`Children::cores`).
+    cores: Option<String>,
+}
+
 fn finish(
     sc: &Scenario,
     out: &Path,
     plant_spindle: &spindle::Spindle,
     mut cap: Capture,
     end: RunEnd,
-    bus: String,
-    wall: f64,
+    ran: Ran,
 ) -> anyhow::Result<RunOutcome> {
+    let Ran { bus, wall, cores } = ran;
     let read_json = |name: &str| -> serde_json::Value {
         std::fs::read_to_string(out.join(name))
             .ok()
@@ -558,6 +600,7 @@ fn finish(
         bus,
         sim_time_s: cap.sim,
         wall_time_s: wall,
+        cores,
         real_time_factor: cap.sim / wall.max(1e-9),
         loop_cpu_s: 0.0,
         metrics: metrics_all,

@@ -204,6 +204,8 @@ pub fn bench(
                 spawn: false,
                 connect: None,
                 progress: false,
+                // As `hil run` places a lone run (only `local:` is placed).
+                pin_cores: true,
             };
             let t = Instant::now();
             let cpu = cpu_times();

@@ -242,6 +242,8 @@ pub(crate) fn run_trial(
         spawn: false,
         connect: None,
         progress: false,
+        // Trials go several at a time (-j): the scheduler places them.
+        pin_cores: false,
     };
     let o = rt
         .block_on(run(sc, &opts))

@@ -367,8 +367,11 @@ min = 0
 fn lockstep_runs_write_byte_identical_logs() {
     // Two runs each of lift-off, a stuck sensor fault and the paper's compensated cut: bus.log
     // (every frame on the bus, the runner's own included) and surface.csv byte for byte, and
-    // metrics.json equal but for the fields that are wall time or name this run's private
-    // bus by definition (README, "Repeatability").
+    // metrics.json equal but for the fields that are wall time, name this run's private bus
+    // or say where its processes ran, by definition (README, "Repeatability"). The first run
+    // is placed on the cores where this machine has two (its own buses' directory: no other
+    // test's run holds the claim), the second is left to the scheduler (`--no-pin`).
+    let two_cores = allowed_cores().len() == 2;
     for name in ["liftoff", "fault_sensor_stuck", "paper_compensated"] {
         let file = root()
             .join("scenarios/catalog")
@@ -377,8 +380,24 @@ fn lockstep_runs_write_byte_identical_logs() {
             .map(|k| {
                 let o = out(&format!("identical-{name}-{k}"));
                 let _ = std::fs::remove_dir_all(&o);
-                let r = hil_run(&file, &o).output().unwrap();
+                let mut c = hil_run(&file, &o);
+                if k == 0 {
+                    c.env(
+                        "XDG_RUNTIME_DIR",
+                        private_runtime_dir(&format!("id-{name}")),
+                    );
+                } else {
+                    c.arg("--no-pin");
+                }
+                let r = c.output().unwrap();
                 assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
+                let placed = placed(&o);
+                assert_eq!(
+                    placed,
+                    two_cores && k == 0,
+                    "{name} run {k}: {:?}",
+                    placed_as(&o)
+                );
                 o
             })
             .collect();
@@ -434,6 +453,101 @@ fn lockstep_runs_write_byte_identical_logs() {
 /// Two runs of scenario `name`, written to `a` and `b`, are the same: bus.log (every frame
 /// on the bus, the runner's own included) and surface.csv byte for byte, metrics.json equal
 /// but for the fields that are wall time or name the run's private bus by definition.
+/// The cores this test process may use, from the kernel's `Cpus_allowed_list` ("0-1,4").
+fn allowed_cores() -> Vec<usize> {
+    let text = std::fs::read_to_string("/proc/self/status").unwrap();
+    let list = text
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap()
+        .trim();
+    list.split(',')
+        .flat_map(|r| {
+            let (a, b) = r.split_once('-').unwrap_or((r, r));
+            a.parse::<usize>().unwrap()..=b.parse::<usize>().unwrap()
+        })
+        .collect()
+}
+
+/// A runtime directory of this test's own (`XDG_RUNTIME_DIR`: its local buses and the claim
+/// on placing a run's processes live under it).
+fn private_runtime_dir(name: &str) -> PathBuf {
+    let d = out(&format!("xdg-{name}"));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// What a run's metrics.json says of where its processes ran.
+fn placed_as(dir: &Path) -> serde_json::Value {
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("metrics.json")).unwrap()).unwrap();
+    m["cores"].clone()
+}
+
+/// Whether the run placed its processes, and if so the plant apart from the other two.
+fn placed(dir: &Path) -> bool {
+    match placed_as(dir) {
+        serde_json::Value::Null => false,
+        serde_json::Value::String(s) => {
+            let c = allowed_cores();
+            assert_eq!(
+                s,
+                format!(
+                    "plant on core {}, controller and recorder on core {} (the controller on \
+                     core {} while the recorder works through a batch)",
+                    c[0], c[1], c[0]
+                )
+            );
+            true
+        }
+        v => panic!("cores: {v}"),
+    }
+}
+
+#[test]
+fn one_run_at_a_time_is_placed() {
+    // While a run holds the claim (here the test holds it, as a placed run would), another
+    // lockstep run is left to the scheduler; once it is free, a run on two cores is placed.
+    let file = root().join("scenarios/catalog/liftoff.toml");
+    let xdg = private_runtime_dir("placed");
+    let base = xdg.join("amb-hil");
+    std::fs::create_dir_all(&base).unwrap();
+    let claim = std::fs::File::create(base.join("placed.lock")).unwrap();
+    // SAFETY: flock on a descriptor this test owns.
+    assert_eq!(
+        unsafe {
+            libc::flock(
+                std::os::fd::AsRawFd::as_raw_fd(&claim),
+                libc::LOCK_EX | libc::LOCK_NB,
+            )
+        },
+        0
+    );
+    let run = |k: usize| {
+        let o = out(&format!("placed-{k}"));
+        let _ = std::fs::remove_dir_all(&o);
+        let r = hil_run(&file, &o)
+            .env("XDG_RUNTIME_DIR", &xdg)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
+        (o, String::from_utf8_lossy(&r.stdout).into_owned())
+    };
+    let (o, stdout) = run(0);
+    assert!(!placed(&o), "{stdout}");
+    assert!(!stdout.contains("placed:"), "{stdout}");
+    drop(claim);
+    let (o, stdout) = run(1);
+    let two_cores = allowed_cores().len() == 2;
+    assert_eq!(placed(&o), two_cores, "{stdout}");
+    assert_eq!(
+        stdout.contains("\n  placed: plant on core"),
+        two_cores,
+        "{stdout}"
+    );
+}
+
 fn assert_same_run(name: &str, a: &Path, b: &Path) {
     let dirs = [a, b];
     let read = |d: &Path, f: &str| std::fs::read(d.join(f)).ok();
@@ -465,7 +579,7 @@ fn assert_same_run(name: &str, a: &Path, b: &Path) {
         let mut m: serde_json::Value =
             serde_json::from_slice(&read(d, "metrics.json").unwrap()).unwrap();
         let o = m.as_object_mut().unwrap();
-        for k in ["bus", "wall_time_s", "real_time_factor"] {
+        for k in ["bus", "wall_time_s", "real_time_factor", "cores"] {
             assert!(o.remove(k).is_some(), "{k}");
         }
         o["metrics"].as_object_mut().unwrap().retain(|k, _| {

@@ -119,6 +119,12 @@ struct RunArgs {
     /// Parallel runs (default: the cores; 1 with --bus or --spawn).
     #[arg(short = 'j', long)]
     jobs: Option<usize>,
+    /// Leave the processes of a lockstep run to the scheduler. By default, when one run at a
+    /// time goes on a machine of two cores, the plant gets one core and the controller and the
+    /// recorder the other (the controller joins the plant while the recorder works through a
+    /// batch): faster, see the README.
+    #[arg(long)]
+    no_pin: bool,
 }
 
 /// The arguments of `hil campaign`.
@@ -672,6 +678,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         without_faults,
         shard,
         jobs,
+        no_pin,
     } = args;
     let files = match (scenario, all) {
         (Some(p), false) => vec![p],
@@ -732,6 +739,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
                 spawn,
                 connect: connect.clone(),
                 progress: jobs == 1,
+                pin_cores: jobs.min(n) == 1 && !no_pin,
             };
             let o = run_runtime(spawn || connect.is_some())?
                 .block_on(run(sc, &opts))

@@ -1,6 +1,7 @@
 //! The runner's children: the `controller` and `plant-emulator` processes, how they are
 //! started (argv from the scenario), killed, restarted and reaped.
 
+use super::cores::Layout;
 use crate::scenario::{Process, Scenario};
 use anyhow::{bail, Context};
 use can_protocol::BusSpec;
@@ -27,6 +28,8 @@ pub(super) struct Children {
     procs: [Option<Child>; 2],
     logs: [PathBuf; 2],
     killed: [bool; 2],
+    /// Where the children run, when the run places them ([`Children::place`]).
+    layout: Option<Layout>,
 }
 
 impl Children {
@@ -95,6 +98,9 @@ impl Children {
         let child = cmd
             .spawn()
             .with_context(|| format!("starting {}", exe.display()))?;
+        if let (Some(l), Process::Plant) = (&self.layout, p) {
+            l.place_plant(child.id());
+        }
         self.procs[k] = Some(child);
         self.killed[k] = false;
         Ok(())
@@ -128,6 +134,43 @@ impl Children {
         }
     }
     /// Whether the timeline killed `p` (and has not restarted it).
+    /// The process id of a child that was started (it may have exited since).
+    fn pid(&self, p: Process) -> Option<u32> {
+        self.procs[Self::idx(p)].as_ref().map(|c| c.id())
+    }
+
+    /// Place the children from now on (before they start: they inherit the recorder's core,
+    /// and the plant is moved to its own as it starts).
+    pub(super) fn place(&mut self, layout: Layout) {
+        self.layout = Some(layout);
+    }
+
+    /// Whether the children are placed.
+    pub(super) fn placed(&self) -> bool {
+        self.layout.is_some()
+    }
+
+    /// Where the children run, in words (`None` when the scheduler places them).
+    pub(super) fn cores(&self) -> Option<String> {
+        self.layout.as_ref().map(Layout::describe)
+    }
+
+    /// The recorder starts a batch: under a layout the controller joins the plant's core.
+    pub(super) fn batch_begins(&mut self) {
+        let pid = self.pid(Process::Controller);
+        if let Some(l) = &mut self.layout {
+            l.batch_begins(pid);
+        }
+    }
+
+    /// The recorder has recorded everything: under a layout the controller goes back.
+    pub(super) fn batch_ends(&mut self) {
+        let pid = self.pid(Process::Controller);
+        if let Some(l) = &mut self.layout {
+            l.batch_ends(pid);
+        }
+    }
+
     pub(super) fn killed(&self, p: Process) -> bool {
         self.killed[Self::idx(p)]
     }
@@ -265,6 +308,7 @@ impl Children {
                 out.join("plant.stderr.log"),
             ],
             killed: [false, false],
+            layout: None,
         };
         for l in &kids.logs {
             let _ = std::fs::remove_file(l);

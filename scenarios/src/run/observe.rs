@@ -118,6 +118,8 @@ pub async fn observe(
         sim_time_s: sim,
         wall_time_s: wall,
         real_time_factor: sim / wall.max(1e-9),
+        // An observer starts no process.
+        cores: None,
         loop_cpu_s: 0.0,
         metrics: metrics_all,
         checks: Vec::new(),

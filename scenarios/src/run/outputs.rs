@@ -72,6 +72,9 @@ pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
         "  {:.2} s simulated in {:.2} s ({:.1}× real time), {} frames on {}, end: {}",
         o.sim_time_s, o.wall_time_s, o.real_time_factor, o.frames, o.bus, o.end
     )?;
+    if let Some(c) = &o.cores {
+        writeln!(w, "  placed: {c}")?;
+    }
     for c in &o.checks {
         writeln!(
             w,
