@@ -341,6 +341,8 @@ async fn supervise(
 ) -> anyhow::Result<RunEnd> {
     // Children are looked at this often (each look is a system call per child).
     let mut kids_seen = Instant::now() - Duration::from_secs(1);
+    // The first look at the cores at once: it starts the first watch's window.
+    let mut cores_seen = Instant::now() - cores::WATCH_EVERY;
     let mut last_progress = Instant::now();
     let mut sim_moved = (0.0f64, Instant::now());
     // The plant exited: how the run ended, once what it sent before is all recorded (a
@@ -373,6 +375,10 @@ async fn supervise(
                 if let Some(end) = watch_children(kids, cap, &mut plant_gone) {
                     return Ok(end);
                 }
+            }
+            if kids.placed() && now - cores_seen >= cores::WATCH_EVERY {
+                cores_seen = now;
+                kids.watch_layout(cap.sim);
             }
             // Heartbeat with the acknowledged time (pacing), also while waiting for the start.
             pacer.keep_alive(host, cap.started).await?;

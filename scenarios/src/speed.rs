@@ -56,22 +56,52 @@ pub struct Way {
     pub simulates: bool,
 }
 
+/// The first eight times of a `/proc/stat` CPU line (`cpu` or `cpuN`), in clock ticks: user
+/// nice system idle iowait irq softirq steal (guest time is counted in user already).
+fn stat_line(line: &str) -> Option<(&str, [u64; 8])> {
+    let mut fields = line.split_whitespace();
+    let name = fields.next()?;
+    let mut v = [0u64; 8];
+    for x in &mut v {
+        *x = fields.next()?.parse().ok()?;
+    }
+    Some((name, v))
+}
+
 /// The aggregate CPU times of `/proc/stat`'s first line, in clock ticks: (steal, all).
 fn cpu_ticks(stat: &str) -> Option<(u64, u64)> {
-    let line = stat.lines().next()?;
-    let mut fields = line.split_whitespace();
-    if fields.next()? != "cpu" {
-        return None;
+    match stat_line(stat.lines().next()?)? {
+        ("cpu", v) => Some((v[7], v.iter().sum())),
+        _ => None,
     }
-    // user nice system idle iowait irq softirq steal (guest time is counted in user already).
-    let v: Vec<u64> = fields
-        .take(8)
-        .map(|f| f.parse().ok())
-        .collect::<Option<_>>()?;
-    if v.len() < 8 {
-        return None;
+}
+
+/// The time the given cores ran tasks (user, nice and system: not interrupts, idle or steal)
+/// in `/proc/stat`, in clock ticks; `None` when a core's line is missing.
+pub(crate) fn busy_ticks(stat: &str, cores: &[usize]) -> Option<u64> {
+    let mut sum = 0;
+    for &c in cores {
+        let name = format!("cpu{c}");
+        let v = stat
+            .lines()
+            .filter_map(stat_line)
+            .find(|(n, _)| *n == name)?
+            .1;
+        sum += v[0] + v[1] + v[2];
     }
-    Some((v[7], v.iter().sum()))
+    Some(sum)
+}
+
+/// The CPU time process `pid` (all its threads) has used, user and system, in clock ticks
+/// (`/proc/PID/stat` fields 14 and 15; `None` once it is gone).
+pub(crate) fn process_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The name in brackets may hold spaces and brackets: the fields follow the last ')'.
+    let rest = stat.rsplit_once(')')?.1;
+    let mut f = rest.split_whitespace().skip(11);
+    let user: u64 = f.next()?.parse().ok()?;
+    let system: u64 = f.next()?.parse().ok()?;
+    Some(user + system)
 }
 
 /// This machine's CPU ticks now ([`cpu_ticks`] of `/proc/stat`).
@@ -319,6 +349,29 @@ mod tests {
         assert_eq!(cpu_ticks("cpu 1 2 3\n"), None);
         assert_eq!(steal_between(cpu_ticks(a), cpu_ticks(a)), None);
         assert_eq!(steal_between(None, cpu_ticks(a)), None);
+    }
+
+    #[test]
+    fn busy_ticks_of_some_cores_and_a_process_s_ticks() {
+        // user + nice + system of the cores asked for, by hand: cpu0 50+0+25, cpu2 7+1+2.
+        let s = "cpu  100 0 50 800 10 0 5 20 0 0\ncpu0 50 0 25 400 5 3 2 10 0 0\n\
+                 cpu1 40 0 20 300 5 0 2 10 0 0\ncpu2 7 1 2 100 0 9 9 0 0 0\n";
+        assert_eq!(busy_ticks(s, &[0]), Some(75));
+        assert_eq!(busy_ticks(s, &[0, 2]), Some(85));
+        assert_eq!(busy_ticks(s, &[3]), None);
+        // This process's ticks against getrusage's CPU time (an independent count), after
+        // 200 ms of work: the same within a few ticks.
+        let t = std::time::Instant::now();
+        let mut x = 0u64;
+        while t.elapsed() < std::time::Duration::from_millis(200) {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+        let ticks = process_ticks(std::process::id()).unwrap() as f64;
+        // SAFETY: sysconf has no preconditions.
+        let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+        let own = cpu_times().0 * hz;
+        assert!((ticks - own).abs() <= 3.0, "{ticks} ticks, getrusage {own}");
+        assert_eq!(process_ticks(u32::MAX), None);
     }
 
     #[test]

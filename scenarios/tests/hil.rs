@@ -485,19 +485,24 @@ fn placed_as(dir: &Path) -> serde_json::Value {
     m["cores"].clone()
 }
 
-/// Whether the run placed its processes, and if so the plant apart from the other two.
+/// Whether the run placed its processes, and if so the plant apart from the other two (for
+/// all the run, or until other processes crowded the cores: tests run beside each other).
 fn placed(dir: &Path) -> bool {
     match placed_as(dir) {
         serde_json::Value::Null => false,
         serde_json::Value::String(s) => {
             let c = allowed_cores();
-            assert_eq!(
-                s,
-                format!(
-                    "plant on core {}, controller and recorder on core {} (the controller on \
-                     core {} while the recorder works through a batch)",
-                    c[0], c[1], c[0]
-                )
+            let layout = format!(
+                "plant on core {}, controller and recorder on core {} (the controller on core {} \
+                 while the recorder works through a batch)",
+                c[0], c[1], c[0]
+            );
+            let rest = s
+                .strip_prefix(&layout)
+                .unwrap_or_else(|| panic!("cores: {s}"));
+            assert!(
+                rest.is_empty() || rest.contains(", then left to the scheduler (other processes"),
+                "cores: {s}"
             );
             true
         }
@@ -508,7 +513,8 @@ fn placed(dir: &Path) -> bool {
 #[test]
 fn one_run_at_a_time_is_placed() {
     // While a run holds the claim (here the test holds it, as a placed run would), another
-    // lockstep run is left to the scheduler; once it is free, a run on two cores is placed.
+    // lockstep run is left to the scheduler; once it is free, a run on two cores is placed,
+    // and a placed run that finds another busy process on its cores gives its layout up.
     let file = root().join("scenarios/catalog/liftoff.toml");
     let xdg = private_runtime_dir("placed");
     let base = xdg.join("amb-hil");
@@ -546,6 +552,31 @@ fn one_run_at_a_time_is_placed() {
         two_cores,
         "{stdout}"
     );
+    // A busy process beside a placed run (here `yes`): the run gives its layout up and says
+    // when and why.
+    struct Busy(std::process::Child);
+    impl Drop for Busy {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let _busy = Busy(
+        Command::new("yes")
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let (o, stdout) = run(2);
+    assert_eq!(placed(&o), two_cores, "{stdout}");
+    if two_cores {
+        let cores = placed_as(&o);
+        let s = cores.as_str().unwrap();
+        assert!(
+            s.contains(" s, then left to the scheduler (other processes took "),
+            "{s}"
+        );
+    }
 }
 
 fn assert_same_run(name: &str, a: &Path, b: &Path) {

@@ -30,6 +30,8 @@ pub(super) struct Children {
     killed: [bool; 2],
     /// Where the children run, when the run places them ([`Children::place`]).
     layout: Option<Layout>,
+    /// How they were placed, once the layout was given up (it is dropped then), and why.
+    given_up: Option<String>,
 }
 
 impl Children {
@@ -150,9 +152,33 @@ impl Children {
         self.layout.is_some()
     }
 
-    /// Where the children run, in words (`None` when the scheduler places them).
+    /// Where the children ran, in words (`None` when the scheduler placed them).
     pub(super) fn cores(&self) -> Option<String> {
-        self.layout.as_ref().map(Layout::describe)
+        self.given_up
+            .clone()
+            .or_else(|| self.layout.as_ref().map(Layout::describe))
+    }
+
+    /// Under a layout, look at what else runs on its cores (every [`super::cores::WATCH_EVERY`]);
+    /// when other processes crowd them, give the layout up for the rest of the run (at
+    /// simulated time `sim`, s): every process may run on both cores again.
+    pub(super) fn watch_layout(&mut self, sim: f64) {
+        let mut pids = vec![std::process::id()];
+        pids.extend(self.procs.iter().flatten().map(Child::id));
+        let Some(l) = &mut self.layout else {
+            return;
+        };
+        if let Some(share) = l.watch(&pids) {
+            l.give_up(&pids);
+            self.given_up = Some(format!(
+                "{} until t = {sim:.3} s, then left to the scheduler (other processes took \
+                 {:.0} % of a core)",
+                l.describe(),
+                100.0 * share
+            ));
+            tracing::warn!("{}", self.given_up.as_deref().unwrap_or_default());
+            self.layout = None;
+        }
     }
 
     /// The recorder starts a batch: under a layout the controller joins the plant's core.
@@ -309,6 +335,7 @@ impl Children {
             ],
             killed: [false, false],
             layout: None,
+            given_up: None,
         };
         for l in &kids.logs {
             let _ = std::fs::remove_file(l);

@@ -12,6 +12,13 @@
 //! of its own, without yielding to anybody. docs/architecture.md §5 and the README ("How fast
 //! lockstep runs here") have the figures.
 //!
+//! A placed process cannot move away from a busy core, and a spinning one that yields hands
+//! its core to any other busy process for a whole scheduler slice: with one `yes` beside it,
+//! a placed paper run went at 0.1–0.2× real time where the scheduler's layout kept 6–10×. So
+//! the runner watches the two cores ([`Layout::watch`]): when other processes take more than
+//! [`FOREIGN_LIMIT`] of a core over two looks in a row, it gives the layout up for the rest
+//! of the run and leaves every process to the scheduler again.
+//!
 //! One placed run at a time per user: a run places its processes only while it holds an
 //! exclusive `flock` on `placed.lock` in the local buses' directory; a second run started
 //! meanwhile (another terminal, a test beside it) is left to the scheduler, as it would crowd
@@ -28,6 +35,15 @@ use std::time::Duration;
 /// 2 ms 18.1×, 4 ms 17.5× (the scheduler's layout 15.05× in the same rounds).
 pub(super) const BATCH_GAP: Duration = Duration::from_millis(2);
 
+/// How often the runner looks at what runs on the two cores besides the run.
+pub(super) const WATCH_EVERY: Duration = Duration::from_millis(200);
+
+/// The share of one core that other processes may take over a look before the layout is given
+/// up (at two looks in a row). The kernel counts the cores' time in ticks of 10 ms, each
+/// process's apart, so a placed run alone here reads from −15 to +20 % at a look of 200 ms
+/// (three paper runs of 30 s simulated); one busy process beside it takes 88–91 %.
+const FOREIGN_LIMIT: f64 = 0.4;
+
 /// The cores of a lockstep run's processes on a machine of two (see the module's text).
 pub(super) struct Layout {
     /// The plant's core.
@@ -42,6 +58,10 @@ pub(super) struct Layout {
     in_batch: bool,
     /// `placed.lock`, locked while this run is placed (closed last: see Drop).
     _claim: std::fs::File,
+    /// The last look at the cores: when, their busy ticks, and each of our processes' ticks.
+    last_look: Option<Look>,
+    /// Looks in a row that found other processes over [`FOREIGN_LIMIT`].
+    crowded: u32,
 }
 
 impl Layout {
@@ -68,7 +88,55 @@ impl Layout {
             before,
             in_batch: false,
             _claim: claim,
+            last_look: None,
+            crowded: 0,
         })
+    }
+
+    /// Look at the two cores (`pids`: every process of the run, the runner's own included):
+    /// the share of a core that other processes took since the last look, once it has been
+    /// over [`FOREIGN_LIMIT`] at two looks in a row (then the layout should be given up). The
+    /// first look, and one after a process started or ended, only sets the next one's start.
+    pub(super) fn watch(&mut self, pids: &[u32]) -> Option<f64> {
+        let now = Look::take(&[self.plant, self.shared], pids)?;
+        let last = self.last_look.replace(now.clone())?;
+        let same = last
+            .ours
+            .iter()
+            .map(|o| o.0)
+            .eq(now.ours.iter().map(|o| o.0));
+        if !same {
+            self.crowded = 0;
+            return None;
+        }
+        // SAFETY: sysconf has no preconditions.
+        let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+        let ticks = (now.at - last.at).as_secs_f64() * hz;
+        let ours: u64 = now
+            .ours
+            .iter()
+            .zip(&last.ours)
+            .map(|(n, l)| n.1.saturating_sub(l.1))
+            .sum();
+        let foreign = now.busy.saturating_sub(last.busy) as f64 - ours as f64;
+        let share = foreign / ticks.max(1.0);
+        tracing::debug!(
+            "other processes on the run's cores: {:.0} % of a core",
+            100.0 * share
+        );
+        self.crowded = if share > FOREIGN_LIMIT {
+            self.crowded + 1
+        } else {
+            0
+        };
+        (self.crowded >= 2).then_some(share)
+    }
+
+    /// Give the layout up: every process of the run (`pids`) may run on both cores again.
+    pub(super) fn give_up(&mut self, pids: &[u32]) {
+        for &p in pids {
+            let _ = rt::set_process_affinity(p, &self.before);
+        }
     }
 
     /// The layout in words, for `metrics.json` and the summary.
@@ -109,6 +177,29 @@ impl Layout {
             // an error.
             let _ = rt::set_process_affinity(pid, &[core]);
         }
+    }
+}
+
+/// What [`Layout::watch`] reads at a look.
+#[derive(Clone)]
+struct Look {
+    at: std::time::Instant,
+    /// The two cores' busy ticks (`speed::busy_ticks`).
+    busy: u64,
+    /// Each of our processes that is still there, with its ticks (`speed::process_ticks`).
+    ours: Vec<(u32, u64)>,
+}
+
+impl Look {
+    fn take(cores: &[usize], pids: &[u32]) -> Option<Look> {
+        let at = std::time::Instant::now();
+        let stat = std::fs::read_to_string("/proc/stat").ok()?;
+        let busy = crate::speed::busy_ticks(&stat, cores)?;
+        let ours = pids
+            .iter()
+            .filter_map(|&p| crate::speed::process_ticks(p).map(|t| (p, t)))
+            .collect();
+        Some(Look { at, busy, ours })
     }
 }
 
