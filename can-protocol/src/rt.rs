@@ -179,7 +179,7 @@ pub fn allowed_core_list() -> Vec<usize> {
     }
 }
 
-/// The cores this process may run on (`sched_getaffinity`), as `0-1` / `0,2,3`.
+/// The cores the calling thread may run on (`sched_getaffinity`), as `0-1` / `0,2,3`.
 pub fn allowed_cores() -> String {
     let cores = allowed_core_list();
     if cores.is_empty() {
@@ -469,8 +469,14 @@ mod tests {
         assert_eq!(allowed_core_list(), cores);
         child.kill().unwrap();
         child.wait().unwrap();
-        // A process that is gone, and a core that does not exist, are errors.
-        assert!(set_process_affinity(pid, &cores[..1]).is_err());
+        // A process that cannot exist (above the kernel's largest pid: one that is gone might
+        // be taken again by then), and a core that does not exist, are errors.
+        let pid_max: u32 = std::fs::read_to_string("/proc/sys/kernel/pid_max")
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        assert!(set_process_affinity(pid_max + 1, &cores[..1]).is_err());
         assert!(set_affinity(0, &[libc::CPU_SETSIZE as usize]).is_err());
         assert!(set_affinity(0, &[]).is_err());
         assert_eq!(allowed_core_list(), cores);

@@ -290,6 +290,8 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             n == name
         });
     }
+    // The processes are gone: the recorder's thread gets its cores back and the claim is free.
+    kids.unplace();
     let ran = Ran {
         bus: bus.to_string(),
         wall,
@@ -530,8 +532,6 @@ fn progress_line(sc: &Scenario, cap: &Capture, wall0: Instant) {
     );
 }
 
-/// After the processes are gone: the static parts of the recording, the metrics and checks,
-/// and the outputs (`metrics.json`, `junit.xml`, `sensitivity.csv`).
 /// What a run's outcome takes from the run beside its capture.
 struct Ran {
     /// The bus, as `metrics.json` names it.
@@ -542,6 +542,8 @@ struct Ran {
     cores: Option<String>,
 }
 
+/// After the processes are gone: the static parts of the recording, the metrics and checks,
+/// and the outputs (`metrics.json`, `junit.xml`, `sensitivity.csv`).
 fn finish(
     sc: &Scenario,
     out: &Path,

@@ -369,9 +369,9 @@ fn lockstep_runs_write_byte_identical_logs() {
     // (every frame on the bus, the runner's own included) and surface.csv byte for byte, and
     // metrics.json equal but for the fields that are wall time, name this run's private bus
     // or say where its processes ran, by definition (README, "Repeatability"). The first run
-    // is placed on the cores where this machine has two (its own buses' directory: no other
-    // test's run holds the claim), the second is left to the scheduler (`--no-pin`).
-    let two_cores = allowed_cores().len() == 2;
+    // is placed on two cores (a claim of its own: no other test's run holds it), the second is
+    // left to the scheduler (`--no-pin`).
+    let cores = two_cores();
     for name in ["liftoff", "fault_sensor_stuck", "paper_compensated"] {
         let file = root()
             .join("scenarios/catalog")
@@ -382,19 +382,16 @@ fn lockstep_runs_write_byte_identical_logs() {
                 let _ = std::fs::remove_dir_all(&o);
                 let mut c = hil_run(&file, &o);
                 if k == 0 {
-                    c.env(
-                        "XDG_RUNTIME_DIR",
-                        private_runtime_dir(&format!("id-{name}")),
-                    );
+                    placeable(&mut c, &o.with_extension("lock"), cores);
                 } else {
                     c.arg("--no-pin");
                 }
                 let r = c.output().unwrap();
                 assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
-                let placed = placed(&o);
+                let placed = placed(&o, cores);
                 assert_eq!(
                     placed,
-                    two_cores && k == 0,
+                    cores.is_some() && k == 0,
                     "{name} run {k}: {:?}",
                     placed_as(&o)
                 );
@@ -450,32 +447,45 @@ fn lockstep_runs_write_byte_identical_logs() {
     }
 }
 
-/// Two runs of scenario `name`, written to `a` and `b`, are the same: bus.log (every frame
-/// on the bus, the runner's own included) and surface.csv byte for byte, metrics.json equal
-/// but for the fields that are wall time or name the run's private bus by definition.
-/// The cores this test process may use, from the kernel's `Cpus_allowed_list` ("0-1,4").
-fn allowed_cores() -> Vec<usize> {
+/// The first two cores this test process may use, from the kernel's `Cpus_allowed_list`
+/// ("0-1,4"); `None` on a machine of one.
+fn two_cores() -> Option<[usize; 2]> {
     let text = std::fs::read_to_string("/proc/self/status").unwrap();
     let list = text
         .lines()
         .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
         .unwrap()
         .trim();
-    list.split(',')
+    let cores: Vec<usize> = list
+        .split(',')
         .flat_map(|r| {
             let (a, b) = r.split_once('-').unwrap_or((r, r));
             a.parse::<usize>().unwrap()..=b.parse::<usize>().unwrap()
         })
-        .collect()
+        .collect();
+    (cores.len() >= 2).then(|| [cores[0], cores[1]])
 }
 
-/// A runtime directory of this test's own (`XDG_RUNTIME_DIR`: its local buses and the claim
-/// on placing a run's processes live under it).
-fn private_runtime_dir(name: &str) -> PathBuf {
-    let d = out(&format!("xdg-{name}"));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// Make `hil` a run that places its processes: on two cores only (so that a machine with more
+/// places too), with a claim file of its own (`AMB_HIL_PLACED_LOCK`).
+fn placeable(c: &mut Command, claim: &Path, cores: Option<[usize; 2]>) {
+    use std::os::unix::process::CommandExt;
+    c.env("AMB_HIL_PLACED_LOCK", claim);
+    if let Some([a, b]) = cores {
+        // SAFETY: between fork and exec only sched_setaffinity on the child itself, with a
+        // set built on its stack (async-signal-safe).
+        unsafe {
+            c.pre_exec(move || {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(a, &mut set);
+                libc::CPU_SET(b, &mut set);
+                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
 }
 
 /// What a run's metrics.json says of where its processes ran.
@@ -485,23 +495,23 @@ fn placed_as(dir: &Path) -> serde_json::Value {
     m["cores"].clone()
 }
 
-/// Whether the run placed its processes, and if so the plant apart from the other two (for
-/// all the run, or until other processes crowded the cores: tests run beside each other).
-fn placed(dir: &Path) -> bool {
+/// Whether the run placed its processes, and if so the plant on the first of `cores` and the
+/// other two on the second (for all the run, or until other processes crowded the cores:
+/// tests run beside each other).
+fn placed(dir: &Path, cores: Option<[usize; 2]>) -> bool {
     match placed_as(dir) {
         serde_json::Value::Null => false,
         serde_json::Value::String(s) => {
-            let c = allowed_cores();
+            let [a, b] = cores.expect("placed on a machine of one core");
             let layout = format!(
-                "plant on core {}, controller and recorder on core {} (the controller on core {} \
-                 while the recorder works through a batch)",
-                c[0], c[1], c[0]
+                "plant on core {a}, controller and recorder on core {b} (the controller on core \
+                 {a} while the recorder works through a batch)"
             );
             let rest = s
                 .strip_prefix(&layout)
                 .unwrap_or_else(|| panic!("cores: {s}"));
             assert!(
-                rest.is_empty() || rest.contains(", then left to the scheduler (other processes"),
+                rest.is_empty() || rest.starts_with("; given up at t = "),
                 "cores: {s}"
             );
             true
@@ -515,11 +525,11 @@ fn one_run_at_a_time_is_placed() {
     // While a run holds the claim (here the test holds it, as a placed run would), another
     // lockstep run is left to the scheduler; once it is free, a run on two cores is placed,
     // and a placed run that finds another busy process on its cores gives its layout up.
-    let file = root().join("scenarios/catalog/liftoff.toml");
-    let xdg = private_runtime_dir("placed");
-    let base = xdg.join("amb-hil");
-    std::fs::create_dir_all(&base).unwrap();
-    let claim = std::fs::File::create(base.join("placed.lock")).unwrap();
+    let cores = two_cores();
+    let dir = out("placed");
+    std::fs::create_dir_all(&dir).unwrap();
+    let lock = dir.join("claim.lock");
+    let claim = std::fs::File::create(&lock).unwrap();
     // SAFETY: flock on a descriptor this test owns.
     assert_eq!(
         unsafe {
@@ -530,30 +540,32 @@ fn one_run_at_a_time_is_placed() {
         },
         0
     );
-    let run = |k: usize| {
-        let o = out(&format!("placed-{k}"));
-        let _ = std::fs::remove_dir_all(&o);
-        let r = hil_run(&file, &o)
-            .env("XDG_RUNTIME_DIR", &xdg)
-            .output()
-            .unwrap();
+    let run = |k: usize, scenario: &str| {
+        let o = dir.join(format!("run-{k}"));
+        let file = root().join(format!("scenarios/catalog/{scenario}.toml"));
+        let mut c = hil_run(&file, &o);
+        placeable(&mut c, &lock, cores);
+        let r = c.output().unwrap();
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
         (o, String::from_utf8_lossy(&r.stdout).into_owned())
     };
-    let (o, stdout) = run(0);
-    assert!(!placed(&o), "{stdout}");
+    let (o, stdout) = run(0, "liftoff");
+    assert!(!placed(&o, cores), "{stdout}");
     assert!(!stdout.contains("placed:"), "{stdout}");
     drop(claim);
-    let (o, stdout) = run(1);
-    let two_cores = allowed_cores().len() == 2;
-    assert_eq!(placed(&o), two_cores, "{stdout}");
+    let (o, stdout) = run(1, "liftoff");
+    assert_eq!(placed(&o, cores), cores.is_some(), "{stdout}");
     assert_eq!(
         stdout.contains("\n  placed: plant on core"),
-        two_cores,
+        cores.is_some(),
         "{stdout}"
     );
-    // A busy process beside a placed run (here `yes`): the run gives its layout up and says
-    // when and why.
+    let Some([a, b]) = cores else {
+        return;
+    };
+    // A busy process on the two cores (here `yes`) beside a placed run of the paper scenario
+    // (0.7 s and more of wall time, the watch's verdict comes after 0.4 s): the run gives its
+    // layout up and says when and why.
     struct Busy(std::process::Child);
     impl Drop for Busy {
         fn drop(&mut self) {
@@ -562,23 +574,24 @@ fn one_run_at_a_time_is_placed() {
         }
     }
     let _busy = Busy(
-        Command::new("yes")
+        Command::new("taskset")
+            .args(["-c", &format!("{a},{b}"), "yes"])
             .stdout(std::process::Stdio::null())
             .spawn()
             .unwrap(),
     );
-    let (o, stdout) = run(2);
-    assert_eq!(placed(&o), two_cores, "{stdout}");
-    if two_cores {
-        let cores = placed_as(&o);
-        let s = cores.as_str().unwrap();
-        assert!(
-            s.contains(" s, then left to the scheduler (other processes took "),
-            "{s}"
-        );
-    }
+    let (o, stdout) = run(2, "paper_compensated");
+    assert!(placed(&o, cores), "{stdout}");
+    let cores = placed_as(&o);
+    let s = cores.as_str().unwrap();
+    assert!(s.contains("; given up at t = "), "{s}");
+    assert!(s.contains(" s, other processes taking "), "{s}");
 }
 
+/// Two runs of scenario `name`, written to `a` and `b`, are the same: bus.log (every frame
+/// on the bus, the runner's own included) and surface.csv byte for byte, metrics.json equal
+/// but for the fields that are wall time, name the run's private bus or say where its
+/// processes ran, by definition.
 fn assert_same_run(name: &str, a: &Path, b: &Path) {
     let dirs = [a, b];
     let read = |d: &Path, f: &str| std::fs::read(d.join(f)).ok();

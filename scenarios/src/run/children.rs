@@ -30,8 +30,9 @@ pub(super) struct Children {
     killed: [bool; 2],
     /// Where the children run, when the run places them ([`Children::place`]).
     layout: Option<Layout>,
-    /// How they were placed, once the layout was given up (it is dropped then), and why.
-    given_up: Option<String>,
+    /// How they were placed, in words (`metrics.json`'s `cores`): kept when the layout is
+    /// let go (given up, or at the end of the run).
+    placed_as: Option<String>,
 }
 
 impl Children {
@@ -100,11 +101,19 @@ impl Children {
         let child = cmd
             .spawn()
             .with_context(|| format!("starting {}", exe.display()))?;
-        if let (Some(l), Process::Plant) = (&self.layout, p) {
-            l.place_plant(child.id());
-        }
+        let pid = child.id();
         self.procs[k] = Some(child);
         self.killed[k] = false;
+        if let Some(l) = &self.layout {
+            if let Err(e) = l.place_child(pid, p == Process::Plant) {
+                let who = if p == Process::Plant {
+                    "plant"
+                } else {
+                    "controller"
+                };
+                self.give_up(&format!("at its start: placing the {who} failed: {e}"));
+            }
+        }
         Ok(())
     }
     pub(super) fn kill(&mut self, p: Process) {
@@ -135,7 +144,6 @@ impl Children {
             std::thread::sleep(Duration::from_millis(10));
         }
     }
-    /// Whether the timeline killed `p` (and has not restarted it).
     /// The process id of a child that was started (it may have exited since).
     fn pid(&self, p: Process) -> Option<u32> {
         self.procs[Self::idx(p)].as_ref().map(|c| c.id())
@@ -144,7 +152,14 @@ impl Children {
     /// Place the children from now on (before they start: they inherit the recorder's core,
     /// and the plant is moved to its own as it starts).
     pub(super) fn place(&mut self, layout: Layout) {
+        self.placed_as = Some(layout.describe());
         self.layout = Some(layout);
+    }
+
+    /// The run's processes are done with: let the layout go (the recorder's thread gets its
+    /// cores back, and the claim is free for the next run), keeping its description.
+    pub(super) fn unplace(&mut self) {
+        self.layout = None;
     }
 
     /// Whether the children are placed.
@@ -154,9 +169,20 @@ impl Children {
 
     /// Where the children ran, in words (`None` when the scheduler placed them).
     pub(super) fn cores(&self) -> Option<String> {
-        self.given_up
-            .clone()
-            .or_else(|| self.layout.as_ref().map(Layout::describe))
+        self.placed_as.clone()
+    }
+
+    /// Give the layout up for the rest of the run, saying why (at what simulated time): every
+    /// process of the run may use both cores again.
+    fn give_up(&mut self, why: &str) {
+        let mut pids = vec![std::process::id()];
+        pids.extend(self.procs.iter().flatten().map(Child::id));
+        if let Some(l) = self.layout.take() {
+            l.give_up(&pids);
+            let text = format!("{}; given up {why}", l.describe());
+            tracing::warn!("{text}");
+            self.placed_as = Some(text);
+        }
     }
 
     /// Under a layout, look at what else runs on its cores (every [`super::cores::WATCH_EVERY`]);
@@ -169,15 +195,11 @@ impl Children {
             return;
         };
         if let Some(share) = l.watch(&pids) {
-            l.give_up(&pids);
-            self.given_up = Some(format!(
-                "{} until t = {sim:.3} s, then left to the scheduler (other processes took \
-                 {:.0} % of a core)",
-                l.describe(),
+            self.give_up(&format!(
+                "at t = {sim:.3} s, other processes taking {:.0} % of a core: left to the \
+                 scheduler from then on",
                 100.0 * share
             ));
-            tracing::warn!("{}", self.given_up.as_deref().unwrap_or_default());
-            self.layout = None;
         }
     }
 
@@ -197,6 +219,7 @@ impl Children {
         }
     }
 
+    /// Whether the timeline killed `p` (and has not restarted it).
     pub(super) fn killed(&self, p: Process) -> bool {
         self.killed[Self::idx(p)]
     }
@@ -335,7 +358,7 @@ impl Children {
             ],
             killed: [false, false],
             layout: None,
-            given_up: None,
+            placed_as: None,
         };
         for l in &kids.logs {
             let _ = std::fs::remove_file(l);
