@@ -49,7 +49,7 @@ const FOREIGN_LIMIT: f64 = 0.4;
 /// else `amb-hil-placed.lock` in `/dev/shm` (or the temporary directory), the same for every
 /// user of the machine.
 pub fn claim_path() -> std::path::PathBuf {
-    if let Some(p) = std::env::var_os("AMB_HIL_PLACED_LOCK") {
+    if let Some(p) = std::env::var_os("AMB_HIL_PLACED_LOCK").filter(|p| !p.is_empty()) {
         return p.into();
     }
     let dir = std::path::Path::new("/dev/shm");
@@ -265,7 +265,7 @@ fn claim() -> Option<std::fs::File> {
     let path = claim_path();
     let left = |why: String| {
         tracing::warn!(
-            "the run's processes are left to the scheduler: {}: {why}",
+            "the run's processes are left to the scheduler: the claim on the cores, {}: {why}",
             path.display()
         );
         None
@@ -288,10 +288,13 @@ fn claim() -> Option<std::fs::File> {
         Ok(f) => f,
         Err(e) => return left(e.to_string()),
     };
-    if let Ok(md) = f.metadata() {
-        if md.permissions().mode() & 0o044 != 0o044 {
+    match f.metadata() {
+        Ok(md) if !md.is_file() => return left("not a regular file".into()),
+        Ok(md) if md.permissions().mode() & 0o044 != 0o044 => {
             let _ = f.set_permissions(std::fs::Permissions::from_mode(0o644));
         }
+        Ok(_) => {}
+        Err(e) => return left(e.to_string()),
     }
     // SAFETY: flock on a descriptor this function owns; no memory is passed.
     if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
