@@ -86,6 +86,25 @@ impl Pacer {
         p
     }
 
+    /// Where the plant is held, when the acknowledgement sent is the hold of the next event:
+    /// the start of the last period the plant runs under it (the telemetry that fires the
+    /// event). `None` when the plant is not held.
+    pub(super) fn held_at(&self) -> Option<f64> {
+        let e = self.timeline.get(self.next_event)?;
+        let (ack, last) = hold_point(e.at, self.period);
+        (!self.restarting && (self.ack - ack).abs() < 1e-9).then_some(last)
+    }
+
+    /// Whether the bus loses no frame ([`Pacer::new`]'s `lossless`).
+    pub(super) fn lossless(&self) -> bool {
+        self.lossless
+    }
+
+    /// The control period, s.
+    pub(super) fn period(&self) -> f64 {
+        self.period
+    }
+
     /// The acknowledgement that holds the plant for event `k` (∞ past the last event).
     fn hold_ack(&self, k: usize) -> f64 {
         self.timeline
@@ -310,7 +329,30 @@ async fn do_event(
 
 #[cfg(test)]
 mod tests {
-    use super::hold_point;
+    use super::{hold_point, Pacer, PACE};
+
+    #[test]
+    fn the_plant_is_held_where_the_acknowledgement_is_the_next_event_s_hold() {
+        let file =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("catalog/paper_compensated.toml");
+        let sc = crate::scenario::Scenario::from_file(&file).unwrap();
+        let mut p = Pacer::new(&sc, &sc.plant_spindle().unwrap(), false);
+        let first = p.timeline[0].at;
+        let (ack, last) = hold_point(first, p.period);
+        // The first event comes within PACE: the first acknowledgement is its hold.
+        assert!(ack < PACE, "{first}");
+        assert_eq!(p.held_at(), Some(last));
+        // Short of the hold, or waiting for a restarted controller: not held there.
+        p.ack = ack - 1e-3;
+        assert_eq!(p.held_at(), None);
+        p.ack = ack;
+        p.restarting = true;
+        assert_eq!(p.held_at(), None);
+        // Past the last event nothing holds the plant.
+        p.restarting = false;
+        p.next_event = p.timeline.len();
+        assert_eq!(p.held_at(), None);
+    }
 
     #[test]
     fn the_plant_is_held_just_before_the_events_period() {
