@@ -377,24 +377,21 @@ async fn supervise(
             } else if now - sim_moved.1 > Duration::from_secs(20) {
                 let why = format!("stalled: simulated time stuck at {:.4} s for 20 s", cap.sim);
                 return Ok(RunEnd::Failed(why));
-            } else if now - sim_moved.1 > LOST_TELEMETRY && !pacer.lossless() {
+            } else if now - sim_moved.1 > LOST_TELEMETRY {
                 // On a bus that may lose frames (SocketCAN, `local-sock:`), the plant's
                 // telemetry of the period its hold ends in may be lost: the plant then waits
                 // for the event's acknowledgement, and the runner for that telemetry. Seen
                 // once in the vcan VM (stuck at 0.0172 s before the first event, at 0.02 s).
-                if let Some(last) = pacer.held_at() {
-                    if cap.sim + 1e-7 < last && last - cap.sim <= 4.0 * pacer.period() {
-                        tracing::warn!(
-                            "no plant telemetry for {} s at t = {:.4} s, the plant held for the \
-                             event at its hold point: taken as lost on this bus, the event goes \
-                             ahead",
-                            LOST_TELEMETRY.as_secs(),
-                            cap.sim
-                        );
-                        pacer.telemetry(host, kids, &mut cap.events, last).await?;
-                        log_sent(pacer, cap)?;
-                        sim_moved = (cap.sim, now);
-                    }
+                if let Some(last) = pacer.lost_hold(cap.sim) {
+                    tracing::warn!(
+                        "no plant telemetry for {} s at t = {:.4} s, the plant held for the \
+                         event at its hold point: taken as lost on this bus, the event goes ahead",
+                        LOST_TELEMETRY.as_secs(),
+                        cap.sim
+                    );
+                    pacer.telemetry(host, kids, &mut cap.events, last).await?;
+                    log_sent(pacer, cap)?;
+                    sim_moved = (cap.sim, now);
                 }
             }
             if now - kids_seen >= Duration::from_millis(2) {

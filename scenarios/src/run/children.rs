@@ -36,6 +36,9 @@ pub(super) struct Children {
 }
 
 impl Children {
+    /// The children's names in messages, by [`Children::idx`].
+    const NAMES: [&'static str; 2] = ["controller", "plant"];
+
     fn idx(p: Process) -> usize {
         match p {
             Process::Controller => 0,
@@ -106,12 +109,10 @@ impl Children {
         self.killed[k] = false;
         if let Some(l) = &self.layout {
             if let Err(e) = l.place_child(pid, p == Process::Plant) {
-                let who = if p == Process::Plant {
-                    "plant"
-                } else {
-                    "controller"
-                };
-                self.give_up(&format!("at its start: placing the {who} failed: {e}"));
+                self.give_up(&format!(
+                    "at its start: placing the {} failed: {e}",
+                    Self::NAMES[k]
+                ));
             }
         }
         Ok(())
@@ -172,11 +173,17 @@ impl Children {
         self.placed_as.clone()
     }
 
+    /// Every process of the run: the runner's own and the children started.
+    fn run_pids(&self) -> Vec<u32> {
+        let mut pids = vec![std::process::id()];
+        pids.extend(self.procs.iter().flatten().map(Child::id));
+        pids
+    }
+
     /// Give the layout up for the rest of the run, saying why (at what simulated time): every
     /// process of the run may use both cores again.
     fn give_up(&mut self, why: &str) {
-        let mut pids = vec![std::process::id()];
-        pids.extend(self.procs.iter().flatten().map(Child::id));
+        let pids = self.run_pids();
         if let Some(l) = self.layout.take() {
             l.give_up(&pids);
             let text = format!("{}; given up {why}", l.describe());
@@ -189,8 +196,7 @@ impl Children {
     /// when other processes crowd them, give the layout up for the rest of the run (at
     /// simulated time `sim`, s): every process may run on both cores again.
     pub(super) fn watch_layout(&mut self, sim: f64) {
-        let mut pids = vec![std::process::id()];
-        pids.extend(self.procs.iter().flatten().map(Child::id));
+        let pids = self.run_pids();
         let Some(l) = &mut self.layout else {
             return;
         };

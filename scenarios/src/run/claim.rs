@@ -101,7 +101,6 @@ pub(super) async fn refuse_another_run(host: &mut Bus, bus: &BusSpec) -> anyhow:
 /// drops the lock when the holder exits, even by SIGKILL: a stale lock file never blocks a
 /// later run. The file stays (removing it would race a run that just opened it).
 pub(super) fn lock_out(out: &Path) -> anyhow::Result<std::fs::File> {
-    use std::os::fd::AsRawFd;
     let path = out.join(".hil-run.lock");
     let f = std::fs::OpenOptions::new()
         .create(true)
@@ -109,19 +108,30 @@ pub(super) fn lock_out(out: &Path) -> anyhow::Result<std::fs::File> {
         .write(true)
         .open(&path)
         .with_context(|| format!("creating {}", path.display()))?;
-    // SAFETY: flock on a descriptor this function owns; no memory is passed.
-    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-        let e = std::io::Error::last_os_error();
-        if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
-            anyhow::bail!(
-                "{}: another run is writing into this directory (its lock {} is held); give another --out",
-                out.display(),
-                path.display()
-            );
-        }
-        return Err(e).with_context(|| format!("locking {}", path.display()));
+    if !lock_exclusive(&f).with_context(|| format!("locking {}", path.display()))? {
+        anyhow::bail!(
+            "{}: another run is writing into this directory (its lock {} is held); give another --out",
+            out.display(),
+            path.display()
+        );
     }
     Ok(f)
+}
+
+/// An exclusive `flock` on `f`, without waiting: `Ok(false)` when another holder has it. The
+/// kernel drops it with its holder, even one killed by SIGKILL.
+pub(super) fn lock_exclusive(f: &std::fs::File) -> std::io::Result<bool> {
+    use std::os::fd::AsRawFd;
+    // SAFETY: flock on a descriptor the caller owns; no memory is passed.
+    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
+        return Ok(true);
+    }
+    let e = std::io::Error::last_os_error();
+    if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
+        Ok(false)
+    } else {
+        Err(e)
+    }
 }
 
 /// The bus of a run: `--bus`, or a fresh `local:` name private to this runner.

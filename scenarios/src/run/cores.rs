@@ -25,7 +25,6 @@
 //! the scheduler, as it would crowd the first run's cores.
 
 use can_protocol::rt;
-use std::os::fd::AsRawFd;
 use std::time::Duration;
 
 /// How long the recorder sleeps once it has recorded everything, under a [`Layout`]. It must
@@ -48,7 +47,7 @@ const FOREIGN_LIMIT: f64 = 0.4;
 /// The claim's file: `AMB_HIL_PLACED_LOCK` when set (the tests give each placed run its own),
 /// else `amb-hil-placed.lock` in `/dev/shm` (or the temporary directory), the same for every
 /// user of the machine.
-pub fn claim_path() -> std::path::PathBuf {
+fn claim_path() -> std::path::PathBuf {
     if let Some(p) = std::env::var_os("AMB_HIL_PLACED_LOCK").filter(|p| !p.is_empty()) {
         return p.into();
     }
@@ -296,20 +295,17 @@ fn claim() -> Option<std::fs::File> {
         Ok(_) => {}
         Err(e) => return left(e.to_string()),
     }
-    // SAFETY: flock on a descriptor this function owns; no memory is passed.
-    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
-        return Some(f);
-    }
-    let e = std::io::Error::last_os_error();
-    if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
-        tracing::info!(
-            "another run's processes are placed on this machine's cores ({} is locked): this \
-             run's are left to the scheduler",
-            path.display()
-        );
-        None
-    } else {
-        left(e.to_string())
+    match super::claim::lock_exclusive(&f) {
+        Ok(true) => Some(f),
+        Ok(false) => {
+            tracing::info!(
+                "another run's processes are placed on this machine's cores ({} is locked): \
+                 this run's are left to the scheduler",
+                path.display()
+            );
+            None
+        }
+        Err(e) => left(e.to_string()),
     }
 }
 

@@ -89,20 +89,19 @@ impl Pacer {
     /// Where the plant is held, when the acknowledgement sent is the hold of the next event:
     /// the start of the last period the plant runs under it (the telemetry that fires the
     /// event). `None` when the plant is not held.
-    pub(super) fn held_at(&self) -> Option<f64> {
+    fn held_at(&self) -> Option<f64> {
         let e = self.timeline.get(self.next_event)?;
         let (ack, last) = hold_point(e.at, self.period);
         (!self.restarting && (self.ack - ack).abs() < 1e-9).then_some(last)
     }
 
-    /// Whether the bus loses no frame ([`Pacer::new`]'s `lossless`).
-    pub(super) fn lossless(&self) -> bool {
-        self.lossless
-    }
-
-    /// The control period, s.
-    pub(super) fn period(&self) -> f64 {
-        self.period
+    /// On a bus that may lose frames: where the plant is held (see [`Pacer::held_at`]) when
+    /// the runner's latest telemetry, of simulated time `sim`, is short of it by at most four
+    /// periods, i.e. the telemetry that fires the event may have been lost. `None` on a
+    /// lossless bus.
+    pub(super) fn lost_hold(&self, sim: f64) -> Option<f64> {
+        let last = self.held_at().filter(|_| !self.lossless)?;
+        (sim + 1e-7 < last && last - sim <= 4.0 * self.period).then_some(last)
     }
 
     /// The acknowledgement that holds the plant for event `k` (∞ past the last event).
@@ -342,6 +341,14 @@ mod tests {
         // The first event comes within PACE: the first acknowledgement is its hold.
         assert!(ack < PACE, "{first}");
         assert_eq!(p.held_at(), Some(last));
+        // Telemetry a period short of it on a lossy bus: possibly lost. Far short of it, or on
+        // a lossless bus: not.
+        assert_eq!(p.lost_hold(last - p.period), Some(last));
+        assert_eq!(p.lost_hold(last - 5.0 * p.period), None);
+        assert_eq!(p.lost_hold(last), None);
+        p.lossless = true;
+        assert_eq!(p.lost_hold(last - p.period), None);
+        p.lossless = false;
         // Short of the hold, or waiting for a restarted controller: not held there.
         p.ack = ack - 1e-3;
         assert_eq!(p.held_at(), None);
