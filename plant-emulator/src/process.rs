@@ -343,7 +343,7 @@ impl Node {
                     };
                 }
             }
-            _ if id == HbCtl::def().id => {
+            _ if id == HbCtl::def().id && self.report.lockstep_gave_up_at_s.is_none() => {
                 if !self.expect_controller {
                     tracing::info!("controller heartbeat: waiting for duty sets again");
                 }
@@ -397,7 +397,7 @@ impl Node {
                 tracing::info!("first duty set: controller is running");
             }
             self.ever_duty = true;
-            self.expect_controller = true;
+            self.expect_controller = self.report.lockstep_gave_up_at_s.is_none();
         }
     }
 
@@ -497,7 +497,9 @@ impl Node {
         if got_set {
             return;
         }
-        if self.expect_controller {
+        // Once the lockstep budget is spent the plant no longer waits, but a missing set is
+        // still the controller's miss.
+        if self.expect_controller || self.report.lockstep_gave_up_at_s.is_some() {
             self.report.missed_commands += 1;
         }
         if !self.ever_duty {

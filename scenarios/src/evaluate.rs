@@ -37,16 +37,29 @@ pub struct CheckResult {
     /// A report row, not a requirement (its reason): `pass` says whether the bound held, and
     /// the run's verdict ignores it.
     pub report_only: Option<String>,
+    /// Not applicable to this run's controller (why: what it does not provide); `pass` is
+    /// false, and the run's verdict ignores it.
+    pub not_applicable: Option<String>,
 }
 
 impl CheckResult {
-    /// Whether it counts for the run's verdict: it passed, or it is a report row.
-    pub fn counts(&self) -> bool {
-        self.pass || self.report_only.is_some()
+    /// A check not evaluated (value NaN, failed): its name and bound as a result would show
+    /// them.
+    pub fn unevaluated(c: &Check) -> CheckResult {
+        evaluate(c, f64::NAN)
     }
 
-    /// PASS, FAIL, or for a report row ROW (the bound held) / NOTE (it did not).
+    /// Whether it counts for the run's verdict: it passed, or it is a report row.
+    pub fn counts(&self) -> bool {
+        self.pass || self.report_only.is_some() || self.not_applicable.is_some()
+    }
+
+    /// PASS, FAIL, N/A (not applicable to the controller), or for a report row ROW (the
+    /// bound held) / NOTE (it did not).
     pub fn verdict(&self) -> &'static str {
+        if self.not_applicable.is_some() {
+            return "N/A";
+        }
         match (self.pass, self.report_only.is_some()) {
             (true, false) => "PASS",
             (false, false) => "FAIL",
@@ -179,6 +192,9 @@ pub(crate) struct RunData<'a> {
     /// The control frames (sensor and duty): simulated time and exact wire time, s (the
     /// bits of each frame counted once, when it was recorded).
     pub control_frames: &'a [(f64, f64)],
+    /// The controller is not the built-in one: what it does not report makes a check not
+    /// applicable instead of failed.
+    pub foreign: bool,
 }
 
 impl RunData<'_> {
@@ -193,6 +209,12 @@ impl RunData<'_> {
 
     /// A check's value (relative to its reference if it has one) against its bounds.
     pub fn check(&self, c: &Check) -> CheckResult {
+        if let Some(why) = self.not_applicable(c) {
+            let mut r = evaluate(c, f64::NAN);
+            r.pass = false;
+            r.not_applicable = Some(why);
+            return r;
+        }
         let value = self.value(c.metric, c.probe, c.from, c.to);
         let (value, reference) = match &c.reference {
             None => (value, None),
@@ -211,6 +233,31 @@ impl RunData<'_> {
         let mut r = evaluate(c, value);
         r.reference = reference;
         r
+    }
+
+    /// Why a check cannot be made with this run's controller, when it cannot: a foreign
+    /// controller whose report lacks what the check's metric (or its reference's) needs.
+    fn not_applicable(&self, c: &Check) -> Option<String> {
+        if !self.foreign {
+            return None;
+        }
+        let metrics = std::iter::once(c.metric).chain(c.reference.as_ref().map(|r| r.metric));
+        for m in metrics {
+            if let Some(k) = m
+                .controller_report_keys()
+                .iter()
+                .find(|k| self.controller.get(**k).is_none())
+            {
+                return Some(if self.controller.is_null() {
+                    format!(
+                        "{m} needs the controller's report (controller.json), and it wrote none"
+                    )
+                } else {
+                    format!("{m} needs \"{k}\" in the controller's report, and it has none")
+                });
+            }
+        }
+        None
     }
 
     /// The probe's readings as the controller received them (sensor frames) in [from, to],
@@ -732,6 +779,7 @@ fn evaluate(c: &Check, value: f64) -> CheckResult {
         probe: c.probe.map(|k| spindle::file::PROBE_NAMES[k]),
         reference: None,
         report_only: c.report_only.clone(),
+        not_applicable: None,
         from_s: c.from,
         to_s: c.to,
         value,

@@ -3,7 +3,9 @@
 //! the plant and controller processes on any bus ([`run`]).
 
 pub mod campaign;
+pub mod conformance;
 pub mod doctor;
+pub mod dut;
 pub mod evaluate;
 pub mod grid;
 pub mod merge;

@@ -102,6 +102,24 @@ impl Metric {
         )
     }
 
+    /// The keys of the controller's own report (`controller.json`) the metric is computed
+    /// from: a controller that writes no such report cannot be checked on it (docs/dut.md).
+    /// Every other metric comes from the bus record, the plant's report and the surface.
+    pub fn controller_report_keys(self) -> &'static [&'static str] {
+        match self {
+            Metric::RunoutIdErrorPct => &["runout"],
+            Metric::LearnedRevolutions => &["learned_revolutions"],
+            Metric::RejectedBadCrc => &["bad_crc"],
+            Metric::RejectedRepeated => &["repeated"],
+            Metric::FramesLost => &["lost"],
+            Metric::SensorTimeouts => &["sensor_timeouts"],
+            Metric::ControllerLatencyP99Us => &["latency_p99_s"],
+            Metric::ControllerLatencyMaxUs => &["latency_max_s"],
+            Metric::ControllerCyclesOverPeriod => &["latency_over_period"],
+            _ => &[],
+        }
+    }
+
     /// Whether the metric is about one probe (a check must then name it: `probe = "front_y"`).
     pub fn needs_probe(self) -> bool {
         matches!(

@@ -142,6 +142,8 @@ pub fn report(rt: &tokio::runtime::Runtime, opts: &ReportOptions) -> anyhow::Res
             progress: false,
             // One at a time (the studies after them go several at a time, unplaced).
             pin_cores: true,
+            dut: crate::dut::Dut::Builtin,
+            dut_timeout: crate::dut::DEFAULT_TIMEOUT,
         };
         let o = rt
             .block_on(run(&sc, &ro))

@@ -17,6 +17,7 @@ pub use outputs::{junit, summary, xml};
 pub use pace::{hold_point, PACE};
 pub use replay::{replay, RecorderCost};
 
+use crate::dut::Dut;
 use crate::evaluate::{read_surface, sensitivity_curve, CheckResult, RunData, SensitivityPoint};
 use crate::record::{Recording, Sink};
 use crate::scenario::{Process, Scenario};
@@ -68,6 +69,29 @@ pub struct RunOptions {
     /// `local:` writing `run.rrd`, this process may use exactly two cores, and nothing else of
     /// ours runs beside it (one run at a time); otherwise the scheduler places them.
     pub pin_cores: bool,
+    /// The device under test: which controller answers the plant (docs/dut.md).
+    pub dut: Dut,
+    /// How long a foreign controller (`--dut CMD`, `--dut external`) has to send its first
+    /// heartbeat before the run ends without starting the plant.
+    pub dut_timeout: Duration,
+}
+
+impl RunOptions {
+    /// A run into `out` on a fresh bus with the built-in controller, the scenario's clock, a
+    /// recording file, no progress line, the scheduler placing the processes.
+    pub fn new(out: PathBuf) -> RunOptions {
+        RunOptions {
+            bus: None,
+            clock: None,
+            out,
+            spawn: false,
+            connect: None,
+            progress: false,
+            pin_cores: false,
+            dut: Dut::Builtin,
+            dut_timeout: crate::dut::DEFAULT_TIMEOUT,
+        }
+    }
 }
 
 /// Time series of a run kept for reports (not serialised).
@@ -112,6 +136,11 @@ pub enum RunEnd {
     /// Something failed: a child (named, with its status and log), a stall, a plant that
     /// never started.
     Failed(String),
+    /// No controller came on the bus (a foreign one's first heartbeat did not come in time):
+    /// the plant was never started.
+    NoController(String),
+    /// The scenario cannot be run with this device under test (why): nothing was started.
+    Skipped(String),
 }
 
 impl RunEnd {
@@ -131,7 +160,8 @@ impl std::fmt::Display for RunEnd {
             RunEnd::PlantKilled { at } => write!(f, "plant killed by the timeline at {at} s"),
             RunEnd::DurationReached => f.write_str("duration reached"),
             RunEnd::Interrupted => f.write_str("interrupted"),
-            RunEnd::Failed(why) => f.write_str(why),
+            RunEnd::Failed(why) | RunEnd::NoController(why) => f.write_str(why),
+            RunEnd::Skipped(why) => write!(f, "skipped: {why}"),
         }
     }
 }
@@ -149,6 +179,8 @@ pub struct RunOutcome {
     pub scenario: String,
     /// Description.
     pub description: String,
+    /// The device under test (`builtin`, `external` or the command template).
+    pub dut: String,
     /// Bus used.
     pub bus: String,
     /// Simulated time reached, s.
@@ -188,6 +220,14 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let out = &opts.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let _lock = lock_out(out)?;
+    if let (false, Some((what, at))) = (opts.dut.started_by_runner(), sc.controller_process_event())
+    {
+        let why = format!(
+            "its timeline {what} the controller at {at} s, which the runner cannot do to an \
+             external controller"
+        );
+        return skipped(sc, opts, why);
+    }
     sweep_killed_runs();
     let bus = run_bus(sc, opts)?;
     let clock = opts.clock.unwrap_or(sc.clock);
@@ -223,7 +263,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         .await
         .with_context(|| format!("joining {bus}"))?;
     if opts.bus.is_some() && matches!(bus, BusSpec::Local(_) | BusSpec::LocalSock(_)) {
-        refuse_another_run(&mut host, &bus).await?;
+        refuse_another_run(&mut host, &bus, opts.dut == Dut::External).await?;
     }
     let rrd = out.join("run.rrd");
     let sink = match (&opts.connect, opts.spawn) {
@@ -248,7 +288,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     };
     let mut cap = Capture::new(sc, log_clock, FlushTiming::Wall, out, rec)?;
 
-    let mut kids = Children::for_run(sc, &bus, out, clock);
+    let mut kids = Children::for_run(sc, &bus, out, clock, &opts.dut)?;
     if let Some(l) = layout {
         kids.place(l);
     }
@@ -259,14 +299,42 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     // (`local-sock:` drops a frame when a socket buffer is full: not lossless.)
     let lossless = clock == Clock::Lockstep && matches!(bus, BusSpec::Local(_));
     kids.spawn(Process::Controller)?;
-    if lossless {
-        wait_for_controller(&mut host, &mut kids, &mut cap).await?;
+    // A foreign controller is waited for on every bus: it may never come (an ECU not
+    // powered, a program that fails to join), and then no plant is started.
+    let mut no_controller = None;
+    if !opts.dut.is_builtin() {
+        match wait_for_controller(&mut host, &mut kids, &mut cap, opts.dut_timeout).await? {
+            Heard::Heartbeat => {}
+            Heard::Exited(s) => {
+                no_controller = Some(format!(
+                    "{} exited with {s} before its first HB_CTL (controller.stderr.log)",
+                    opts.dut.describe()
+                ))
+            }
+            Heard::Nothing => {
+                no_controller = Some(format!(
+                    "{} sent no HB_CTL within {} s on {bus} (docs/dut.md, start-up; --dut-timeout)",
+                    opts.dut.describe(),
+                    opts.dut_timeout.as_secs_f64()
+                ))
+            }
+        }
+    } else if lossless {
+        wait_for_controller(&mut host, &mut kids, &mut cap, CONTROLLER_START).await?;
     }
-    kids.spawn(Process::Plant)?;
     let wall0 = Instant::now();
     let cpu0 = crate::speed::cpu_times().0;
     let mut pacer = Pacer::new(sc, &plant_spindle, lossless);
-    let end = supervise(sc, opts, &mut host, &mut kids, &mut cap, &mut pacer, wall0).await?;
+    let end = match no_controller {
+        Some(why) => {
+            cap.log_event(why.clone(), "ERROR");
+            RunEnd::NoController(why)
+        }
+        None => {
+            kids.spawn(Process::Plant)?;
+            supervise(sc, opts, &mut host, &mut kids, &mut cap, &mut pacer, wall0).await?
+        }
+    };
     let wall = wall0.elapsed().as_secs_f64();
     let loop_cpu = crate::speed::cpu_times().0 - cpu0;
     if opts.progress {
@@ -284,7 +352,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         _ if end != RunEnd::PlantFinished => end,
         (Some(s), _) if !s.success() => RunEnd::Failed(exited("plant", s)),
         (_, Some(s)) if !s.success() && !kids.killed(Process::Controller) => {
-            RunEnd::Failed(exited("controller", s))
+            RunEnd::Failed(exited(&opts.dut.describe(), s))
         }
         _ => end,
     };
@@ -302,9 +370,40 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         bus: bus.to_string(),
         wall,
         cores: kids.cores(),
+        dut: opts.dut.clone(),
     };
     let mut o = finish(sc, out, &plant_spindle, cap, end, ran)?;
     o.loop_cpu_s = loop_cpu;
+    Ok(o)
+}
+
+/// The outcome of a scenario that cannot be run with the run's device under test: nothing
+/// started, its `metrics.json` and `junit.xml` (every case skipped) say why.
+fn skipped(sc: &Scenario, opts: &RunOptions, why: String) -> anyhow::Result<RunOutcome> {
+    let o = RunOutcome {
+        scenario: sc.name.clone(),
+        description: sc.description.clone(),
+        dut: opts.dut.to_string(),
+        bus: String::new(),
+        sim_time_s: 0.0,
+        wall_time_s: 0.0,
+        real_time_factor: 0.0,
+        cores: None,
+        loop_cpu_s: 0.0,
+        metrics: BTreeMap::new(),
+        checks: Vec::new(),
+        frames: 0,
+        end: RunEnd::Skipped(why),
+        pass: false,
+        sensitivity: Vec::new(),
+        traces: Traces::default(),
+    };
+    let out = &opts.out;
+    outputs::write_file(
+        &out.join("metrics.json"),
+        &serde_json::to_string_pretty(&o)?,
+    )?;
+    outputs::write_file(&out.join("junit.xml"), &junit(&o))?;
     Ok(o)
 }
 
@@ -312,29 +411,44 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
 /// plant anyway (the plant then waits for the controller itself).
 const CONTROLLER_START: Duration = Duration::from_secs(10);
 
-/// Record what comes until the controller's first heartbeat (or [`CONTROLLER_START`], or the
+/// What waiting for the controller's first heartbeat found.
+enum Heard {
+    /// Its first HB_CTL came in.
+    Heartbeat,
+    /// The process the runner started exited first (its status).
+    Exited(std::process::ExitStatus),
+    /// Nothing within the time given.
+    Nothing,
+}
+
+/// Record what comes until the controller's first heartbeat (or `within`, or the
 /// controller's exit).
 async fn wait_for_controller(
     host: &mut Bus,
     kids: &mut Children,
     cap: &mut Capture,
-) -> anyhow::Result<()> {
-    let end = Instant::now() + CONTROLLER_START;
+    within: Duration,
+) -> anyhow::Result<Heard> {
+    let end = Instant::now() + within;
     while Instant::now() < end && !can_protocol::shell::stop_requested() {
         match tokio::time::timeout(Duration::from_millis(20), host.recv()).await {
             Ok(item) => match item? {
                 BusItem::Frame(r) => {
                     if matches!(cap.frame(&r)?, Some((m, _)) if m.name == HbCtl::NAME) {
-                        return Ok(());
+                        return Ok(Heard::Heartbeat);
                     }
                 }
                 BusItem::Event(e) => cap.bus_event(e),
             },
-            Err(_) if kids.has_exited(Process::Controller) => return Ok(()),
+            Err(_) if kids.has_exited(Process::Controller) => {
+                return Ok(kids
+                    .died(Process::Controller)
+                    .map_or(Heard::Nothing, Heard::Exited));
+            }
             Err(_) => {}
         }
     }
-    Ok(())
+    Ok(Heard::Nothing)
 }
 
 /// Watch the children, pace the plant and record every frame until the run ends; returns how.
@@ -531,7 +645,7 @@ fn watch_children(
             // Not the timeline's doing: the run is over (a plant still waiting for its
             // controller would wait forever), and the crash is its end.
             cap.log_event(format!("controller exited with {s}"), "ERROR");
-            return Some(RunEnd::Failed(exited("controller", s)));
+            return Some(RunEnd::Failed(exited(&kids.controller_name(), s)));
         }
     }
     None
@@ -562,6 +676,8 @@ struct Ran {
     wall: f64,
     /// Where the processes ran (`Children::cores`).
     cores: Option<String>,
+    /// The device under test.
+    dut: Dut,
 }
 
 /// After the processes are gone: the static parts of the recording, the metrics and checks,
@@ -574,7 +690,12 @@ fn finish(
     end: RunEnd,
     ran: Ran,
 ) -> anyhow::Result<RunOutcome> {
-    let Ran { bus, wall, cores } = ran;
+    let Ran {
+        bus,
+        wall,
+        cores,
+        dut,
+    } = ran;
     let read_json = |name: &str| -> serde_json::Value {
         std::fs::read_to_string(out.join(name))
             .ok()
@@ -582,7 +703,13 @@ fn finish(
             .unwrap_or(serde_json::Value::Null)
     };
     let plant_report = read_json("plant.json");
-    let controller_report = read_json("controller.json");
+    // The built-in controller's report is the run's; a foreign one's, if it writes one, is in
+    // its own directory; an external controller's is nowhere the runner knows.
+    let controller_report = match &dut {
+        Dut::Builtin => read_json("controller.json"),
+        Dut::Command { .. } => read_json("dut/controller.json"),
+        Dut::External => serde_json::Value::Null,
+    };
     let surface = read_surface(&out.join("surface.csv"));
     let (path, reach) = edge_path(&cap.tables, sc, plant_spindle).unzip();
     record_surface(
@@ -620,6 +747,7 @@ fn finish(
         controller: &controller_report,
         missed: cap.missed,
         control_frames: &cap.control_frames,
+        foreign: !dut.is_builtin(),
     };
     let metrics_all = data.run_wide(sc.duration);
     let checks: Vec<CheckResult> = sc.checks.iter().map(|c| data.check(c)).collect();
@@ -627,6 +755,7 @@ fn finish(
     let outcome = RunOutcome {
         scenario: sc.name.clone(),
         description: sc.description.clone(),
+        dut: dut.to_string(),
         bus,
         sim_time_s: cap.sim,
         wall_time_s: wall,

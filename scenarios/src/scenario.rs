@@ -427,6 +427,16 @@ impl Scenario {
             })
             .collect()
     }
+
+    /// The timeline's first kill or restart of the controller: what it does (`kills`,
+    /// `restarts`) and when, s.
+    pub fn controller_process_event(&self) -> Option<(&'static str, f64)> {
+        self.events.iter().find_map(|e| match e.action {
+            Action::Kill(Process::Controller) => Some(("kills", e.at)),
+            Action::Restart(Process::Controller) => Some(("restarts", e.at)),
+            _ => None,
+        })
+    }
 }
 
 /// The `[sensitivity]` sweep, checked against the profile's period and the scenario's

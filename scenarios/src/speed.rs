@@ -236,6 +236,8 @@ pub fn bench(
                 progress: false,
                 // As `hil run` places a lone run (only `local:` is placed).
                 pin_cores: true,
+                dut: crate::dut::Dut::Builtin,
+                dut_timeout: crate::dut::DEFAULT_TIMEOUT,
             };
             let t = Instant::now();
             let cpu = cpu_times();

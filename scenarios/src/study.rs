@@ -244,6 +244,8 @@ pub(crate) fn run_trial(
         progress: false,
         // Trials go several at a time (-j): the scheduler places them.
         pin_cores: false,
+        dut: crate::dut::Dut::Builtin,
+        dut_timeout: crate::dut::DEFAULT_TIMEOUT,
     };
     let o = rt
         .block_on(run(sc, &opts))

@@ -34,7 +34,7 @@ fn hil_run(file: &Path, out_dir: &Path) -> Command {
 }
 
 mod common;
-use common::{hil, pids_with, root};
+use common::{assert_same_run, hil, pids_with, root};
 
 #[test]
 fn a_run_writes_every_output_and_a_failed_check_fails_the_run() {
@@ -592,49 +592,6 @@ fn one_run_at_a_time_is_placed() {
 /// on the bus, the runner's own included) and surface.csv byte for byte, metrics.json equal
 /// but for the fields that are wall time, name the run's private bus or say where its
 /// processes ran, by definition.
-fn assert_same_run(name: &str, a: &Path, b: &Path) {
-    let dirs = [a, b];
-    let read = |d: &Path, f: &str| std::fs::read(d.join(f)).ok();
-    let (a, b) = (
-        read(dirs[0], "bus.log").unwrap(),
-        read(dirs[1], "bus.log").unwrap(),
-    );
-    let (la, lb) = (String::from_utf8(a).unwrap(), String::from_utf8(b).unwrap());
-    // A whole run's frames, the host's among them (HB_HOST, HOST_MODE).
-    assert!(la.lines().count() > 2_000, "{name}");
-    for id in [" 700#", " 050#"] {
-        assert!(la.contains(id), "{name}: no{id} in bus.log");
-    }
-    if let Some((k, (x, y))) = la
-        .lines()
-        .zip(lb.lines())
-        .enumerate()
-        .find(|(_, (x, y))| x != y)
-    {
-        panic!("{name}: bus.log line {}: {x} vs {y}", k + 1);
-    }
-    assert_eq!(la.len(), lb.len(), "{name}: bus.log lengths");
-    assert_eq!(
-        read(dirs[0], "surface.csv"),
-        read(dirs[1], "surface.csv"),
-        "{name}: surface.csv"
-    );
-    let metrics = |d: &Path| {
-        let mut m: serde_json::Value =
-            serde_json::from_slice(&read(d, "metrics.json").unwrap()).unwrap();
-        let o = m.as_object_mut().unwrap();
-        for k in ["bus", "wall_time_s", "real_time_factor", "cores"] {
-            assert!(o.remove(k).is_some(), "{k}");
-        }
-        o["metrics"].as_object_mut().unwrap().retain(|k, _| {
-            !k.parse::<scenarios::metrics::Metric>()
-                .is_ok_and(|m| m.wall_clock())
-        });
-        m
-    };
-    assert_eq!(metrics(dirs[0]), metrics(dirs[1]), "{name}: metrics.json");
-}
-
 #[test]
 fn integrating_ahead_changes_nothing() {
     // The lockstep plant integrates each period up to the earliest arrival of its duty set

@@ -72,6 +72,11 @@ struct Cli {
     /// Lockstep: wall-clock wait for a missing duty set, ms.
     #[arg(long, default_value_t = 200)]
     lockstep_timeout_ms: u64,
+    /// Lockstep: the wall time, in all, that waits for missing duty sets may take, ms; then
+    /// the plant runs on without waiting for the controller (a controller that skips periods
+    /// cannot stall the run). Default: no bound.
+    #[arg(long)]
+    lockstep_budget_ms: Option<u64>,
     /// Lockstep: integrate each period only once its duty set is in, not up to the set's
     /// earliest arrival while the controller computes it (slower, the same results: for
     /// checking that). Also set by the environment variable AMB_PLANT_INTEGRATE_AFTER_REPLY
@@ -160,6 +165,7 @@ fn try_main() -> anyhow::Result<()> {
         cfg.telemetry_every = n;
     }
     cfg.lockstep_timeout = Duration::from_millis(cli.lockstep_timeout_ms);
+    cfg.lockstep_budget = cli.lockstep_budget_ms.map(Duration::from_millis);
     cfg.integrate_ahead = !(cli.integrate_after_reply
         || std::env::var_os("AMB_PLANT_INTEGRATE_AFTER_REPLY").is_some());
     anyhow::ensure!(

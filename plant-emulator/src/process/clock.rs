@@ -61,6 +61,25 @@ impl Node {
         Ok(())
     }
 
+    /// A lockstep wait timed out: take its time from the budget; once the budget is spent,
+    /// stop waiting for the controller for the rest of the run (no heartbeat brings it back).
+    fn spend_lockstep_budget(&mut self) {
+        let Some(b) = self.cfg.lockstep_budget else {
+            return;
+        };
+        let spent = self.cfg.lockstep_timeout * self.report.lockstep_timeouts as u32;
+        if spent >= b && self.report.lockstep_gave_up_at_s.is_none() {
+            tracing::warn!(
+                t = self.plant.t,
+                timeouts = self.report.lockstep_timeouts,
+                "lockstep wait budget of {b:?} spent on missing duty sets: running on \
+                 without waiting for the controller"
+            );
+            self.report.lockstep_gave_up_at_s = Some(self.plant.t);
+            self.expect_controller = false;
+        }
+    }
+
     fn done(&self, k: u64) -> Option<&'static str> {
         if can_protocol::shell::stop_requested() {
             return Some("stop signal");
@@ -166,6 +185,8 @@ impl Node {
                 let Some(item) = item else {
                     if waiting {
                         tracing::debug!(k, "lockstep timeout waiting for the duty set");
+                        self.report.lockstep_timeouts += 1;
+                        self.spend_lockstep_budget();
                         if self.bridges_latched_off {
                             // The watchdog already tripped and the controller is still
                             // silent: stop waiting for it (its heartbeat brings it back).

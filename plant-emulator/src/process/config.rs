@@ -149,6 +149,9 @@ pub struct PlantConfig {
     pub telemetry_every: u32,
     /// Wall-clock wait for a missing duty set in lockstep.
     pub lockstep_timeout: Duration,
+    /// Lockstep: the wall time, in all, that waits for missing duty sets may take; once it is
+    /// spent the plant runs on without waiting for the controller (`None`: no bound).
+    pub lockstep_budget: Option<Duration>,
     /// Lockstep: integrate a period up to the earliest arrival of its duty set while the
     /// controller computes that set (false: only once the set is in; the same results, for
     /// checking exactly that).
@@ -194,6 +197,7 @@ impl PlantConfig {
             compute_time: can_protocol::bench::NOMINAL_COMPUTE_TIME,
             telemetry_every: 1,
             lockstep_timeout: Duration::from_millis(200),
+            lockstep_budget: None,
             integrate_ahead: true,
             wait_controller: Duration::from_secs(10),
             wait_host: false,

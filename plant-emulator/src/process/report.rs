@@ -66,6 +66,11 @@ pub struct RunReport {
     /// Lockstep periods with a reply due whose integration waited for it (the bridges
     /// latched, one more missed set would trip the watchdog, or `--integrate-after-reply`).
     pub integrated_after_reply: u64,
+    /// Lockstep periods whose duty set did not come within the lockstep timeout.
+    pub lockstep_timeouts: u64,
+    /// Simulated time at which the lockstep wait budget ran out and the plant stopped
+    /// waiting for the controller's duty sets, s (`--lockstep-budget-ms`).
+    pub lockstep_gave_up_at_s: Option<f64>,
     /// Duty sets whose modelled arrival fell before the part of the period already integrated
     /// (applied there instead; 0 unless the earliest-arrival bound is wrong).
     pub arrivals_before_integrated: u64,

@@ -4,7 +4,7 @@ use anyhow::Context;
 use can_protocol::BusSpec;
 use clap::{Parser, Subcommand};
 use plant_emulator::process::Clock;
-use scenarios::run::{run, summary, RunOptions};
+use scenarios::run::{run, summary, RunEnd, RunOptions};
 use scenarios::scenario::Scenario;
 use std::path::{Path, PathBuf};
 
@@ -125,6 +125,30 @@ struct RunArgs {
     /// batch): faster, see the README.
     #[arg(long)]
     no_pin: bool,
+    /// The device under test: `builtin` (this workspace's controller), `external` (a
+    /// controller already on the bus: an ECU, a program started by hand), or a command line
+    /// that starts one, with placeholders {bus} {profile} {out} {clock} {period_us} {seed}
+    /// {duration} (docs/dut.md).
+    #[arg(long, default_value = "builtin", value_name = "builtin|external|CMD")]
+    dut: scenarios::dut::Dut,
+    /// How long a foreign controller has to send its first heartbeat (HB_CTL), s; after
+    /// that the run ends without starting the plant, and hil exits with status 3.
+    #[arg(long, default_value_t = 10.0, value_name = "S", value_parser = parse_timeout)]
+    dut_timeout: f64,
+    /// With --all and a foreign --dut: the directory of a `hil run --all` of the built-in
+    /// controller whose values the conformance table sets beside the DUT's (default: none).
+    #[arg(long, value_name = "DIR")]
+    reference: Option<PathBuf>,
+}
+
+/// A `--dut-timeout`: finite, in (0, 3600] s.
+fn parse_timeout(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && v > 0.0 && v <= 3600.0 {
+        Ok(v)
+    } else {
+        Err(format!("{s}: must be in (0, 3600] s"))
+    }
 }
 
 /// The arguments of `hil campaign`.
@@ -679,7 +703,16 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         shard,
         jobs,
         no_pin,
+        dut,
+        dut_timeout,
+        reference,
     } = args;
+    if dut == scenarios::dut::Dut::External && jobs.is_some_and(|j| j > 1) {
+        anyhow::bail!("-j with --dut external: one external controller serves one run at a time");
+    }
+    if reference.is_some() && dut.is_builtin() {
+        anyhow::bail!("--reference compares a foreign --dut with the built-in controller");
+    }
     let files = match (scenario, all) {
         (Some(p), false) => vec![p],
         (None, true) => catalog(&dir)?,
@@ -705,8 +738,9 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         .into_iter()
         .filter(|s| shard.contains(&s.name))
         .collect();
-    // One bus for every run, or one viewer: one run at a time.
-    let shared = bus.is_some() || spawn || connect.is_some();
+    // One bus for every run, or one viewer, or one external controller: one run at a time.
+    let shared =
+        bus.is_some() || spawn || connect.is_some() || dut == scenarios::dut::Dut::External;
     let jobs = match jobs {
         Some(j) if j > 1 && shared => {
             anyhow::bail!("-j {j} with --bus, --spawn or --connect would share one bus or viewer")
@@ -726,7 +760,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         jobs,
         &scenarios,
         can_protocol::shell::stop_requested,
-        |sc| -> anyhow::Result<(String, bool, f64)> {
+        |sc| -> anyhow::Result<(String, RunEnd, bool, f64)> {
             let dir_out = if n_all > 1 {
                 out.join(&sc.name)
             } else {
@@ -740,6 +774,8 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
                 connect: connect.clone(),
                 progress: jobs == 1,
                 pin_cores: jobs.min(n) == 1 && !no_pin,
+                dut: dut.clone(),
+                dut_timeout: std::time::Duration::from_secs_f64(dut_timeout),
             };
             let o = run_runtime(spawn || connect.is_some())?
                 .block_on(run(sc, &opts))
@@ -757,24 +793,41 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
                 "  outputs: {}/{{{recording}bus.log, metrics.json, junit.xml}}",
                 dir_out.display()
             );
-            Ok((sc.name.clone(), o.pass, o.wall_time_s))
+            Ok((sc.name.clone(), o.end.clone(), o.pass, o.wall_time_s))
         },
     );
     let mut failed = Vec::new();
+    let mut skipped = 0;
+    let mut no_controller = false;
     let mut total_wall = 0.0;
     for r in results.into_iter().flatten() {
-        let (name, pass, wall) = r?;
+        let (name, end, pass, wall) = r?;
         total_wall += wall;
-        if !pass {
-            failed.push(name);
+        match end {
+            RunEnd::Skipped(_) => skipped += 1,
+            RunEnd::NoController(_) => {
+                no_controller = true;
+                failed.push(name);
+            }
+            _ if !pass => failed.push(name),
+            _ => {}
         }
+    }
+    if n > 1 && !dut.is_builtin() {
+        let table = scenarios::conformance::write(&dut, &scenarios, reference.as_deref(), &out)?;
+        println!("conformance of {}: {}", dut.describe(), table.display());
     }
     if n > 1 {
         // The elapsed time of the whole catalog, and the run loops' summed wall time.
         println!(
-            "{} of {} scenarios passed in {:.1} s ({} at a time; run loops {:.1} s in all){}",
-            n - failed.len(),
+            "{} of {} scenarios passed{} in {:.1} s ({} at a time; run loops {:.1} s in all){}",
+            n - failed.len() - skipped,
             n,
+            if skipped > 0 {
+                format!(" ({skipped} skipped)")
+            } else {
+                String::new()
+            },
             started.elapsed().as_secs_f64(),
             jobs.min(n),
             total_wall,
@@ -784,6 +837,10 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
                 format!("; failed: {}", failed.join(", "))
             }
         );
+    }
+    if no_controller {
+        eprintln!("no controller answered ({}): exit status 3", dut.describe());
+        std::process::exit(3)
     }
     if failed.is_empty() {
         Ok(())

@@ -45,6 +45,7 @@ fn data<'a>(
         sensitivity: &[],
         missed: 0,
         control_frames: &[],
+        foreign: false,
     }
 }
 

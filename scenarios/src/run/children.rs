@@ -2,6 +2,7 @@
 //! started (argv from the scenario), killed, restarted and reaped.
 
 use super::cores::Layout;
+use crate::dut::{Dut, DutContext};
 use crate::scenario::{Process, Scenario};
 use anyhow::{bail, Context};
 use can_protocol::BusSpec;
@@ -24,7 +25,15 @@ pub fn bin_dir() -> PathBuf {
 
 /// The controller and plant processes of one run, by [`Process`].
 pub(super) struct Children {
+    /// The children's command lines: for the controller, its program and arguments (empty
+    /// when the controller is already on the bus, `--dut external`); for the plant, its
+    /// arguments.
     args: [Vec<String>; 2],
+    /// Whether the controller is a foreign program (`--dut CMD`): started in a process group
+    /// of its own, whose every process is signalled, and without the built-in's signal mask.
+    foreign: bool,
+    /// The controller in messages (`Dut::describe`).
+    ctl_name: String,
     procs: [Option<Child>; 2],
     logs: [PathBuf; 2],
     killed: [bool; 2],
@@ -47,27 +56,42 @@ impl Children {
     }
     pub(super) fn spawn(&mut self, p: Process) -> anyhow::Result<()> {
         let k = Self::idx(p);
-        let exe = bin_dir().join(if k == 0 {
-            "controller"
-        } else {
-            "plant-emulator"
-        });
-        if !exe.exists() {
-            bail!(
-                "{} not found (build the workspace binaries: cargo build --bins)",
-                exe.display()
-            );
+        if k == 0 && self.args[0].is_empty() {
+            // `--dut external`: the controller is on the bus already; nothing to start.
+            return Ok(());
         }
         let log = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&self.logs[k])
             .with_context(|| format!("{}", self.logs[k].display()))?;
-        let mut cmd = Command::new(&exe);
-        cmd.args(&self.args[k])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(log);
+        let foreign = k == 0 && self.foreign;
+        let mut cmd = if foreign {
+            // A foreign program's own output is its log too (print debugging), and it may
+            // start processes of its own: they share its group, which is signalled whole.
+            let mut cmd = Command::new(&self.args[0][0]);
+            cmd.args(&self.args[0][1..])
+                .stdout(log.try_clone().context("controller.stderr.log")?)
+                .env("AMB_HIL_LIB_DIR", bin_dir())
+                .process_group(0);
+            cmd
+        } else {
+            let exe = bin_dir().join(if k == 0 {
+                "controller"
+            } else {
+                "plant-emulator"
+            });
+            if !exe.exists() {
+                bail!(
+                    "{} not found (build the workspace binaries: cargo build --bins)",
+                    exe.display()
+                );
+            }
+            let mut cmd = Command::new(&exe);
+            cmd.args(&self.args[k]).stdout(Stdio::null());
+            cmd
+        };
+        cmd.stdin(Stdio::null()).stderr(log);
         // Children die with the runner, even a SIGKILLed one (no Drop runs then): orphans
         // would live on and a later run on the same bus would take them in. The kernel sends
         // the signal when the thread that forked exits; `run` is driven on the caller's
@@ -87,6 +111,10 @@ impl Children {
                 if libc::getppid() != parent {
                     libc::_exit(1);
                 }
+                // A foreign program may never unblock them: it keeps the default dispositions.
+                if foreign {
+                    return Ok(());
+                }
                 // SIGINT and SIGTERM stay pending (the mask survives exec) until the child
                 // has its handlers (`shell::install_stop_handlers` unblocks them): a stop
                 // that comes while it starts ends it cleanly, with its report, instead of by
@@ -101,9 +129,13 @@ impl Children {
                 Ok(())
             });
         }
-        let child = cmd
-            .spawn()
-            .with_context(|| format!("starting {}", exe.display()))?;
+        let child = cmd.spawn().with_context(|| {
+            format!(
+                "starting the {}: {}",
+                Self::NAMES[k],
+                cmd.get_program().to_string_lossy()
+            )
+        })?;
         let pid = child.id();
         self.procs[k] = Some(child);
         self.killed[k] = false;
@@ -119,8 +151,9 @@ impl Children {
     }
     pub(super) fn kill(&mut self, p: Process) {
         let k = Self::idx(p);
+        let group = self.group(k);
         if let Some(c) = &mut self.procs[k] {
-            let _ = c.kill();
+            signal(c, group, libc::SIGKILL);
             let _ = c.wait();
         }
         self.procs[k] = None;
@@ -128,23 +161,35 @@ impl Children {
     }
     pub(super) fn terminate(&mut self, p: Process) -> Option<std::process::ExitStatus> {
         let k = Self::idx(p);
+        let group = self.group(k);
         let c = self.procs[k].as_mut()?;
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe {
-            libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
-        }
+        signal(c, group, libc::SIGTERM);
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
             if let Ok(Some(s)) = c.try_wait() {
+                // What the program started dies with it.
+                if group {
+                    signal(c, true, libc::SIGKILL);
+                }
                 return Some(s);
             }
             if Instant::now() > deadline {
-                let _ = c.kill();
+                signal(c, group, libc::SIGKILL);
                 return c.wait().ok();
             }
             std::thread::sleep(Duration::from_millis(10));
         }
     }
+    /// The controller in messages: the built-in one or the foreign program.
+    pub(super) fn controller_name(&self) -> String {
+        self.ctl_name.clone()
+    }
+
+    /// Whether child `k` leads a process group of its own (a foreign controller).
+    fn group(&self, k: usize) -> bool {
+        k == 0 && self.foreign
+    }
+
     /// The process id of a child that was started (it may have exited since).
     fn pid(&self, p: Process) -> Option<u32> {
         self.procs[Self::idx(p)].as_ref().map(|c| c.id())
@@ -241,9 +286,14 @@ impl Children {
     /// A child that exited on its own (not killed by the timeline): its status.
     pub(super) fn died(&mut self, p: Process) -> Option<std::process::ExitStatus> {
         let k = Self::idx(p);
+        let group = self.group(k);
         let c = self.procs[k].as_mut()?;
         match c.try_wait() {
             Ok(Some(s)) => {
+                // What a foreign controller started dies with it.
+                if group {
+                    signal(c, true, libc::SIGKILL);
+                }
                 self.procs[k] = None;
                 Some(s)
             }
@@ -257,8 +307,65 @@ impl Children {
     const LOCKSTEP_SENSOR_TIMEOUT_MS: u32 = 60_000;
 
     /// The two children of a run of `sc` on `bus` writing into `out` (not started yet): their
-    /// command lines from the scenario, their stderr logs emptied.
-    pub(super) fn for_run(sc: &Scenario, bus: &BusSpec, out: &Path, clock: Clock) -> Children {
+    /// command lines from the scenario and the device under test, their stderr logs emptied.
+    pub(super) fn for_run(
+        sc: &Scenario,
+        bus: &BusSpec,
+        out: &Path,
+        clock: Clock,
+        dut: &Dut,
+    ) -> anyhow::Result<Children> {
+        let ctl_args = match dut {
+            Dut::Builtin => Self::builtin_args(sc, bus, out, clock),
+            Dut::External => Vec::new(),
+            Dut::Command { .. } => {
+                let dir = dut_dir(out);
+                // Nothing of an earlier run may pass for this one's (its report).
+                let _ = std::fs::remove_file(dir.join("controller.json"));
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+                let abs = std::path::absolute(&dir).unwrap_or(dir);
+                let ctx = DutContext {
+                    bus: bus.to_string(),
+                    profile: sc.profile.name().to_string(),
+                    out: abs.display().to_string(),
+                    clock: clock_name(clock).into(),
+                    period_us: format!("{}", (sc.profile.period() * 1e6).round()),
+                    seed: sc.seed.to_string(),
+                    duration: sc.duration.to_string(),
+                };
+                dut.argv(&ctx).unwrap_or_default()
+            }
+        };
+        let mut plant_args = Self::plant_args(sc, bus, out, clock);
+        if !dut.is_builtin() && clock == Clock::Lockstep {
+            plant_args.extend([
+                "--lockstep-budget-ms".into(),
+                FOREIGN_LOCKSTEP_BUDGET.as_millis().to_string(),
+            ]);
+        }
+        let _ = std::fs::remove_file(out.join("surface.csv"));
+        let kids = Children {
+            args: [ctl_args, plant_args],
+            foreign: matches!(dut, Dut::Command { .. }),
+            ctl_name: dut.describe(),
+            procs: [None, None],
+            logs: [
+                out.join("controller.stderr.log"),
+                out.join("plant.stderr.log"),
+            ],
+            killed: [false, false],
+            layout: None,
+            placed_as: None,
+        };
+        for l in &kids.logs {
+            let _ = std::fs::remove_file(l);
+        }
+        Ok(kids)
+    }
+
+    /// The built-in controller's command line for a run of `sc`.
+    fn builtin_args(sc: &Scenario, bus: &BusSpec, out: &Path, clock: Clock) -> Vec<String> {
         let profile = sc.profile.name().to_string();
         let mut ctl_args = vec![
             "--bus".into(),
@@ -305,16 +412,18 @@ impl Children {
                 modelled.to_string(),
             ]);
         }
+        ctl_args
+    }
+
+    /// The plant's command line for a run of `sc`.
+    fn plant_args(sc: &Scenario, bus: &BusSpec, out: &Path, clock: Clock) -> Vec<String> {
         let mut plant_args: Vec<String> = vec![
             "--bus".into(),
             bus.to_string(),
             "--profile".into(),
-            profile,
+            sc.profile.name().to_string(),
             "--clock".into(),
-            match clock {
-                Clock::Lockstep => "lockstep".into(),
-                Clock::Realtime => "realtime".into(),
-            },
+            clock_name(clock).into(),
             "--seed".into(),
             sc.seed.to_string(),
             "--duration".into(),
@@ -354,31 +463,47 @@ impl Children {
         for f in sc.plant_faults() {
             plant_args.extend(["--fault".into(), f.to_string()]);
         }
-        let _ = std::fs::remove_file(out.join("surface.csv"));
-        let kids = Children {
-            args: [ctl_args, plant_args],
-            procs: [None, None],
-            logs: [
-                out.join("controller.stderr.log"),
-                out.join("plant.stderr.log"),
-            ],
-            killed: [false, false],
-            layout: None,
-            placed_as: None,
-        };
-        for l in &kids.logs {
-            let _ = std::fs::remove_file(l);
-        }
-        kids
+        plant_args
+    }
+}
+
+/// How long, in all, a lockstep plant waits for a foreign controller's missing duty sets
+/// before it runs on without waiting (each missing set costs the plant's lockstep timeout):
+/// a controller that skips periods cannot stall the run past this.
+pub const FOREIGN_LOCKSTEP_BUDGET: Duration = Duration::from_secs(5);
+
+/// The directory of a foreign controller's own files in a run's output directory (`{out}`).
+pub fn dut_dir(out: &Path) -> PathBuf {
+    out.join("dut")
+}
+
+/// A clock as the command lines name it.
+fn clock_name(clock: Clock) -> &'static str {
+    match clock {
+        Clock::Lockstep => "lockstep",
+        Clock::Realtime => "realtime",
     }
 }
 
 impl Drop for Children {
     fn drop(&mut self) {
-        for c in self.procs.iter_mut().flatten() {
-            let _ = c.kill();
-            let _ = c.wait();
+        let foreign = self.foreign;
+        for (k, c) in self.procs.iter_mut().enumerate() {
+            if let Some(c) = c {
+                signal(c, k == 0 && foreign, libc::SIGKILL);
+                let _ = c.wait();
+            }
         }
+    }
+}
+
+/// Send `sig` to a child, or to its whole process group when it leads one (a group outlives
+/// its leader: the signal still reaches what it started).
+fn signal(c: &Child, group: bool, sig: libc::c_int) {
+    let pid = c.id() as libc::pid_t;
+    // SAFETY: kill(2) on our own child's pid, or on the group it leads (setpgid at its start).
+    unsafe {
+        libc::kill(if group { -pid } else { pid }, sig);
     }
 }
 

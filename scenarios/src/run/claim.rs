@@ -63,8 +63,13 @@ const FOREIGN_WAIT: Duration = Duration::from_millis(250);
 /// A `--bus local:NAME` that another run's plant or controller is on (a second `hil run` on
 /// the same bus, or a process left over) would mix two simulations on one bus: listen for
 /// their heartbeats before starting anything, and refuse the bus if one is there. Passive
-/// listeners (`amb-can dump`) are welcome.
-pub(super) async fn refuse_another_run(host: &mut Bus, bus: &BusSpec) -> anyhow::Result<()> {
+/// listeners (`amb-can dump`) are welcome, and so is a controller when the run's controller
+/// is one already on the bus (`controller_expected`: `--dut external`).
+pub(super) async fn refuse_another_run(
+    host: &mut Bus,
+    bus: &BusSpec,
+    controller_expected: bool,
+) -> anyhow::Result<()> {
     let end = Instant::now() + FOREIGN_WAIT;
     while Instant::now() < end {
         match host.try_recv()? {
@@ -72,7 +77,7 @@ pub(super) async fn refuse_another_run(host: &mut Bus, bus: &BusSpec) -> anyhow:
                 let id = r.frame.id();
                 let who = if id == HbPlant::def().id {
                     Some(("plant", HbPlant::NAME))
-                } else if id == HbCtl::def().id {
+                } else if id == HbCtl::def().id && !controller_expected {
                     Some(("controller", HbCtl::NAME))
                 } else {
                     None

@@ -109,11 +109,13 @@ pub async fn observe(
         missed,
         control_frames: &[],
         sensitivity: &[],
+        foreign: true,
     };
     let metrics_all = data.run_wide(sim.max(1e-9));
     let outcome = RunOutcome {
         scenario: "observe".into(),
         description: format!("observed {bus}"),
+        dut: "external".into(),
         bus: bus.to_string(),
         sim_time_s: sim,
         wall_time_s: wall,

@@ -3,6 +3,12 @@
 use super::RunOutcome;
 use std::io::Write;
 
+/// Write a whole output file, naming it in the error.
+pub(super) fn write_file(path: &std::path::Path, text: &str) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
 /// Text escaped for an XML attribute or element (JUnit files).
 pub fn xml(s: &str) -> String {
     s.replace('&', "&amp;")
@@ -14,7 +20,9 @@ pub fn xml(s: &str) -> String {
 /// JUnit XML of one run: one test case per check, plus one for the run itself.
 pub fn junit(o: &RunOutcome) -> String {
     let mut out = String::new();
-    let failures = o.checks.iter().filter(|c| !c.counts()).count() + usize::from(!o.end.planned());
+    let skipped_run = matches!(o.end, super::RunEnd::Skipped(_));
+    let failures = o.checks.iter().filter(|c| !c.counts()).count()
+        + usize::from(!o.end.planned() && !skipped_run);
     out.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     out.push_str(&format!(
         "<testsuite name=\"{}\" tests=\"{}\" failures=\"{}\" time=\"{:.3}\">\n",
@@ -27,7 +35,12 @@ pub fn junit(o: &RunOutcome) -> String {
         "  <testcase classname=\"{}\" name=\"run completes\">",
         xml(&o.scenario)
     ));
-    if !o.end.planned() {
+    if skipped_run {
+        out.push_str(&format!(
+            "<skipped message=\"{}\"/>",
+            xml(&o.end.to_string())
+        ));
+    } else if !o.end.planned() {
         out.push_str(&format!(
             "<failure message=\"{}\"/>",
             xml(&o.end.to_string())
@@ -43,6 +56,13 @@ pub fn junit(o: &RunOutcome) -> String {
             c.to_s,
             xml(&c.bound)
         ));
+        if let Some(why) = &c.not_applicable {
+            out.push_str(&format!(
+                "<skipped message=\"not applicable: {}\"/></testcase>\n",
+                xml(why)
+            ));
+            continue;
+        }
         match (&c.report_only, c.pass) {
             // A report row is no requirement: shown as skipped with its reason and value.
             (Some(why), _) => out.push_str(&format!(
@@ -75,6 +95,18 @@ pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
     if let Some(c) = &o.cores {
         writeln!(w, "  placed: {c}")?;
     }
+    if o.dut != "builtin" {
+        // A foreign controller's timing as the plant saw it (docs/dut.md).
+        let m = |k: &str| o.metrics.get(k).copied().unwrap_or(f64::NAN);
+        writeln!(
+            w,
+            "  dut: {}; {} duty sets applied, {} periods without one, latency mean {:.1} µs",
+            o.dut,
+            m("duty_sets"),
+            m("missed_commands"),
+            m("latency_mean_us")
+        )?;
+    }
     for c in &o.checks {
         writeln!(
             w,
@@ -98,5 +130,22 @@ pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
     for why in skipped {
         writeln!(w, "  (not counted, {why})")?;
     }
-    writeln!(w, "  => {}", if o.pass { "PASS" } else { "FAIL" })
+    let na: Vec<&str> = o
+        .checks
+        .iter()
+        .filter_map(|c| c.not_applicable.as_deref())
+        .collect();
+    if !na.is_empty() {
+        writeln!(
+            w,
+            "  ({} checks not applicable to this controller)",
+            na.len()
+        )?;
+    }
+    let verdict = match (&o.end, o.pass) {
+        (super::RunEnd::Skipped(_), _) => "SKIPPED",
+        (_, true) => "PASS",
+        (_, false) => "FAIL",
+    };
+    writeln!(w, "  => {verdict}")
 }

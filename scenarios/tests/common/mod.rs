@@ -98,3 +98,49 @@ pub fn run(file: &Path, out: &Path) -> Output {
         &[],
     )
 }
+
+/// Two runs of one scenario recorded the same: `bus.log` and `surface.csv` byte for byte, and
+/// `metrics.json` equal but for the fields that are wall time, name the run's private bus,
+/// say where its processes ran or name its controller (README, "Repeatability").
+pub fn assert_same_run(name: &str, a: &Path, b: &Path) {
+    let dirs = [a, b];
+    let read = |d: &Path, f: &str| std::fs::read(d.join(f)).ok();
+    let (a, b) = (
+        read(dirs[0], "bus.log").unwrap(),
+        read(dirs[1], "bus.log").unwrap(),
+    );
+    let (la, lb) = (String::from_utf8(a).unwrap(), String::from_utf8(b).unwrap());
+    // A whole run's frames, the host's among them (HB_HOST, HOST_MODE).
+    assert!(la.lines().count() > 2_000, "{name}");
+    for id in [" 700#", " 050#"] {
+        assert!(la.contains(id), "{name}: no{id} in bus.log");
+    }
+    if let Some((k, (x, y))) = la
+        .lines()
+        .zip(lb.lines())
+        .enumerate()
+        .find(|(_, (x, y))| x != y)
+    {
+        panic!("{name}: bus.log line {}: {x} vs {y}", k + 1);
+    }
+    assert_eq!(la.len(), lb.len(), "{name}: bus.log lengths");
+    assert_eq!(
+        read(dirs[0], "surface.csv"),
+        read(dirs[1], "surface.csv"),
+        "{name}: surface.csv"
+    );
+    let metrics = |d: &Path| {
+        let mut m: serde_json::Value =
+            serde_json::from_slice(&read(d, "metrics.json").unwrap()).unwrap();
+        let o = m.as_object_mut().unwrap();
+        for k in ["bus", "wall_time_s", "real_time_factor", "cores", "dut"] {
+            assert!(o.remove(k).is_some(), "{k}");
+        }
+        o["metrics"].as_object_mut().unwrap().retain(|k, _| {
+            !k.parse::<scenarios::metrics::Metric>()
+                .is_ok_and(|m| m.wall_clock())
+        });
+        m
+    };
+    assert_eq!(metrics(dirs[0]), metrics(dirs[1]), "{name}: metrics.json");
+}

@@ -1,0 +1,206 @@
+//! `hil run --dut`: the device under test as a choice of the run. The built-in controller
+//! started through a command template gives the same run as the default; controllers that
+//! never answer, die, or misbehave each get a verdict that names them, leave no process and
+//! no bus behind, and keep the plant's report.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+mod common;
+use common::{assert_same_run, pids_with, root};
+
+fn out(name: &str) -> PathBuf {
+    common::tmp("dut", name)
+}
+
+fn catalog(name: &str) -> PathBuf {
+    root()
+        .join("scenarios/catalog")
+        .join(format!("{name}.toml"))
+}
+
+/// The built-in controller binary beside `hil`.
+fn controller() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_hil"))
+        .parent()
+        .unwrap()
+        .join("controller")
+}
+
+/// `hil run FILE --out DIR --no-pin ARGS` from the repository root.
+fn hil_run(file: &Path, dir: &Path, args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_hil"))
+        .current_dir(root())
+        .arg("run")
+        .arg(file)
+        .arg("--out")
+        .arg(dir)
+        .arg("--no-pin")
+        .args(args)
+        .env_remove("JOB_COMPLETION_INDEX")
+        .env_remove("JOB_COMPLETIONS")
+        .output()
+        .unwrap()
+}
+
+fn text(o: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn metrics(dir: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join("metrics.json")).unwrap()).unwrap()
+}
+
+/// The built-in controller's command line for a lockstep FD run of a scenario without
+/// controller files or settings, written out as docs/dut.md tells a user to (the runner's
+/// own choice for the built-in: the lockstep sensor timeout, its spin, the modelled compute
+/// time in TEL_CTL, its report in its directory).
+fn builtin_template() -> String {
+    format!(
+        "{} --bus {{bus}} --profile {{profile}} --set bus.sensor_timeout_ms=60000 \
+         --report {{out}}/controller.json --bus-spin-us 200 --telemetry-compute-time-us 20",
+        controller().display()
+    )
+}
+
+#[test]
+fn the_builtin_controller_through_a_command_template_gives_the_default_run() {
+    for name in ["liftoff", "fault_sensor_stuck", "fault_loss_burst"] {
+        let file = catalog(name);
+        let sc = scenarios::scenario::Scenario::from_file(&file).unwrap();
+        assert!(
+            sc.controller.is_none()
+                && sc.controller_settings.is_empty()
+                && sc.controller_spindle.is_none()
+                && sc.compute_time_us.is_none(),
+            "{name}: the template below gives no controller files or settings"
+        );
+        let a = out(&format!("same-{name}-builtin"));
+        let b = out(&format!("same-{name}-template"));
+        let ra = hil_run(&file, &a, &[]);
+        assert!(ra.status.success(), "{name}: {}", text(&ra));
+        let rb = hil_run(&file, &b, &["--dut", &builtin_template()]);
+        assert!(rb.status.success(), "{name}: {}", text(&rb));
+        assert_same_run(name, &a, &b);
+        assert_eq!(metrics(&b)["dut"], builtin_template().as_str());
+        // Its report is in its own directory, and the checks that read it were made.
+        assert!(b.join("dut/controller.json").exists(), "{name}");
+        let na = metrics(&b)["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| !c["not_applicable"].is_null())
+            .count();
+        assert_eq!(
+            na, 0,
+            "{name}: a check not applicable to a controller that reports"
+        );
+    }
+}
+
+/// No process of the run is left, and the run's bus directory is gone.
+fn assert_nothing_left(dir: &Path, marker: &str) {
+    let m = metrics(dir);
+    let bus = m["bus"].as_str().unwrap_or_default().to_string();
+    assert!(
+        pids_with(&[marker]).is_empty(),
+        "a process with {marker} outlived the run"
+    );
+    if let Some(name) = bus.strip_prefix("local:") {
+        let d = can_protocol::bus::local::base_dir().join(name);
+        assert!(!d.exists(), "{} left behind", d.display());
+    }
+}
+
+#[test]
+fn a_controller_that_never_answers_is_named_and_the_run_exits_3() {
+    let dir = out("never");
+    // A program that never joins the bus: it sleeps (a marker in its argv finds it).
+    let marker = format!("{}.5", std::process::id() % 1000 + 3000);
+    let dut = format!("sleep {marker}");
+    let r = hil_run(
+        &catalog("liftoff"),
+        &dir,
+        &["--dut", &dut, "--dut-timeout", "1"],
+    );
+    let t = text(&r);
+    assert_eq!(r.status.code(), Some(3), "{t}");
+    assert!(
+        t.contains(&format!("controller `{dut}` sent no HB_CTL within 1 s")),
+        "{t}"
+    );
+    let m = metrics(&dir);
+    assert_eq!(m["pass"], false);
+    assert!(m["end"].as_str().unwrap().contains("sent no HB_CTL"), "{m}");
+    let junit = std::fs::read_to_string(dir.join("junit.xml")).unwrap();
+    assert!(
+        junit.contains("<failure message=\"controller `sleep"),
+        "{junit}"
+    );
+    assert_nothing_left(&dir, &marker);
+}
+
+#[test]
+fn a_controller_that_dies_mid_run_is_named_and_the_plant_report_is_kept() {
+    let dir = out("dies");
+    // The built-in controller killed by timeout(1) 0.5 s after its start, in a real-time
+    // lift-off (1 s of simulated time takes 1 s of wall time after the start): it dies
+    // mid-run.
+    let dut = format!("timeout -s KILL 0.5 {}", builtin_template());
+    let r = hil_run(
+        &catalog("liftoff"),
+        &dir,
+        &["--dut", &dut, "--clock", "realtime"],
+    );
+    let t = text(&r);
+    assert_eq!(r.status.code(), Some(1), "{t}");
+    let m = metrics(&dir);
+    let end = m["end"].as_str().unwrap();
+    assert!(
+        end.starts_with("controller `timeout -s KILL 0.5") && end.contains("exited with"),
+        "{end}"
+    );
+    assert!(
+        m["sim_time_s"].as_f64().unwrap() < 0.9,
+        "the controller died before the end: {m}"
+    );
+    // The plant's report is there and says how far it ran.
+    let plant: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("plant.json")).unwrap()).unwrap();
+    assert!(plant["cycles"].as_u64().unwrap() > 0, "{plant}");
+    assert_nothing_left(&dir, "timeout -s KILL 0.5");
+}
+
+#[test]
+fn a_bad_dut_is_refused_before_anything_starts() {
+    let dir = out("bad");
+    for (dut, want) in [
+        ("python3 c.py --port {port}", "unknown placeholder {port}"),
+        ("python3 'c.py", "unterminated single quote"),
+        ("", "empty command"),
+    ] {
+        let r = hil_run(&catalog("liftoff"), &dir, &["--dut", dut]);
+        let t = text(&r);
+        assert_eq!(r.status.code(), Some(2), "{dut}: {t}");
+        assert!(t.contains(want), "{dut}: {t}");
+    }
+    assert!(!dir.join("metrics.json").exists());
+}
+
+#[test]
+fn an_external_controller_skips_the_scenarios_that_kill_it() {
+    let dir = out("external-kill");
+    let r = hil_run(&catalog("killed_controller"), &dir, &["--dut", "external"]);
+    let t = text(&r);
+    assert!(r.status.success(), "{t}");
+    assert!(t.contains("SKIPPED"), "{t}");
+    let junit = std::fs::read_to_string(dir.join("junit.xml")).unwrap();
+    assert!(
+        junit.contains("<skipped message=\"skipped: its timeline kills the controller"),
+        "{junit}"
+    );
+}
