@@ -249,7 +249,7 @@ mod tests {
             assert!(!a.is_null() && !b.is_null());
             // A classic frame 0x123 [1 2 3] and an FD frame 0x456 with BRS, 12 bytes, laid
             // out by hand as <linux/can.h> defines the structs.
-            let mut bytes = vec![0u8; 16 + 72];
+            let mut bytes = [0u8; 16 + 72];
             bytes[0..4].copy_from_slice(&0x123u32.to_ne_bytes());
             bytes[4] = 3;
             bytes[8..11].copy_from_slice(&[1, 2, 3]);

@@ -9,15 +9,19 @@ are acknowledged but not executed: this controller only hovers) and answers ever
 new, CRC-valid sensor set with exactly one duty set echoing its counter.
 
 Control law (per period T):
-  * pose from the four radial probes (two planes) and the axial probe;
-  * per axis (y, z, psi, theta, x) a PID on the pose error (gains from a pole placement,
-    (s + lam)^3), plus the reference's acceleration, gives a demanded acceleration;
-  * the rigid-body inverse turns the accelerations into bearing forces (gravity included);
+  * pose (y, z, psi, theta, x) from the four radial probes (two planes) and the axial probe;
+  * per axis an observer (pose, rate, acceleration disturbance; triple pole) driven by the
+    acceleration the measured coil currents make through the force law at the measured gaps;
+  * per axis a PD with the error poles (s + lam)^2 (the paper's eqs. 13-14) on the observer's
+    pose predicted over the loop delay, plus the reference's acceleration, minus the estimated
+    disturbance, gives a demanded acceleration;
+  * the rigid-body inverse F = M^-1 (a - g_vec) turns the accelerations into bearing forces;
   * the paper's allocation (least magnet at the bias force F0) splits each radial bearing's
     (Fy, Fz) onto its three magnets, the axial force onto the opposing pair;
   * the inverse force law i = g sqrt(F / mu) at the estimated gaps gives current references;
-  * a P current loop with resistive and inductive feed-forward gives the duties:
-    d = (R i_ref + L (i_ref - i_ref_prev)/T + kp (i_ref - i_meas)) / U_dc.
+  * a P current loop with resistive and inductive feed-forward, on the measured current
+    predicted over the loop delay, gives the duties:
+    d = (R i_ref + L (i_ref - i_ref_prev)/T + L w_c (i_ref - i_pred)) / U_dc.
 
 Nothing here is taken from the bench's own controller; the machine data come from the
 spindle file (``spindle/nominal.toml``), never from the plant's telemetry.
@@ -158,7 +162,8 @@ class Spindle:
 # The control law
 
 class Law:
-    """Pose estimate, PID per axis, rigid inverse, allocation, inverse force law, current loop.
+    """Pose observer, PD per axis with disturbance compensation, rigid inverse, allocation,
+    inverse force law, current loop.
 
     ``step(pos, cur, udc, ref)`` returns the 8 duties; ``pos``: the five probe readings (m),
     ``cur``: the eight measured coil currents (A), ``ref``: (r, dr, ddr) per axis, axes in the
@@ -172,21 +177,21 @@ class Law:
         if gains:
             g.update(gains)
         self.g = g
-        lam_r, lam_t, lam_x = 2 * math.pi * g["f_radial"], 2 * math.pi * g["f_tilt"], 2 * math.pi * g["f_axial"]
-        # (s + lam)^3 = s^3 + 3 lam s^2 + 3 lam^2 s + lam^3: kd = 3 lam, kp = 3 lam^2, ki = lam^3,
-        # the integral scaled by g["ki_scale"] (1 = the triple pole, 0 = a plain PD, (s + lam)^2 law).
-        def pid(lam):
-            if g["ki_scale"] > 0:
-                return (3 * lam * lam, 3 * lam, lam ** 3 * g["ki_scale"])
-            return (lam * lam, 2 * lam, 0.0)
-        self.k = [pid(lam_r), pid(lam_r), pid(lam_t), pid(lam_t), pid(lam_x)]
-        self.int_lim = g["int_lim"]  # limit of the integral's acceleration, m/s^2 (rad/s^2 / l)
-        # Derivative filter: v = filtered (p - p_prev)/T, first order at f_vel.
-        tau = 1.0 / (2 * math.pi * g["f_vel"])
-        self.av = period / (tau + period)
+        # PD per axis, error poles (s + lam)^2: kp = lam^2, kd = 2 lam (paper eqs. 13-14).
+        lams = [2 * math.pi * g[k] for k in ("f_radial", "f_radial", "f_tilt", "f_tilt", "f_axial")]
+        self.k = [(lam * lam, 2 * lam) for lam in lams]
+        # Observer per axis: position, rate and an acceleration disturbance, driven by the
+        # acceleration of the forces the measured coil currents make; triple pole at f_obs.
+        T = period
+        pz = math.exp(-2 * math.pi * g["f_obs"] * T)
+        q = 1.0 - pz
+        l1, l2, l3 = 3 * q, (3 * q * q - q ** 3 / 2) / T, q ** 3 / (T * T)
+        # Current-estimator form: L_c = A^-1 L_p.
+        self.obs = (l1 - T * l2 + T * T / 2 * l3, l2 - T * l3, l3)
+        self.d_lim = g["d_lim"]
+        self.use_d = g["dist_comp"]
+        self.tau_pose = g["tau_pose"]
         # Current loop.
-        self.L0_rad = 2 * sp.mu_rad / sp.s_rad + sp.lleak_rad
-        self.L0_ax = 2 * sp.mu_ax / sp.s_ax + sp.lleak_ax
         self.wc = 2 * math.pi * g["f_current"]
         self.ff_ind = g["ff_inductive"]
         self.tau_pred = g["tau_pred"]
@@ -194,14 +199,15 @@ class Law:
         self.gmin_ax = 0.05 * sp.s_ax
         # Magnet directions n_k = (cos a, -sin a).
         self.nk = [(math.cos(a), -math.sin(a)) for a in sp.angles]
+        self.q = [0.0] * 5
         self.reset()
 
     def reset(self):
         self.p_prev = None
-        self.v = [0.0] * 5
-        if not hasattr(self, "q"):
-            self.q = [0.0] * 5
-        self.integ = [0.0] * 5
+        self.xh = [0.0] * 5       # observer: pose
+        self.vh = [0.0] * 5       # rate
+        self.dh = [0.0] * 5       # acceleration disturbance
+        self.a_prev = [0.0] * 5
         self.iref = [0.0] * 8
         self.iref_prev = [0.0] * 8
         self.u_prev = [0.0] * 8
@@ -209,48 +215,100 @@ class Law:
         self.gaps = [self.sp.s_rad] * 6 + [self.sp.s_ax] * 2
         self.integrate = True
 
-    def estimate(self, pos, steps=1):
+    def pose(self, pos):
         """Pose (y, z, psi, theta, x) from the probes: y(a) = y + a theta, z(a) = z - a psi."""
         sp = self.sp
         yf, zf, yr, zr, xa = pos
         d = sp.sf - sp.sr
         th = (yf - yr) / d
         ps = -(zf - zr) / d
-        y = yf - sp.sf * th
-        z = zf + sp.sf * ps
-        q = (y, z, ps, th, xa)
-        if self.p_prev is None:
-            self.v = [0.0] * 5
-        else:
-            dt = self.T * steps
-            av = self.av
-            v = self.v
-            for k in range(5):
-                v[k] += av * ((q[k] - self.p_prev[k]) / dt - v[k])
-        self.p_prev = q
+        return (yf - sp.sf * th, zf + sp.sf * ps, ps, th, xa)
+
+    def estimate(self, pos, steps=1):
+        """The raw pose only (Idle, Fault)."""
+        q = self.pose(pos)
         self.q = list(q)
         return q
 
+    def gaps_at(self, q, out):
+        sp = self.sp
+        y, z, ps, th, x = q
+        s, gmin, nk = sp.s_rad, self.gmin_rad, self.nk
+        for j, aj in enumerate((sp.lf, -sp.lr)):
+            ya = y + (aj - x) * th
+            za = z - (aj - x) * ps
+            for k in range(3):
+                c, sn = nk[k]
+                gk = s - (c * ya + sn * za)
+                out[3 * j + k] = gk if gk > gmin else gmin
+        g7, g8 = sp.s_ax - x, sp.s_ax + x
+        out[6] = g7 if g7 > self.gmin_ax else self.gmin_ax
+        out[7] = g8 if g8 > self.gmin_ax else self.gmin_ax
+        return out
+
+    def accel_of_currents(self, cur, gaps):
+        """Accelerations (y, z, psi, theta, x) the magnets make with these currents."""
+        sp = self.sp
+        mu = sp.mu_rad
+        nk = self.nk
+        fb = []
+        for j in range(2):
+            fy = fz = 0.0
+            for k in range(3):
+                i, gk = cur[3 * j + k], gaps[3 * j + k]
+                f = mu * i * i / (gk * gk)
+                fy += f * nk[k][0]
+                fz += f * nk[k][1]
+            fb.append((fy, fz))
+        (fyf, fzf), (fyr, fzr) = fb
+        m, j2, lf, lr = sp.m, sp.j2, sp.lf, sp.lr
+        f7 = sp.mu_ax * cur[6] * cur[6] / (gaps[6] * gaps[6])
+        f8 = sp.mu_ax * cur[7] * cur[7] / (gaps[7] * gaps[7])
+        return [(fyf + fyr) / m - G, (fzf + fzr) / m, (-lf * fzf + lr * fzr) / j2,
+                (lf * fyf - lr * fyr) / j2, (f7 - f8) / m]
+
+    def observe(self, pos, cur, steps):
+        z = self.pose(pos)
+        gaps = self.gaps_at(z, [0.0] * 8)
+        a_now = self.accel_of_currents(cur, gaps)
+        xh, vh, dh = self.xh, self.vh, self.dh
+        if self.p_prev is None:
+            for k in range(5):
+                xh[k], vh[k], dh[k] = z[k], 0.0, 0.0
+        else:
+            c1, c2, c3 = self.obs
+            dt = self.T * steps
+            ap = self.a_prev
+            lim = self.d_lim
+            for k in range(5):
+                ak = (ap[k] + a_now[k]) * 0.5
+                xb = xh[k] + dt * vh[k] + dt * dt * ((2 * ap[k] + a_now[k]) / 6.0 + 0.5 * dh[k])
+                vb = vh[k] + dt * (ak + dh[k])
+                r = z[k] - xb
+                xh[k] = xb + c1 * r
+                vh[k] = vb + c2 * r
+                d = dh[k] + c3 * r
+                lk = lim if k < 2 or k == 4 else lim / 0.2
+                dh[k] = lk if d > lk else (-lk if d < -lk else d)
+        self.p_prev = z
+        self.a_prev = a_now
+        self.q = list(xh)
+        return a_now
+
     def step(self, pos, cur, udc, ref, steps=1):
         sp = self.sp
-        T = self.T
-        q = self.estimate(pos, steps)
-        v = self.v
+        a_now = self.observe(pos, cur, steps)
+        xh, vh, dh = self.xh, self.vh, self.dh
+        tp = self.tau_pose
         a = [0.0] * 5
-        ki_on = self.integrate
         for k in range(5):
-            kp, kd, ki = self.k[k]
+            kp, kd = self.k[k]
             r, dr, ddr = ref[k]
-            e = q[k] - r
-            if ki and ki_on:
-                it = self.integ[k] + ki * e * T * steps
-                lim = self.int_lim if k != 2 and k != 3 else self.int_lim / 0.2
-                if it > lim:
-                    it = lim
-                elif it < -lim:
-                    it = -lim
-                self.integ[k] = it
-            a[k] = ddr - kp * e - kd * (v[k] - dr) - self.integ[k]
+            # The pose when the new duties take effect (the observer's prediction).
+            acc = a_now[k] + dh[k]
+            xk = xh[k] + tp * vh[k] + 0.5 * tp * tp * acc
+            vk = vh[k] + tp * acc
+            a[k] = ddr - kp * (xk - r) - kd * (vk - dr) - (dh[k] if self.use_d else 0.0)
         ay, az, aps, ath, ax = a
         m, j2, lf, lr = sp.m, sp.j2, sp.lf, sp.lr
         l = lf + lr
@@ -260,41 +318,23 @@ class Law:
         fzr = (lf * m * az + j2 * aps) / l
         fx = m * ax
         self.force = [fyf, fzf, fyr, fzr, fx]
-        y, z, ps, th, x = q
+        gaps = self.gaps_at(xh, self.gaps)
         iref = self.iref
-        gaps = self.gaps
-        F0 = sp.f0_rad
-        mu = sp.mu_rad
-        s = sp.s_rad
-        gmin = self.gmin_rad
-        ilim = sp.ilim
-        nk = self.nk
-        for j, (fy, fz, aj) in enumerate(((fyf, fzf, lf), (fyr, fzr, -lr))):
+        F0, mu, ilim = sp.f0_rad, sp.mu_rad, sp.ilim
+        for j, (fy, fz) in enumerate(((fyf, fzf), (fyr, fzr))):
             # Allocation (paper §3.7, corrected branch): the least magnet at F0.
             f1 = F0 + max(0.0, fy + abs(fz) / SQRT3)
             f2 = f1 - fy - fz / SQRT3
             f3 = f1 - fy + fz / SQRT3
-            ya = y + (aj - x) * th
-            za = z - (aj - x) * ps
             for k, f in enumerate((f1, f2, f3)):
-                c, sn = nk[k]
-                gk = s - (c * ya + sn * za)
-                if gk < gmin:
-                    gk = gmin
-                i = gk * math.sqrt(max(f, 0.0) / mu)
-                if i > ilim:
-                    i = ilim
                 idx = 3 * j + k
-                gaps[idx] = gk
-                iref[idx] = i
+                i = gaps[idx] * math.sqrt(max(f, 0.0) / mu)
+                iref[idx] = i if i < ilim else ilim
         f7 = sp.f0_ax + max(0.0, fx)
         f8 = sp.f0_ax + max(0.0, -fx)
-        for idx, f, gk in ((6, f7, sp.s_ax - x), (7, f8, sp.s_ax + x)):
-            if gk < self.gmin_ax:
-                gk = self.gmin_ax
-            i = gk * math.sqrt(f / sp.mu_ax)
+        for idx, f in ((6, f7), (7, f8)):
+            i = gaps[idx] * math.sqrt(f / sp.mu_ax)
             iref[idx] = i if i < ilim else ilim
-            gaps[idx] = gk
         return self.current_loop(cur, udc)
 
     def current_loop(self, cur, udc):
@@ -333,12 +373,14 @@ class Law:
         return [0.0] * 8
 
 
-# Gains per profile. f_*: closed-loop pole frequencies, Hz. Tuned on the nominal spindle.
+# Gains per profile: pole frequencies in Hz, the disturbance limit in m/s^2 (rad/s^2 × 0.2 m),
+# tau_*: loop delays the pose and the current are predicted over, s. Tuned on the nominal
+# spindle with an offline model of docs/architecture.md §6.
 DEFAULT_GAINS = {
-    "fd": dict(f_radial=45.0, f_tilt=45.0, f_axial=45.0, ki_scale=1.0, int_lim=3.0,
-               f_vel=1000.0, f_current=250.0, ff_inductive=1.0, tau_pred=205.6e-6),
-    "classic": dict(f_radial=15.0, f_tilt=15.0, f_axial=15.0, ki_scale=1.0, int_lim=3.0,
-                    f_vel=250.0, f_current=120.0, ff_inductive=1.0, tau_pred=830e-6),
+    "fd": dict(f_radial=60.0, f_tilt=60.0, f_axial=60.0, f_obs=150.0, d_lim=20.0, dist_comp=1.0,
+               tau_pose=205.6e-6, f_current=250.0, ff_inductive=1.0, tau_pred=205.6e-6),
+    "classic": dict(f_radial=20.0, f_tilt=20.0, f_axial=20.0, f_obs=50.0, d_lim=20.0, dist_comp=1.0,
+                    tau_pose=830e-6, f_current=120.0, ff_inductive=1.0, tau_pred=830e-6),
 }
 
 
@@ -399,8 +441,11 @@ class Controller:
         self.duty_rawmax = int(round(1.0 * self.duty_scale))
         self.duty_names = [["Duty%d" % k for k in range(1, 9)]] if self.fd else \
             [["Duty%d" % k for k in range(1, 5)], ["Duty%d" % k for k in range(5, 9)]]
-        self.tel_scale = {s.name: s.scale for s in self.m_tel.signals}
-        self.tel_range = {s.name: (s.minimum, s.maximum) for s in self.m_tel.signals}
+        # Per TEL_CTL signal: 1/scale and the range values are limited to (docs/dut.md §1).
+        self.tel_conv = {s.name: (1.0 / s.scale,
+                                  s.minimum if s.minimum is not None else -1e300,
+                                  s.maximum if s.maximum is not None else 1e300)
+                         for s in self.m_tel.signals}
         # State.
         self.state = IDLE
         self.cause = C_STARTUP
@@ -422,15 +467,13 @@ class Controller:
         self.udc = self.sp.udc
         self.bridge_enable = 0xFF
         self.drive_fault = 0
-        self.drive_fault_prev = 0
         # Supervision memory.
         self.unusable_run = 0
         self.prev_pos = None
         self.same_count = [0] * 5
         self.cur_bad = 0
-        self.liftoff_wait = 0.0
         # Classic sensor-set assembly: frames good since the previous trigger.
-        self.cl_have = set()
+        self.cl_have = {}
         self.cl_pos_a = None
         self.cl_pos_b = None
         self.cl_cur_a = None
@@ -460,14 +503,12 @@ class Controller:
         if state == LIFTOFF:
             self.law.reset()
             self.ref0 = None   # taken from the first estimate in LiftOff
-            self.liftoff_wait = 0.0
             self.cur_bad = 0
+            self.prev_pos = None
             self.same_count = [0] * 5
         elif state == LANDING:
-            q = self.law.q
             # Ramp from the present reference (or the estimate) to the landing pose.
             self.ref0 = [r[0] for r in self.ref_now]
-            self.law.integrate = False
         elif state in (IDLE, FAULT):
             self.fault_landing = None if state == IDLE else self.fault_landing
             self.law.reset()
@@ -589,15 +630,13 @@ class Controller:
                 self.fault(C_IMPLAUSIBLE, True)
 
     def supervise_drive(self):
+        """Drive faults, while levitating (in Idle a tripped drive is the host's to re-arm)."""
         df = self.drive_fault
-        if df != 0 and self.state != FAULT:
-            new = self.drive_fault_prev == 0
-            if self.state in LEVITATING or new:
-                if df == 1 and self.bridge_enable != 0xFF:
-                    self.fault(C_DRIVE, False)
-                elif df != 1:
-                    self.fault(C_DRIVE, True)
-        self.drive_fault_prev = df
+        if df != 0 and self.state in LEVITATING:
+            if df == 1 and self.bridge_enable != 0xFF:
+                self.fault(C_DRIVE, False)
+            elif df != 1:
+                self.fault(C_DRIVE, True)
 
     def advance_state(self):
         """Time-driven transitions at the start of a cycle."""
@@ -648,7 +687,7 @@ class Controller:
         up = round_away(self.t_sim() * 1000.0) & 0xFFFFFFFF
         data = bytearray(self.m_hb.encode({"E2E_CRC": 0, "E2E_Counter": 0, "State": self.state,
                                            "Cause": self.cause, "Uptime": up},
-                                          scaling=False, padding=True))
+                                          scaling=False, padding=True, strict=False))
         protect(ID_HB_CTL, data, self.hb_ctr)
         self.hb_ctr = (self.hb_ctr + 1) & 0xFF
         self.last_hb_wall = time.monotonic()
@@ -668,7 +707,7 @@ class Controller:
                 k = int(n[4:]) - 1
                 r = round_away(duties[k] * sc)
                 sig[n] = mx if r > mx else (-mx if r < -mx else r)
-            data = bytearray(m.encode(sig, scaling=False, padding=True))
+            data = bytearray(m.encode(sig, scaling=False, padding=True, strict=False))
             protect(m.frame_id, data, counter)
             out.append(self.can.Message(arbitration_id=m.frame_id, is_extended_id=False,
                                         is_fd=self.fd, bitrate_switch=self.fd, data=data))
@@ -687,13 +726,10 @@ class Controller:
             sig["CurRef%d" % (k + 1)] = law.iref[k] if self.state in LEVITATING else 0.0
         raw = {}
         for n, v in sig.items():
-            lo, hi = self.tel_range[n]
-            if lo is not None and v < lo:
-                v = lo
-            if hi is not None and v > hi:
-                v = hi
-            raw[n] = round_away(v / self.tel_scale[n])
-        data = bytearray(self.m_tel.encode(raw, scaling=False, padding=True))
+            inv, lo, hi = self.tel_conv[n]
+            r = round_away((lo if v < lo else (hi if v > hi else v)) * inv)
+            raw[n] = r
+        data = bytearray(self.m_tel.encode(raw, scaling=False, padding=True, strict=False))
         protect(ID_TEL_CTL, data, self.tel_ctr)
         self.tel_ctr = (self.tel_ctr + 1) & 0xFF
         return self.can.Message(arbitration_id=ID_TEL_CTL, is_extended_id=False, is_fd=True,
@@ -701,17 +737,24 @@ class Controller:
 
     # ---- one control cycle ----------------------------------------------------------------------
 
+    def compute_time(self, t_in):
+        """TEL_CTL's ComputeTime: measured, or the fixed figure of --telemetry-compute-time-us
+        (two lockstep runs then log the same frames)."""
+        fixed = self.args.telemetry_compute_time_us
+        return fixed * 1e-6 if fixed is not None else time.perf_counter() - t_in
+
     def cycle(self, t_in, counter, step, pos, valid, enc, cur):
         """A complete, new, valid sensor set: answer it with one duty set."""
         self.periods += step
         self.sets_complete += 1
         self.last_set_wall = t_in
-        # Unusable periods since the last usable set (counter gap).
+        # The drive's report first (after a long gap it tells why the rotor dropped), then
+        # the unusable periods since the last usable set (counter gap).
+        self.supervise_drive()
         self.unusable_run += step - 1
         if self.unusable_run > 8 and self.state in LEVITATING:
             self.fault(C_E2E, False)
         self.unusable_run = 0
-        self.supervise_drive()
         self.advance_state()
         st = self.state
         if st in LEVITATING:
@@ -728,16 +771,29 @@ class Controller:
         if mis == "every-other" and self.sets_complete % 2 == 0:
             return
         echo = counter ^ 0x80 if mis == "wrong-counter" else counter
+        # One batch per cycle. Default: the HB_CTL of a transition, the periodic HB_CTL,
+        # TEL_CTL, then the duty set last (nothing of the cycle comes after the frame that
+        # starts the plant's next period). --contract-order: docs/dut.md §3's order, the
+        # transition's HB_CTL, the duty set, TEL_CTL, the periodic HB_CTL.
         frames = []
         if self.hb_pending:
             frames.append(self.hb_frame())
             self.hb_pending = False
-        periodic = (self.sets_answered + 1) % (400 if self.fd else 100) == 0
-        if periodic and not frames:
-            frames.append(self.hb_frame())
-        if self.args.telemetry:
-            frames.append(self.tel_frame(duties, time.perf_counter() - t_in))
-        frames += self.duty_frames(duties, echo)
+            periodic = False
+        else:
+            periodic = (self.sets_answered + 1) % (400 if self.fd else 100) == 0
+        if self.args.contract_order:
+            frames += self.duty_frames(duties, echo)
+            if self.args.telemetry:
+                frames.append(self.tel_frame(duties, self.compute_time(t_in)))
+            if periodic:
+                frames.append(self.hb_frame())
+        else:
+            if periodic:
+                frames.append(self.hb_frame())
+            if self.args.telemetry:
+                frames.append(self.tel_frame(duties, self.compute_time(t_in)))
+            frames += self.duty_frames(duties, echo)
         self.bus.send_batch(frames)
         lat = time.perf_counter() - t_in
         self.lat.append(lat)
@@ -775,11 +831,14 @@ class Controller:
             elif cid == ID_CL_CUR_A:
                 self.cl_cur_a = m.decode(data, decode_choices=False)
             if not is_trigger:
-                self.cl_have.add(cid)
+                self.cl_have[cid] = data[1]
                 return
+            # Complete: the three other frames arrived good since the previous trigger, with
+            # the trigger's counter (all frames of a set carry the same one).
             have = self.cl_have
-            self.cl_have = set()
-            if len(have) != 3:
+            self.cl_have = {}
+            c = data[1]
+            if len(have) != 3 or any(v != c for v in have.values()):
                 # Incomplete set: unusable; its period counts.
                 self.periods += step
                 self.unusable_run += step
@@ -821,8 +880,14 @@ class Controller:
 
     def run(self):
         can = self.can
-        import amb_hil_can  # noqa: F401  (registers nothing itself; python-can finds "amb")
-        self.bus = can.Bus(interface="amb", channel=self.args.bus, spin_us=self.args.spin_us)
+        try:
+            # python-can finds the interface "amb" by its entry point (python/pyproject.toml).
+            self.bus = can.Bus(interface="amb", channel=self.args.bus, spin_us=self.args.spin_us)
+        except can.exceptions.CanInterfaceNotImplementedError:
+            # Not installed: the package next to this repository's examples.
+            sys.path.insert(0, os.path.normpath(os.path.join(HERE, "..", "..", "python")))
+            from amb_hil_can import AmbBus
+            self.bus = AmbBus(channel=self.args.bus, spin_us=self.args.spin_us)
         log("joined %s, profile %s, period %.0f us, sensor timeout %.1f s"
             % (self.args.bus, self.profile, self.T * 1e6, self.sensor_timeout))
         self.hb_pending = False
@@ -900,7 +965,7 @@ def self_test(args):
     assert crc8(b"123456789") ^ 0xFF == 0x4B
     m = {x.name: x for x in db.messages}
     d = bytearray(m["HB_CTL"].encode({"E2E_CRC": 0, "E2E_Counter": 0, "State": 1, "Cause": 9,
-                                      "Uptime": 0}, scaling=False, padding=True))
+                                      "Uptime": 0}, scaling=False, padding=True, strict=False))
     protect(ID_HB_CTL, d, 0)
     assert d.hex() == "f400010900000000", d.hex()
     sens = bytes.fromhex("01050A00ECFF1E00D8FF3200E1901C11380938091C1138093809E80318FCFF00")
@@ -928,7 +993,8 @@ def self_test(args):
     # Hover currents of docs/dut.md §1 from the allocation and the inverse force law.
     sp = Spindle(args.spindle)
     law = Law(sp, 250e-6, "fd")
-    law.step((0.0,) * 5, [0.0] * 8, 48.0, [(0.0, 0.0, 0.0)] * 5)
+    hover = [2.1886, 1.1785, 1.1785, 2.1886, 1.1785, 1.1785, 1.1785, 1.1785]
+    law.step((0.0,) * 5, hover, 48.0, [(0.0, 0.0, 0.0)] * 5)
     i = law.iref
     assert abs(i[0] - 2.19) < 0.005 and abs(i[1] - 1.18) < 0.005 and abs(i[3] - 2.19) < 0.005, i
     print("self-test: worked examples 1-3, the first Levitate and the hover currents agree")
@@ -945,10 +1011,15 @@ def main(argv=None):
                    help="the run's clock ({clock}); sets the default sensor timeout")
     p.add_argument("--sensor-timeout-ms", type=float, default=None,
                    help="sensor watchdog, wall ms (default 60000 lockstep, 200 realtime)")
+    p.add_argument("--telemetry-compute-time-us", type=float, default=None,
+                   help="report this compute time in TEL_CTL instead of the measured one")
     p.add_argument("--misbehave", choices=["none", "every-other", "wrong-counter"], default="none")
     p.add_argument("--die-after-sets", type=int, default=None)
     p.add_argument("--no-telemetry", dest="telemetry", action="store_false",
                    help="do not send TEL_CTL")
+    p.add_argument("--contract-order", action="store_true",
+                   help="send a cycle's frames in docs/dut.md §3's order (duty set before "
+                        "TEL_CTL and the periodic HB_CTL) instead of the duty set last")
     p.add_argument("--spin-us", type=int, default=200, help="amb bus receive spin, us")
     p.add_argument("--self-test", action="store_true", help="check the worked examples and exit")
     args = p.parse_args(argv)

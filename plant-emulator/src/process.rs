@@ -343,7 +343,7 @@ impl Node {
                     };
                 }
             }
-            _ if id == HbCtl::def().id && self.report.lockstep_gave_up_at_s.is_none() => {
+            _ if id == HbCtl::def().id && self.report.lockstep_gave_up_s.is_none() => {
                 if !self.expect_controller {
                     tracing::info!("controller heartbeat: waiting for duty sets again");
                 }
@@ -373,6 +373,13 @@ impl Node {
             }
             Err(Rejection::NotControl) => return,
         };
+        // The duty set echoes the counter of the sensor set it answers (docs/dut.md §2): one
+        // of the latest sets this plant sent.
+        let behind = self.sensor_counter.wrapping_sub(1).wrapping_sub(counter);
+        if behind >= report::ECHO_WINDOW {
+            self.report.rejected.wrong_echo += 1;
+            return;
+        }
         match self.duty_rx[k].classify_counter(counter, self.event_t) {
             E2eStatus::Repeated => {
                 self.report.rejected.repeated += 1;
@@ -397,7 +404,7 @@ impl Node {
                 tracing::info!("first duty set: controller is running");
             }
             self.ever_duty = true;
-            self.expect_controller = self.report.lockstep_gave_up_at_s.is_none();
+            self.expect_controller = self.report.lockstep_gave_up_s.is_none();
         }
     }
 
@@ -499,7 +506,7 @@ impl Node {
         }
         // Once the lockstep budget is spent the plant no longer waits, but a missing set is
         // still the controller's miss.
-        if self.expect_controller || self.report.lockstep_gave_up_at_s.is_some() {
+        if self.expect_controller || self.report.lockstep_gave_up_s.is_some() {
             self.report.missed_commands += 1;
         }
         if !self.ever_duty {

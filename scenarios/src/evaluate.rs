@@ -356,6 +356,11 @@ impl RunData<'_> {
             }
             Metric::Touchdowns => self.touchdown_count(metric, probe, from, to),
             Metric::WatchdogTrips => num("watchdog_trips"),
+            Metric::LockstepTimeouts => num("lockstep_timeouts"),
+            Metric::LockstepGaveUpS => num("lockstep_gave_up_s"),
+            Metric::RejectedWrongEcho => {
+                self.plant["rejected"]["wrong_echo"].as_f64().unwrap_or(nan)
+            }
             Metric::MissedCommands => num("missed_commands"),
             Metric::DutySets => num("duty_sets"),
             Metric::LatencyMeanUs => num("latency_mean_s") * 1e6,

@@ -776,7 +776,7 @@ fn run_one(sc: &Scenario, out: &Path, keep: bool) -> anyhow::Result<RunOutcome> 
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    crate::study::run_trial(&rt, sc, out, keep)
+    crate::study::run_trial(&rt, sc, out, keep, &crate::dut::Dut::Builtin)
 }
 
 #[cfg(test)]

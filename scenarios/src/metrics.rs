@@ -87,6 +87,9 @@ metrics! {
     ControllerLatencyP99Us = "controller_latency_p99_us": "the controller's latency from a sensor set's last frame in (its bus stamp) to the duty set out, p99 over the run, µs (wall clock: a real-time figure)",
     ControllerLatencyMaxUs = "controller_latency_max_us": "the same, largest, µs",
     ControllerCyclesOverPeriod = "controller_cycles_over_period": "cycles whose sensor-in to duty-out latency exceeded one control period",
+    LockstepTimeouts = "lockstep_timeouts": "lockstep periods whose duty set did not come within the plant's wait (a controller that skipped or stalled)",
+    LockstepGaveUpS = "lockstep_gave_up_s": "simulated time at which the plant stopped waiting for a foreign controller that spent its lockstep budget, s (NaN: it never did)",
+    RejectedWrongEcho = "rejected_wrong_echo": "duty frames the plant rejected because their E2E counter echoes none of its latest 16 sensor sets",
 }
 
 impl Metric {

@@ -173,6 +173,7 @@ pub fn report(rt: &tokio::runtime::Runtime, opts: &ReportOptions) -> anyhow::Res
                 label.replace([',', ' '], "_").replace("__", "_")
             )),
             keep: false,
+            dut: crate::dut::Dut::Builtin,
         };
         let r = ceiling(rt, &sc, CEILING_RANGE, &so)?;
         eprintln!(

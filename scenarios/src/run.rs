@@ -350,9 +350,9 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     // (metrics.json `end`, the JUnit "run completes" case, the summary), not "plant finished".
     let end = match (plant_status, ctl_status) {
         _ if end != RunEnd::PlantFinished => end,
-        (Some(s), _) if !s.success() => RunEnd::Failed(exited("plant", s)),
+        (Some(s), _) if !s.success() => RunEnd::Failed(exited("plant", Process::Plant, s)),
         (_, Some(s)) if !s.success() && !kids.killed(Process::Controller) => {
-            RunEnd::Failed(exited(&opts.dut.describe(), s))
+            RunEnd::Failed(exited(&opts.dut.describe(), Process::Controller, s))
         }
         _ => end,
     };
@@ -636,7 +636,7 @@ fn watch_children(
                 // Judged once its frames are in (`plant_end`).
                 RunEnd::PlantFinished
             } else {
-                RunEnd::Failed(exited("plant", s))
+                RunEnd::Failed(exited("plant", Process::Plant, s))
             });
         }
     }
@@ -645,7 +645,11 @@ fn watch_children(
             // Not the timeline's doing: the run is over (a plant still waiting for its
             // controller would wait forever), and the crash is its end.
             cap.log_event(format!("controller exited with {s}"), "ERROR");
-            return Some(RunEnd::Failed(exited(&kids.controller_name(), s)));
+            return Some(RunEnd::Failed(exited(
+                &kids.controller_name(),
+                Process::Controller,
+                s,
+            )));
         }
     }
     None

@@ -224,6 +224,8 @@ pub struct StudyOptions {
     pub out: PathBuf,
     /// Keep each trial's recording and bus log (otherwise only its metrics and JUnit).
     pub keep: bool,
+    /// The device under test of every trial.
+    pub dut: crate::dut::Dut,
 }
 
 /// Run one scenario of a study, campaign or grid into `out`, quietly (no progress, no viewer,
@@ -234,6 +236,7 @@ pub(crate) fn run_trial(
     sc: &Scenario,
     out: &Path,
     keep: bool,
+    dut: &crate::dut::Dut,
 ) -> anyhow::Result<RunOutcome> {
     let opts = RunOptions {
         bus: None,
@@ -244,7 +247,7 @@ pub(crate) fn run_trial(
         progress: false,
         // Trials go several at a time (-j): the scheduler places them.
         pin_cores: false,
-        dut: crate::dut::Dut::Builtin,
+        dut: dut.clone(),
         dut_timeout: crate::dut::DEFAULT_TIMEOUT,
     };
     let o = rt
@@ -372,13 +375,25 @@ pub fn tune(
     let with_objective = with_objective(base, objective);
     let mut n = 0;
     let baseline = objective_of(
-        &run_trial(rt, &with_objective, &opts.out.join("baseline"), opts.keep)?,
+        &run_trial(
+            rt,
+            &with_objective,
+            &opts.out.join("baseline"),
+            opts.keep,
+            &opts.dut,
+        )?,
         objective,
     );
     let (x, value, trials) = coordinate_search(params, points, rounds, |x| {
         n += 1;
         let sc = with_objective.with_settings(&settings_of(params, x))?;
-        let o = run_trial(rt, &sc, &opts.out.join(format!("trial-{n:03}")), opts.keep)?;
+        let o = run_trial(
+            rt,
+            &sc,
+            &opts.out.join(format!("trial-{n:03}")),
+            opts.keep,
+            &opts.dut,
+        )?;
         let v = objective_of(&o, objective);
         eprintln!(
             "  trial {n:3}: {} → {}",
@@ -435,7 +450,13 @@ fn speed_trial(
     opts: &StudyOptions,
 ) -> anyhow::Result<SpeedTrial> {
     let sc = base.at_speed(rpm)?;
-    let o = run_trial(rt, &sc, &opts.out.join(format!("{rpm:.1}rpm")), opts.keep)?;
+    let o = run_trial(
+        rt,
+        &sc,
+        &opts.out.join(format!("{rpm:.1}rpm")),
+        opts.keep,
+        &opts.dut,
+    )?;
     let failed: Vec<String> = o
         .checks
         .iter()

@@ -194,7 +194,12 @@ fn a_bad_dut_is_refused_before_anything_starts() {
 #[test]
 fn an_external_controller_skips_the_scenarios_that_kill_it() {
     let dir = out("external-kill");
-    let r = hil_run(&catalog("killed_controller"), &dir, &["--dut", "external"]);
+    let bus = format!("local:dut-external-{}", std::process::id());
+    let r = hil_run(
+        &catalog("killed_controller"),
+        &dir,
+        &["--dut", "external", "--bus", &bus],
+    );
     let t = text(&r);
     assert!(r.status.success(), "{t}");
     assert!(t.contains("SKIPPED"), "{t}");

@@ -68,14 +68,14 @@ impl Node {
             return;
         };
         let spent = self.cfg.lockstep_timeout * self.report.lockstep_timeouts as u32;
-        if spent >= b && self.report.lockstep_gave_up_at_s.is_none() {
+        if spent >= b && self.report.lockstep_gave_up_s.is_none() {
             tracing::warn!(
                 t = self.plant.t,
                 timeouts = self.report.lockstep_timeouts,
                 "lockstep wait budget of {b:?} spent on missing duty sets: running on \
                  without waiting for the controller"
             );
-            self.report.lockstep_gave_up_at_s = Some(self.plant.t);
+            self.report.lockstep_gave_up_s = Some(self.plant.t);
             self.expect_controller = false;
         }
     }

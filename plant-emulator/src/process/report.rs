@@ -21,7 +21,15 @@ pub struct Rejections {
     pub lost: u64,
     /// Host frames with unusable content (unknown command, bad fault).
     pub bad_command: u64,
+    /// Duty frames whose E2E counter echoes none of the recent sensor sets' counters
+    /// ([`ECHO_WINDOW`]): not an answer to anything this plant sent.
+    pub wrong_echo: u64,
 }
+
+/// How many of the latest sensor sets a duty set may answer: its counter must echo one of
+/// them (a late answer in real time echoes an earlier set than the latest; a counter
+/// outside this window answers nothing the plant sent).
+pub const ECHO_WINDOW: u8 = 16;
 
 /// What a run did, for the exit report and `--report`.
 #[derive(Clone, Debug, Default, serde::Serialize)]
@@ -70,7 +78,7 @@ pub struct RunReport {
     pub lockstep_timeouts: u64,
     /// Simulated time at which the lockstep wait budget ran out and the plant stopped
     /// waiting for the controller's duty sets, s (`--lockstep-budget-ms`).
-    pub lockstep_gave_up_at_s: Option<f64>,
+    pub lockstep_gave_up_s: Option<f64>,
     /// Duty sets whose modelled arrival fell before the part of the period already integrated
     /// (applied there instead; 0 unless the earliest-arrival bound is wrong).
     pub arrivals_before_integrated: u64,

@@ -177,6 +177,23 @@ struct CampaignArgs {
     /// step reports, e.g. a Kubernetes Indexed Job pod that must not be retried.
     #[arg(long)]
     allow_failures: bool,
+    /// The device under test of every run: builtin or a command line (see `hil run --dut`).
+    #[arg(long, default_value = "builtin", value_name = "builtin|CMD", value_parser = parse_started_dut)]
+    dut: scenarios::dut::Dut,
+}
+
+/// A `--dut` for runs that go several at a time on buses of their own: `external` is no
+/// choice there (one controller on one bus).
+fn parse_started_dut(s: &str) -> Result<scenarios::dut::Dut, String> {
+    match s.parse::<scenarios::dut::Dut>() {
+        Ok(scenarios::dut::Dut::External) => Err(
+            "external: a campaign's or study's runs go on fresh buses of their own, where no \
+             external controller is; give a command that starts one"
+                .into(),
+        ),
+        Ok(d) => Ok(d),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 /// The arguments of `hil tune`.
@@ -286,6 +303,9 @@ struct CeilingArgs {
     /// Controller settings on top of the scenario's, KEY=VALUE (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     settings: Vec<spindle::file::Setting>,
+    /// The device under test of every run: builtin or a command line (see `hil run --dut`).
+    #[arg(long, default_value = "builtin", value_name = "builtin|CMD", value_parser = parse_started_dut)]
+    dut: scenarios::dut::Dut,
 }
 
 /// The arguments of `hil observe`.
@@ -418,6 +438,7 @@ fn campaign_cmd(args: CampaignArgs) -> anyhow::Result<()> {
         keep,
         shrink_budget,
         allow_failures,
+        dut,
     } = args;
     let c = scenarios::campaign::Campaign::from_file(&campaign)?;
     let opts = scenarios::campaign::CampaignOptions {
@@ -426,6 +447,7 @@ fn campaign_cmd(args: CampaignArgs) -> anyhow::Result<()> {
         jobs: jobs.unwrap_or_else(scenarios::shard::default_jobs).max(1),
         keep,
         shrink_budget,
+        dut,
     };
     let m = scenarios::campaign::run_campaign(&c, &opts)?;
     print!("{}", m.summary);
@@ -499,6 +521,7 @@ fn study_setup(
     settings: &[spindle::file::Setting],
     out: &Path,
     keep: bool,
+    dut: scenarios::dut::Dut,
 ) -> anyhow::Result<(
     Scenario,
     tokio::runtime::Runtime,
@@ -508,6 +531,7 @@ fn study_setup(
     let opts = scenarios::study::StudyOptions {
         out: out.to_path_buf(),
         keep,
+        dut,
     };
     Ok((sc, runtime()?, opts))
 }
@@ -597,7 +621,14 @@ fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
     } = args;
     use scenarios::study::TuneSearch;
     let spread = study_spread(shard, jobs, search == TuneSearch::Grid, "coordinate")?;
-    let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep)?;
+    // A tuning study sets the built-in controller's settings: it tunes nothing else.
+    let (sc, rt, opts) = study_setup(
+        &scenario,
+        &settings,
+        &out,
+        keep,
+        scenarios::dut::Dut::Builtin,
+    )?;
     print!("{} of {}: ", objective.metric, sc.name);
     let r = match search {
         TuneSearch::Coordinate => {
@@ -630,10 +661,11 @@ fn ceiling_cmd(args: CeilingArgs) -> anyhow::Result<()> {
         out,
         keep,
         settings,
+        dut,
     } = args;
     use scenarios::study::CeilingSearch;
     let spread = study_spread(shard, jobs, search == CeilingSearch::Scan, "bisect")?;
-    let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep)?;
+    let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep, dut)?;
     print!("{}: ", sc.name);
     let r = match search {
         CeilingSearch::Bisect => scenarios::study::ceiling(&rt, &sc, (lo, hi, step, tol), &opts)?,
@@ -707,6 +739,12 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         dut_timeout,
         reference,
     } = args;
+    if dut == scenarios::dut::Dut::External && bus.is_none() {
+        anyhow::bail!(
+            "--dut external: give the --bus the controller is on (a run's own fresh bus has \
+             no controller on it)"
+        );
+    }
     if dut == scenarios::dut::Dut::External && jobs.is_some_and(|j| j > 1) {
         anyhow::bail!("-j with --dut external: one external controller serves one run at a time");
     }

@@ -22,10 +22,17 @@ pub struct CampaignOptions {
     pub keep: bool,
     /// Runs shrinking may spend per failing run (0: no shrinking).
     pub shrink_budget: usize,
+    /// The device under test of every run.
+    pub dut: crate::dut::Dut,
 }
 
-fn run_rendered(r: &Rendered, dir: &Path, keep: bool) -> anyhow::Result<RunOutcome> {
-    crate::study::run_trial(&crate::study::trial_runtime()?, &r.scenario, dir, keep)
+fn run_rendered(
+    r: &Rendered,
+    dir: &Path,
+    keep: bool,
+    dut: &crate::dut::Dut,
+) -> anyhow::Result<RunOutcome> {
+    crate::study::run_trial(&crate::study::trial_runtime()?, &r.scenario, dir, keep, dut)
 }
 
 /// The invariants a run failed, `run completes` first.
@@ -60,7 +67,7 @@ fn campaign_run(
     let file = dir.join(format!("{}-{:05}.toml", c.name, spec.index));
     std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
     std::fs::write(&file, &r.text).with_context(|| file.display().to_string())?;
-    let outcome = run_rendered(r, &dir, opts.keep);
+    let outcome = run_rendered(r, &dir, opts.keep, &opts.dut);
     let (outcome, failed) = match outcome {
         Ok(o) => {
             let f = failed_invariants(r, &o);
@@ -89,7 +96,7 @@ fn campaign_run(
                 };
                 std::fs::create_dir_all(&cdir)?;
                 std::fs::write(&path, &cr.text)?;
-                let still = match run_rendered(&cr, &cdir, false) {
+                let still = match run_rendered(&cr, &cdir, false, &opts.dut) {
                     Ok(o) => failed_invariants(&cr, &o).contains(target),
                     Err(_) => target == RUN_COMPLETES,
                 };

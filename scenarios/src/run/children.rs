@@ -507,7 +507,9 @@ fn signal(c: &Child, group: bool, sig: libc::c_int) {
     }
 }
 
-/// How a run ends when one of its children failed: the child, its status and its log.
-pub(super) fn exited(child: &str, status: std::process::ExitStatus) -> String {
-    format!("{child} exited with {status} ({child}.stderr.log)")
+/// How a run ends when one of its children failed: the child (`who`, named as messages name
+/// it), its status and its log.
+pub(super) fn exited(who: &str, p: Process, status: std::process::ExitStatus) -> String {
+    let log = Children::NAMES[Children::idx(p)];
+    format!("{who} exited with {status} ({log}.stderr.log)")
 }

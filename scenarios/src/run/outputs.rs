@@ -106,6 +106,30 @@ pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
             m("missed_commands"),
             m("latency_mean_us")
         )?;
+        let (timeouts, gave_up, wrong) = (
+            m("lockstep_timeouts"),
+            m("lockstep_gave_up_s"),
+            m("rejected_wrong_echo"),
+        );
+        if timeouts > 0.0 {
+            writeln!(
+                w,
+                "  dut: {timeouts} periods not answered within the plant's lockstep wait{}",
+                if gave_up.is_finite() {
+                    format!(
+                        "; the plant stopped waiting for it at t = {gave_up:.4} s (budget spent)"
+                    )
+                } else {
+                    String::new()
+                }
+            )?;
+        }
+        if wrong > 0.0 {
+            writeln!(
+                w,
+                "  dut: {wrong} duty frames rejected: their counter echoes no sensor set the plant sent"
+            )?;
+        }
     }
     for c in &o.checks {
         writeln!(

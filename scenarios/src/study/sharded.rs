@@ -208,7 +208,7 @@ pub fn tune_grid(
                 sc.with_settings(&settings_of(params, x))?,
             )
         };
-        let o = run_trial(rt, &trial, &opts.out.join(&dir), opts.keep)?;
+        let o = run_trial(rt, &trial, &opts.out.join(&dir), opts.keep, &opts.dut)?;
         let value = objective_of(&o, objective);
         eprintln!(
             "  {dir}: {id} → {}",
