@@ -410,7 +410,7 @@ static void ctl_cycle(struct ctl *c, const struct sensor_set *s)
         double scale = (j == CTH || j == CPS) ? 1.0 / 0.2 : 1.0; /* rad ~ m / 0.2 m */
         if (c->state != ST_LANDING) {
             c->integ[j] += err * T;
-            double lim = 4.0 / c->ki / scale; /* at most 4 m/s^2 (40 N) from the integral */
+            double lim = 4.0 * scale / c->ki; /* at most 4 m/s^2 (40 N), 20 rad/s^2 */
             if (c->integ[j] > lim)
                 c->integ[j] = lim;
             if (c->integ[j] < -lim)

@@ -209,3 +209,101 @@ fn an_external_controller_skips_the_scenarios_that_kill_it() {
         "{junit}"
     );
 }
+
+/// Whether the Python controller can run here (python-can, cantools and the bench's `amb`
+/// interface installed: `pip install ./python`). Without them its tests are skipped, loudly;
+/// with `AMB_REQUIRE_TOOLS` set (CI installs them) a missing one fails instead.
+fn python_ready(test: &str) -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", "import can, cantools, amb_hil_can"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(
+            std::env::var_os("AMB_REQUIRE_TOOLS").is_none(),
+            "{test}: python3 with python-can, cantools and amb_hil_can is required \
+             (AMB_REQUIRE_TOOLS is set): pip install 'cantools==45.1.0' ./python"
+        );
+        eprintln!(
+            "SKIPPED {test}: python3 with python-can, cantools and amb_hil_can not found \
+             (pip install 'cantools==45.1.0' ./python)"
+        );
+    }
+    ok
+}
+
+/// The Python controller's command line, with `extra` arguments.
+fn python_dut(extra: &str) -> String {
+    format!(
+        "python3 {} --bus {{bus}} --profile {{profile}} --clock {{clock}} --out {{out}} {extra}",
+        root()
+            .join("examples/python-controller/controller.py")
+            .display()
+    )
+}
+
+#[test]
+fn the_python_controller_lifts_off_and_two_lockstep_runs_log_the_same() {
+    if !python_ready("the_python_controller_lifts_off_and_two_lockstep_runs_log_the_same") {
+        return;
+    }
+    // TEL_CTL's compute time is the one wall-clock figure a controller puts on the bus: the
+    // controller reports a fixed one (as the built-in does in lockstep).
+    let dut = python_dut("--telemetry-compute-time-us 20");
+    let dirs: Vec<PathBuf> = (0..2).map(|k| out(&format!("python-{k}"))).collect();
+    for d in &dirs {
+        let r = hil_run(&catalog("liftoff"), d, &["--dut", &dut]);
+        assert!(r.status.success(), "{}", text(&r));
+        assert!(text(&r).contains("=> PASS"), "{}", text(&r));
+    }
+    assert_same_run("liftoff (python)", &dirs[0], &dirs[1]);
+    // Its own report, read for the checks that need one.
+    let rep: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dirs[0].join("dut/controller.json")).unwrap())
+            .unwrap();
+    assert!(rep["bad_crc"].is_number(), "{rep}");
+}
+
+#[test]
+fn misbehaving_python_controllers_each_get_a_verdict_that_names_what_they_did() {
+    if !python_ready("misbehaving_python_controllers_each_get_a_verdict_that_names_what_they_did")
+    {
+        return;
+    }
+    for (mode, want) in [
+        (
+            "--misbehave every-other",
+            "periods not answered within the plant's lockstep wait",
+        ),
+        (
+            "--misbehave wrong-counter",
+            "duty frames rejected: their counter echoes no sensor set the plant sent",
+        ),
+        ("--die-after-sets 1000", "exited with exit status: 1"),
+    ] {
+        let dir = out(&format!("misbehave-{}", mode.replace([' ', '-'], "")));
+        let dut = python_dut(mode);
+        let r = hil_run(&catalog("liftoff"), &dir, &["--dut", &dut]);
+        let t = text(&r);
+        assert_eq!(r.status.code(), Some(1), "{mode}: {t}");
+        assert!(t.contains(want), "{mode}: {t}");
+        assert!(t.contains("=> FAIL"), "{mode}: {t}");
+        let m = metrics(&dir);
+        match mode {
+            // The plant's own counts say it, and bound the run: 25 waits of 200 ms.
+            "--misbehave every-other" => {
+                assert!(m["metrics"]["lockstep_timeouts"].as_f64().unwrap() >= 25.0);
+                assert!(m["metrics"]["lockstep_gave_up_s"].as_f64().unwrap() < 0.1);
+            }
+            "--misbehave wrong-counter" => {
+                assert!(m["metrics"]["rejected_wrong_echo"].as_f64().unwrap() > 100.0);
+            }
+            _ => assert!(
+                m["end"].as_str().unwrap().starts_with("controller `python3"),
+                "{m}"
+            ),
+        }
+        assert!(dir.join("plant.json").exists(), "{mode}: plant.json kept");
+        assert_nothing_left(&dir, dir.to_str().unwrap());
+    }
+}

@@ -31,3 +31,8 @@ if [[ -e /sys/class/net/vcan0 ]]; then
 else
   tests/vcan-vm/run.sh bash -c "$hil run scenarios/catalog/paper_compensated.toml --bus socketcan:vcan0 --out \$TMPDIR/hil-vcan"
 fi
+
+# A foreign controller on the kernel's vcan0: the C controller of examples/c-controller (the
+# SocketCAN API only), started by hil for a lockstep lift-off and once as an ECU already on
+# the bus (--dut external).
+tests/vcan-vm/dut.sh "$hil"

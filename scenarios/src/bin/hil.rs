@@ -139,6 +139,10 @@ struct RunArgs {
     /// controller whose values the conformance table sets beside the DUT's (default: none).
     #[arg(long, value_name = "DIR")]
     reference: Option<PathBuf>,
+    /// Exit 0 when scenarios fail (errors still fail, and a controller that never answered
+    /// still exits 3): for a conformance run, whose table is its result.
+    #[arg(long)]
+    allow_failures: bool,
 }
 
 /// A `--dut-timeout`: finite, in (0, 3600] s.
@@ -738,6 +742,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         dut,
         dut_timeout,
         reference,
+        allow_failures,
     } = args;
     if dut == scenarios::dut::Dut::External && bus.is_none() {
         anyhow::bail!(
@@ -880,7 +885,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         eprintln!("no controller answered ({}): exit status 3", dut.describe());
         std::process::exit(3)
     }
-    if failed.is_empty() {
+    if failed.is_empty() || allow_failures {
         Ok(())
     } else {
         std::process::exit(1)
