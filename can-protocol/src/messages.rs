@@ -1288,7 +1288,7 @@ impl Message for TelPlant {
     }
 }
 
-/// `TEL_CTL` (id 310, 64 bytes, CAN FD, sent by CTL): Controller internals telemetry, one per control period; E2E_Counter is the sensor set's counter.
+/// `TEL_CTL` (id 310, 64 bytes, CAN FD, sent by CTL): Controller internals telemetry, one per control period; E2E_Counter is its own running counter (+1 per frame).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TelCtl {
     /// `EstY` (m)

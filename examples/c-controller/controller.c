@@ -2,9 +2,11 @@
  * amb-hil C controller: a device under test (docs/dut.md) for the magnetically levitated
  * milling spindle, written against the Linux SocketCAN API only (CAN_RAW, CAN FD frames).
  *
- *   gcc -O2 -Wall -Wextra -Werror -o controller controller.c -lm
+ *   gcc -O2 -Wall -Wextra -Werror -o controller controller.c -lm -ldl
  *   ./controller --iface vcan0 [--profile fd|classic] [--out DIR] [--clock lockstep|realtime]
  *                [--sensor-timeout-ms N]
+ *   ./controller --bus local:NAME ...   (the bench's own buses, through libamb_bus.so: a second
+ *                "CAN driver" behind the same two calls, for hosts without SocketCAN)
  *   ./controller --selftest        (E2E CRC and packing against docs/dut.md's worked examples)
  *
  * Frames are hand-coded from can-protocol/amb.dbc (start bit | size, factor), as firmware
@@ -21,6 +23,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <dlfcn.h>
 #include <sys/ioctl.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
@@ -491,8 +494,18 @@ struct rx_id {
 
 #define LAT_BINS 20000 /* 1 us bins up to 20 ms */
 
+/* The bench bus (bus-ffi/include/amb_bus.h), loaded at run time so that the SocketCAN build
+ * needs nothing else: the same kernel frame layout crosses it. */
+struct amb_api {
+    void *bus;
+    int (*send)(void *bus, const uint8_t *frames, size_t len, size_t n);
+    int (*recv)(void *bus, uint8_t *out, int64_t timeout_us, uint64_t *ts);
+    void (*close)(void *bus);
+};
+
 struct node {
     int sock;
+    struct amb_api amb; /* amb.bus set: frames go through it instead of sock */
     int fd_profile;
     double T;
     struct ctl ctl;
@@ -528,9 +541,12 @@ static int send_frame(struct node *n, uint32_t id, uint8_t *data, int len, int f
         f.len = (uint8_t)len;
         f.flags = CANFD_BRS | CANFD_FDF;
         memcpy(f.data, data, (size_t)len);
-        do
-            w = write(n->sock, &f, CANFD_MTU);
-        while (w < 0 && (errno == EINTR || errno == ENOBUFS || errno == EAGAIN) && !usleep(50));
+        if (n->amb.bus)
+            w = n->amb.send(n->amb.bus, (const uint8_t *)&f, CANFD_MTU, 1) ? -1 : (ssize_t)CANFD_MTU;
+        else
+            do
+                w = write(n->sock, &f, CANFD_MTU);
+            while (w < 0 && (errno == EINTR || errno == ENOBUFS || errno == EAGAIN) && !usleep(50));
         if (w != CANFD_MTU)
             goto fail;
     } else {
@@ -539,9 +555,12 @@ static int send_frame(struct node *n, uint32_t id, uint8_t *data, int len, int f
         f.can_id = id;
         f.can_dlc = (uint8_t)len;
         memcpy(f.data, data, (size_t)len);
-        do
-            w = write(n->sock, &f, CAN_MTU);
-        while (w < 0 && (errno == EINTR || errno == ENOBUFS || errno == EAGAIN) && !usleep(50));
+        if (n->amb.bus)
+            w = n->amb.send(n->amb.bus, (const uint8_t *)&f, CAN_MTU, 1) ? -1 : (ssize_t)CAN_MTU;
+        else
+            do
+                w = write(n->sock, &f, CAN_MTU);
+            while (w < 0 && (errno == EINTR || errno == ENOBUFS || errno == EAGAIN) && !usleep(50));
         if (w != CAN_MTU)
             goto fail;
     }
@@ -869,6 +888,71 @@ static int open_can(const char *iface)
     return s;
 }
 
+/* The bench bus SPEC through libamb_bus.so ($AMB_BUS_LIB, else $AMB_HIL_LIB_DIR/libamb_bus.so,
+ * which hil sets for a controller it starts, else the linker's path). 0 on success. */
+static int open_amb(struct amb_api *a, const char *spec)
+{
+    char path[4096];
+    const char *lib = getenv("AMB_BUS_LIB");
+    const char *dir = getenv("AMB_HIL_LIB_DIR");
+    if (!lib && dir) {
+        snprintf(path, sizeof path, "%s/libamb_bus.so", dir);
+        lib = path;
+    }
+    void *h = dlopen(lib ? lib : "libamb_bus.so", RTLD_NOW);
+    if (!h) {
+        fprintf(stderr, "c-controller: %s (set AMB_BUS_LIB or AMB_HIL_LIB_DIR)\n", dlerror());
+        return -1;
+    }
+    void *(*open)(const char *, uint32_t) = (void *(*)(const char *, uint32_t))dlsym(h, "amb_bus_open");
+    const char *(*err)(void) = (const char *(*)(void))dlsym(h, "amb_bus_last_error");
+    a->send = (int (*)(void *, const uint8_t *, size_t, size_t))dlsym(h, "amb_bus_send");
+    a->recv = (int (*)(void *, uint8_t *, int64_t, uint64_t *))dlsym(h, "amb_bus_recv");
+    a->close = (void (*)(void *))dlsym(h, "amb_bus_close");
+    if (!open || !err || !a->send || !a->recv || !a->close) {
+        fprintf(stderr, "c-controller: libamb_bus.so lacks its functions\n");
+        return -1;
+    }
+    /* 200 us of polling before a sleep: a lockstep plant answers within microseconds. */
+    a->bus = open(spec, 200);
+    if (!a->bus) {
+        fprintf(stderr, "c-controller: %s\n", err());
+        return -1;
+    }
+    return 0;
+}
+
+/* Read what is there (waiting up to 10 ms for the first) into on_frame. */
+static void receive(struct node *n)
+{
+    for (int k = 0; k < 64 && !g_stop; k++) {
+        struct canfd_frame f;
+        ssize_t m;
+        if (n->amb.bus) {
+            m = n->amb.recv(n->amb.bus, (uint8_t *)&f, k == 0 ? 10000 : 0, NULL);
+            if (m <= 0)
+                return;
+        } else {
+            if (k == 0) {
+                struct pollfd p = {.fd = n->sock, .events = POLLIN};
+                int r = poll(&p, 1, 10);
+                if (r < 0 && errno != EINTR)
+                    perror("c-controller: poll");
+                if (r <= 0 || !(p.revents & POLLIN))
+                    return;
+            }
+            m = recv(n->sock, &f, sizeof f, MSG_DONTWAIT);
+            if (m < 0)
+                return;
+        }
+        double t = now_s();
+        if (f.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG))
+            continue;
+        if (m == CAN_MTU || m == CANFD_MTU)
+            on_frame(n, f.can_id & CAN_SFF_MASK, f.data, f.len, m == CANFD_MTU, t);
+    }
+}
+
 /* ------------------------------------------------------------------------------------------
  * Self-test against docs/dut.md's worked examples
  * ------------------------------------------------------------------------------------------ */
@@ -964,7 +1048,7 @@ static int selftest(void)
 
 static void usage(void)
 {
-    fprintf(stderr, "usage: controller --iface IFACE [--profile fd|classic] [--out DIR]\n"
+    fprintf(stderr, "usage: controller --iface IFACE|--bus SPEC [--profile fd|classic] [--out DIR]\n"
                     "                  [--clock lockstep|realtime] [--sensor-timeout-ms N]\n"
                     "       controller --selftest\n");
 }
@@ -972,7 +1056,7 @@ static void usage(void)
 int main(int argc, char **argv)
 {
     static struct node n; /* large (latency histogram): not on the stack */
-    const char *iface = NULL, *profile = "fd";
+    const char *iface = NULL, *bus = NULL, *profile = "fd";
     double timeout_ms = 1000.0;
     crc_init();
     for (int i = 1; i < argc; i++) {
@@ -986,6 +1070,8 @@ int main(int argc, char **argv)
         }
         if (!strcmp(a, "--iface"))
             iface = v;
+        else if (!strcmp(a, "--bus"))
+            bus = v;
         else if (!strcmp(a, "--profile"))
             profile = v;
         else if (!strcmp(a, "--out"))
@@ -1000,7 +1086,7 @@ int main(int argc, char **argv)
         }
         i++;
     }
-    if (!iface || (strcmp(profile, "fd") && strcmp(profile, "classic"))) {
+    if (!iface == !bus || (strcmp(profile, "fd") && strcmp(profile, "classic"))) {
         usage();
         return 2;
     }
@@ -1016,36 +1102,17 @@ int main(int argc, char **argv)
     sigaction(SIGTERM, &sa, NULL);
     sigaction(SIGINT, &sa, NULL);
 
-    n.sock = open_can(iface);
-    if (n.sock < 0)
+    n.sock = -1;
+    if (bus ? open_amb(&n.amb, bus) : (n.sock = open_can(iface)) < 0)
         return 1;
-    fprintf(stderr, "c-controller: %s, profile %s, period %.0f us, sensor timeout %.0f ms\n", iface,
-            profile, n.T * 1e6, timeout_ms);
+    fprintf(stderr, "c-controller: %s, profile %s, period %.0f us, sensor timeout %.0f ms\n",
+            bus ? bus : iface, profile, n.T * 1e6, timeout_ms);
     send_hb(&n); /* Idle, Startup: on the bus */
     n.last_sensor = now_s();
 
     while (!g_stop) {
-        struct pollfd p = {.fd = n.sock, .events = POLLIN};
-        int r = poll(&p, 1, 10);
+        receive(&n);
         double t = now_s();
-        if (r < 0 && errno != EINTR) {
-            perror("c-controller: poll");
-            break;
-        }
-        if (r > 0 && (p.revents & POLLIN)) {
-            /* Drain what is there, in order. */
-            for (int k = 0; k < 64 && !g_stop; k++) {
-                struct canfd_frame f;
-                ssize_t m = recv(n.sock, &f, sizeof f, MSG_DONTWAIT);
-                if (m < 0)
-                    break;
-                t = now_s();
-                if (f.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG))
-                    continue;
-                if (m == CAN_MTU || m == CANFD_MTU)
-                    on_frame(&n, f.can_id & CAN_SFF_MASK, f.data, f.len, m == CANFD_MTU, t);
-            }
-        }
         struct ctl *c = &n.ctl;
         /* A transition without a cycle to carry it: HB_CTL alone after 100 ms. */
         if (c->hb_pending && t - n.pending_since >= 0.1)
@@ -1068,7 +1135,10 @@ int main(int argc, char **argv)
     }
     send_hb(&n); /* the last one */
     write_report(&n);
-    close(n.sock);
+    if (n.amb.bus)
+        n.amb.close(n.amb.bus);
+    else
+        close(n.sock);
     fprintf(stderr, "c-controller: exit: %lu sets, %lu bad crc, %lu repeated, %lu lost, state %d\n",
             n.sets, n.bad_crc, n.repeated, n.lost, n.ctl.state);
     return 0;

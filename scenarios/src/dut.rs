@@ -8,7 +8,7 @@ use std::str::FromStr;
 use std::time::Duration;
 
 /// The placeholders a command template may use, each with what it stands for.
-pub const PLACEHOLDERS: [(&str, &str); 7] = [
+pub const PLACEHOLDERS: [(&str, &str); 11] = [
     ("bus", "the run's bus, e.g. local:hil-123-0-liftoff"),
     ("profile", "the bus profile: fd or classic"),
     (
@@ -19,6 +19,16 @@ pub const PLACEHOLDERS: [(&str, &str); 7] = [
     ("period_us", "the control period, µs"),
     ("seed", "the scenario's seed"),
     ("duration", "the simulated duration, s"),
+    ("tool_radius_m", "the trajectory's tool radius R, m"),
+    (
+        "positions",
+        "the trajectory's N (cutting positions per revolution)",
+    ),
+    ("edges", "the tool's edges"),
+    (
+        "angle_offset_rad",
+        "the encoder angle of cutting window 1's start, rad",
+    ),
 ];
 
 /// How long a run waits for a foreign controller's first heartbeat (HB_CTL) by default.
@@ -82,6 +92,14 @@ pub struct DutContext {
     pub seed: String,
     /// The simulated duration, s.
     pub duration: String,
+    /// The trajectory's tool radius, m.
+    pub tool_radius_m: String,
+    /// The trajectory's N.
+    pub positions: String,
+    /// The tool's edges.
+    pub edges: String,
+    /// The trajectory's angle offset, rad.
+    pub angle_offset_rad: String,
 }
 
 impl DutContext {
@@ -94,6 +112,10 @@ impl DutContext {
             "period_us" => &self.period_us,
             "seed" => &self.seed,
             "duration" => &self.duration,
+            "tool_radius_m" => &self.tool_radius_m,
+            "positions" => &self.positions,
+            "edges" => &self.edges,
+            "angle_offset_rad" => &self.angle_offset_rad,
             _ => return None,
         })
     }
@@ -300,6 +322,10 @@ mod tests {
             period_us: "250".into(),
             seed: "7".into(),
             duration: "1.5".into(),
+            tool_radius_m: "0.0625".into(),
+            positions: "50".into(),
+            edges: "2".into(),
+            angle_offset_rad: "0".into(),
         }
     }
 
@@ -352,7 +378,11 @@ mod tests {
         let d: Dut = format!("c {all} {{{{lit}}}}").parse().unwrap();
         assert_eq!(
             d.argv(&ctx()).unwrap(),
-            ["c", "local:b 1,fd,/o/dut,lockstep,250,7,1.5", "{lit}"]
+            [
+                "c",
+                "local:b 1,fd,/o/dut,lockstep,250,7,1.5,0.0625,50,2,0",
+                "{lit}"
+            ]
         );
         match "c {bus} {port}".parse::<Dut>() {
             Err(DutError::Unknown { name, known, .. }) => {

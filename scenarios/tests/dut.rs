@@ -266,8 +266,7 @@ fn the_python_controller_lifts_off_and_two_lockstep_runs_log_the_same() {
 
 #[test]
 fn misbehaving_python_controllers_each_get_a_verdict_that_names_what_they_did() {
-    if !python_ready("misbehaving_python_controllers_each_get_a_verdict_that_names_what_they_did")
-    {
+    if !python_ready("misbehaving_python_controllers_each_get_a_verdict_that_names_what_they_did") {
         return;
     }
     for (mode, want) in [
@@ -299,7 +298,10 @@ fn misbehaving_python_controllers_each_get_a_verdict_that_names_what_they_did() 
                 assert!(m["metrics"]["rejected_wrong_echo"].as_f64().unwrap() > 100.0);
             }
             _ => assert!(
-                m["end"].as_str().unwrap().starts_with("controller `python3"),
+                m["end"]
+                    .as_str()
+                    .unwrap()
+                    .starts_with("controller `python3"),
                 "{m}"
             ),
         }

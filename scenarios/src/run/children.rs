@@ -325,6 +325,9 @@ impl Children {
                 std::fs::create_dir_all(&dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
                 let abs = std::path::absolute(&dir).unwrap_or(dir);
+                // The trajectory the checks judge: what the built-in is configured with for
+                // this scenario (the runner never sends HOST_TRAJ).
+                let g = sc.trajectory.geometry;
                 let ctx = DutContext {
                     bus: bus.to_string(),
                     profile: sc.profile.name().to_string(),
@@ -333,6 +336,10 @@ impl Children {
                     period_us: format!("{}", (sc.profile.period() * 1e6).round()),
                     seed: sc.seed.to_string(),
                     duration: sc.duration.to_string(),
+                    tool_radius_m: g.radius.to_string(),
+                    positions: format!("{}", g.n().round()),
+                    edges: g.edges.to_string(),
+                    angle_offset_rad: sc.trajectory.angle_offset.to_string(),
                 };
                 dut.argv(&ctx).unwrap_or_default()
             }
