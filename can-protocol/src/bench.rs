@@ -294,11 +294,7 @@ impl ProfileCodec {
         let rates = self.profile.bitrates();
         self.duties
             .iter()
-            .map(|b| {
-                let m = self.cat.message_at(b.msg);
-                crate::wire::best_case_frame_bits(m.fd, m.brs(), m.id.is_extended(), m.len)
-                    .duration(rates)
-            })
+            .map(|b| best_case_time(self.cat.message_at(b.msg), rates))
             .sum()
     }
 
@@ -457,6 +453,12 @@ impl ProfileCodec {
             }
         })
     }
+}
+
+/// The least time a frame of message `m` takes on the wire at `rates`, s: no dynamic stuff
+/// bit, the data-phase bitrate wherever FD allows it.
+pub fn best_case_time(m: &MessageDef, rates: Bitrates) -> f64 {
+    wire::best_case_frame_bits(m.fd, m.brs(), m.id.is_extended(), m.len).duration(rates)
 }
 
 /// Encode a message by signal name (unnamed signals are 0) and protect it with `counter`.

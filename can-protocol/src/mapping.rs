@@ -489,6 +489,90 @@ impl MappedCodec {
     }
 }
 
+/// The drive's side of a mapping: what a plant emulator speaking a foreign layout sends (the
+/// sensor set) and takes (the duty set) — the mirror image of the controller's side above.
+impl MappedCodec {
+    /// Encode a sensor set and the drive's DC-link voltage (V) into the mapped sensor
+    /// messages, in the DBC's order with the trigger last (values saturate at the signals'
+    /// ranges, as a sensor does); E2E `counter` where a message is protected.
+    pub fn encode_sensors(
+        &self,
+        s: &SensorSet,
+        dc_link: f64,
+        counter: u8,
+        out: &mut Vec<CanFrame>,
+    ) {
+        let order = (0..self.sensors.len())
+            .filter(|&k| k != self.trigger)
+            .chain(std::iter::once(self.trigger));
+        for k in order {
+            let sm = &self.sensors[k];
+            let msg = self.cat.message_at(sm.msg);
+            let mut f = msg.empty_frame();
+            let data = f.data_mut();
+            for (q, b) in &sm.fields {
+                let si = match *q {
+                    Quantity::Pos(i) => s.positions[i],
+                    Quantity::Cur(i) => s.currents[i],
+                    Quantity::EncCount => f64::from(s.encoder_count),
+                    Quantity::EncIndex => f64::from(u8::from(s.encoder_index)),
+                    Quantity::Valid => f64::from(u8::from(s.valid)),
+                    Quantity::Bridge => f64::from(s.bridge_enable),
+                    Quantity::Fault => f64::from(s.drive_fault),
+                    Quantity::DcLink => dc_link,
+                };
+                msg.signals[b.signal].encode_saturating(data, (si - b.offset) / b.scale);
+            }
+            if msg.e2e.is_some() {
+                e2e::protect(msg, &mut f, counter);
+            }
+            out.push(f);
+        }
+    }
+
+    /// Duty messages per duty set.
+    pub fn duty_frames(&self) -> usize {
+        self.duties.len()
+    }
+
+    /// The index of a frame's message among the duty messages, if it is one.
+    pub fn duty_index(&self, frame: &CanFrame) -> Option<usize> {
+        let mi = self.cat.index_of_id(frame.id())?;
+        self.duties.iter().position(|d| d.msg == mi)
+    }
+
+    /// Decode a duty frame into `duties` (the duties it carries) after its length and, where
+    /// protected, CRC checks: its index among the duty messages and its E2E counter (`None`
+    /// when the message has no E2E protection).
+    pub fn decode_duties(
+        &self,
+        frame: &CanFrame,
+        duties: &mut DutySet,
+    ) -> Result<(usize, Option<u8>), crate::bench::Rejection> {
+        use crate::bench::Rejection;
+        let k = self.duty_index(frame).ok_or(Rejection::NotControl)?;
+        let msg = self.cat.message_at(self.duties[k].msg);
+        msg.check_frame(frame).map_err(Rejection::Malformed)?;
+        let counter = match msg.e2e {
+            Some(_) => Some(e2e::verify(msg, frame).ok_or(Rejection::BadCrc)?),
+            None => None,
+        };
+        for (c, b) in &self.duties[k].fields {
+            duties.duties[*c] = msg.signals[b.signal].decode(frame.data()) * b.scale + b.offset;
+        }
+        Ok((k, counter))
+    }
+
+    /// The least time a duty set takes on the wire at `rates`, s (see
+    /// [`crate::ProfileCodec::duty_wire_min`]).
+    pub fn duty_wire_min(&self, rates: crate::wire::Bitrates) -> f64 {
+        self.duties
+            .iter()
+            .map(|d| crate::bench::best_case_time(self.cat.message_at(d.msg), rates))
+            .sum()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -174,25 +174,43 @@ struct sensor_set {
     unsigned drive_fault;
 };
 
+/* Probe supervision (docs/dut.md §3: "an implausible probe (at its range, a jump > 60 µm,
+ * 40 identical readings, SensValid clear)"). */
+#define SENSOR_RANGE 1.0e-3      /* [sensors] range_mm: +-1 mm */
+#define STUCK_SAMPLES 40         /* identical readings in a row that make a probe stuck */
+#define JUMP_LIMIT 60e-6         /* a reading that moves more than this in one period */
+
 struct ctl {
     double T;               /* control period, s */
     /* gains */
-    double k0, k1, ki;      /* position PID on each coordinate (1/s^2, 1/s, 1/s^3) */
-    double beta;            /* derivative filter: v += beta ((x - x_prev)/T - v) */
-    double kp_cur;          /* current loop proportional gain, V/A */
+    double k0[NCO], k1[NCO]; /* imposed error dynamics (s + lam)^2 per coordinate */
+    double l1, l2, l3;      /* disturbance observer gains (triple pole at exp(-w_o T)) */
+    double d_max[NCO];      /* largest disturbance acceleration the observer may claim */
+    double tau;             /* sample to effect of a duty set (wire + compute), s */
+    double kp_cur;          /* current loop proportional gain, V/A, at the nominal inductance */
     /* state machine */
     int state, cause;
     int fault_landing, fault_cause; /* a landing that ends in Fault */
     int shutdown;           /* exit once Idle or Fault */
     int hb_pending;         /* a transition not yet reported */
-    /* estimate */
+    /* observer: per coordinate position, velocity, disturbance acceleration at the last set */
     int have_est;
-    double est[NCO], est_prev[NCO], vel[NCO], integ[NCO];
+    double xh[NCO][3];
+    double u_prev[NCO];     /* acceleration of the measured currents at the last set */
+    double est[NCO], vel[NCO];
+    /* probe supervision */
+    int have_probe;         /* probe_prev valid */
+    long probe_prev[5];     /* last reading of each probe, LSB 0.1 um */
+    int same[5];            /* identical readings in a row */
+    unsigned bad;           /* bit k: probe k flagged and replaced (until the next Levitate) */
     /* reference: raised-cosine ramp r0 -> r1 over ramp_T */
     double r0[NCO], r1[NCO], ramp_t, ramp_T;
     int ramp_init;          /* take r0 from the estimate at the next cycle */
     double wait_t;          /* LiftOff: time spent after the ramp waiting to settle */
     int e2e_run;            /* unusable periods in a row */
+    /* current loop memory */
+    double iref_prev[8];    /* last current references, A */
+    double volt_prev[8];    /* last coil voltages commanded (after the bridge's limit), V */
     /* outputs, for the record */
     double ref[NCO], force[5], iref[8], duty[8];
     double udc;
@@ -203,14 +221,38 @@ static void ctl_init(struct ctl *c, double T)
 {
     memset(c, 0, sizeof *c);
     c->T = T;
-    /* Pole placement (s + lam)^2 (s + lam/10) on each coordinate's double integrator (the
-     * inverse force law cancels the magnets' negative stiffness). */
-    double lam = (T < 0.5e-3) ? 200.0 : 110.0;
-    c->k1 = 2.1 * lam;
-    c->k0 = 1.2 * lam * lam;
-    c->ki = 0.1 * lam * lam * lam;
-    double wf = (T < 0.5e-3) ? 2500.0 : 1200.0; /* derivative low-pass, rad/s */
-    c->beta = wf * T / (1.0 + wf * T);
+    int fd = T < 0.5e-3;
+    /* Position loop (paper eq. 13-14): per coordinate a = a_ref + k1 (v_ref - v) + k0 (r - q) - d,
+     * error dynamics (s + lam)^2 once the observer's d cancels the load. The inverse force law
+     * at the estimated gaps cancels the magnets' negative stiffness, so each coordinate is a
+     * double integrator. FD: 2 x 60 Hz radially and in tilt (a 60 N load on the tool sags the
+     * centre by at most F / (m lam^2) = 42 um before the observer takes it over), 2 x 40 Hz
+     * axially. Classic (1 kHz, ~0.83 ms of wire delay + 0.5 ms hold): 2 x 20 Hz. */
+    double lam_r = 2.0 * M_PI * (fd ? 60.0 : 20.0);
+    double lam_x = 2.0 * M_PI * (fd ? 40.0 : 15.0);
+    for (int j = 0; j < NCO; j++) {
+        double lam = j == CX ? lam_x : lam_r;
+        c->k1[j] = 2.0 * lam;
+        c->k0[j] = lam * lam;
+    }
+    /* Extended-state observer per coordinate on (q, v, d), q'' = u + d with u the acceleration
+     * the *measured* coil currents make (force law, rigid body, gravity): d is what the model
+     * does not know (a load on the tool, a contact, model error). Current-estimator form
+     *   predict  x- = A x + B u,   correct  x = x- + L (meas - q-),
+     * A = [1 T T^2/2; 0 1 T; 0 0 1], B = (T^2/2, T, 0); the error matrix (I - L C) A has the
+     * triple pole p = exp(-w_o T) for l1 = 1 - p^3, l2 = 3 (1-p)^2 (1+p) / (2T),
+     * l3 = (1-p)^3 / T^2. */
+    double wo = 2.0 * M_PI * (fd ? 150.0 : 50.0);
+    double p = exp(-wo * T);
+    c->l1 = 1.0 - p * p * p;
+    c->l2 = 1.5 * (1.0 - p) * (1.0 - p) * (1.0 + p) / T;
+    c->l3 = (1.0 - p) * (1.0 - p) * (1.0 - p) / (T * T);
+    /* What the bearings can do about a load: ~30 m/s^2 (300 N) on the centre, the same at
+     * 0.2 m lever in tilt. A larger claim is a wound-up observer (a contact, a stuck probe). */
+    for (int j = 0; j < NCO; j++)
+        c->d_max[j] = (j == CTH || j == CPS) ? 150.0 : 30.0;
+    /* Worst-case sample-to-effect delay (docs/dut.md §3): 205.6 us fd, 830 us classic. */
+    c->tau = fd ? 205.6e-6 : 830e-6;
     /* Current loop: (R + kp) T / L = 0.3 at the nominal L = 2 mu / s = 14.4 mH. */
     double L = 2.0 * MU_MAG / AIR_GAP;
     c->kp_cur = 0.3 * L / T - R_COIL;
@@ -275,7 +317,12 @@ static void ctl_command(struct ctl *c, int cmd)
             c->ramp_t = 0.0;
             c->ramp_T = 0.3;
             c->wait_t = 0.0;
-            memset(c->integ, 0, sizeof c->integ);
+            /* A fresh start: the observer from the next set, every probe trusted again and
+             * checked afresh (what was flagged while resting is not held against it). */
+            c->have_est = 0;
+            c->have_probe = 0;
+            c->bad = 0;
+            memset(c->same, 0, sizeof c->same);
         }
         break;
     case CMD_LAND:
@@ -314,33 +361,111 @@ static double raised_cosine(double s, double *ds, double *dds)
     return 0.5 * (1.0 - cos(M_PI * s));
 }
 
+/* Air gaps of the eight magnets at a pose (gap of magnet k: nominal gap minus the bearing
+ * plane's displacement along its pull direction), floored at 0.1 mm against a wild estimate. */
+static void magnet_gaps(const double q[NCO], double g[8])
+{
+    const double xb[2] = {X_BEARING_F, X_BEARING_R};
+    for (int b = 0; b < 2; b++) {
+        double yb = q[CY] + xb[b] * q[CTH];
+        double zb = q[CZ] - xb[b] * q[CPS];
+        for (int k = 0; k < 3; k++)
+            g[3 * b + k] = AIR_GAP - (NY[k] * yb + NZ[k] * zb);
+    }
+    g[6] = AIR_GAP - q[CX];
+    g[7] = AIR_GAP + q[CX];
+    for (int k = 0; k < 8; k++)
+        g[k] = fmin(fmax(g[k], 0.1e-3), 1.0e-3);
+}
+
+/* The accelerations of the coordinates that coil currents i make at pose q: the force law
+ * F = mu i^2 / g^2 per magnet, summed per bearing along (cos a, -sin a), through the rigid
+ * body (the inverse of the allocation in ctl_cycle), gravity included. */
+static void current_accel(const double q[NCO], const double i[8], double u[NCO])
+{
+    double g[8], f[8];
+    magnet_gaps(q, g);
+    for (int k = 0; k < 8; k++)
+        f[k] = MU_MAG * i[k] * i[k] / (g[k] * g[k]);
+    double Fy[2] = {0, 0}, Fz[2] = {0, 0};
+    for (int b = 0; b < 2; b++) {
+        for (int k = 0; k < 3; k++) {
+            Fy[b] += NY[k] * f[3 * b + k];
+            Fz[b] += NZ[k] * f[3 * b + k];
+        }
+    }
+    u[CY] = (Fy[0] + Fy[1]) / ROTOR_MASS - GRAVITY;
+    u[CZ] = (Fz[0] + Fz[1]) / ROTOR_MASS;
+    u[CTH] = (X_BEARING_F * Fy[0] + X_BEARING_R * Fy[1]) / ROTOR_J2;
+    u[CPS] = -(X_BEARING_F * Fz[0] + X_BEARING_R * Fz[1]) / ROTOR_J2;
+    u[CX] = (f[6] - f[7]) / ROTOR_MASS;
+}
+
+/* Pose from the five probe readings: rigid rotor, probes at +-0.22 m (docs/dut.md §1). */
+static void probes_to_pose(const double p[5], double e[NCO])
+{
+    double th = (p[0] - p[2]) / (X_SENSOR_F - X_SENSOR_R);
+    double ps = (p[3] - p[1]) / (X_SENSOR_F - X_SENSOR_R);
+    e[CY] = p[0] - X_SENSOR_F * th;
+    e[CZ] = p[1] + X_SENSOR_F * ps;
+    e[CTH] = th;
+    e[CPS] = ps;
+    e[CX] = p[4];
+}
+
+/* The readings the probes would give at pose q (runout aside). */
+static void pose_to_probes(const double q[NCO], double p[5])
+{
+    p[0] = q[CY] + X_SENSOR_F * q[CTH];
+    p[1] = q[CZ] - X_SENSOR_F * q[CPS];
+    p[2] = q[CY] + X_SENSOR_R * q[CTH];
+    p[3] = q[CZ] - X_SENSOR_R * q[CPS];
+    p[4] = q[CX];
+}
+
+/* One observer prediction over a period with the mean known acceleration u. */
+static void obs_predict(double x[3], double u, double T)
+{
+    double a = u + x[2];
+    x[0] += T * x[1] + 0.5 * T * T * a;
+    x[1] += T * a;
+}
+
+/* Probe supervision on one set (in LiftOff, Hover, Tracking): flags (bit k) the probes found
+ * implausible now. A stuck probe repeats its reading exactly, where a live one shows the
+ * probe noise (0.2 um rms at 0.1 um resolution): flagged on the 40th identical reading. */
+static unsigned check_probes(struct ctl *c, const struct sensor_set *s, int contiguous)
+{
+    unsigned flag = 0;
+    int hovering = c->state == ST_HOVER || c->state == ST_TRACKING;
+    for (int k = 0; k < 5; k++) {
+        long raw = lround(s->pos[k] * 1e7);
+        if (c->have_probe && raw == c->probe_prev[k])
+            c->same[k]++;
+        else
+            c->same[k] = 1;
+        if (c->same[k] >= STUCK_SAMPLES)
+            flag |= 1u << k;
+        if (fabs(s->pos[k]) >= 0.999 * SENSOR_RANGE)
+            flag |= 1u << k;
+        /* A jump: the rotor cannot move 60 um in one period (0.24 m/s at 4 kHz). Only
+         * hovering (a lift-off starts from the backup bearing on a moving reference), and
+         * only between sets of consecutive periods. */
+        if (hovering && c->have_probe && contiguous &&
+            labs(raw - c->probe_prev[k]) > lround(JUMP_LIMIT * 1e7))
+            flag |= 1u << k;
+        c->probe_prev[k] = raw;
+    }
+    c->have_probe = 1;
+    return flag;
+}
+
 /* One control cycle on a complete, new, valid sensor set: duties out (always 8 values). */
 static void ctl_cycle(struct ctl *c, const struct sensor_set *s)
 {
     const double T = c->T;
     c->periods++;
-
-    /* Estimate: rigid-rotor pose from the four radial probes and the axial one. */
-    double e[NCO];
-    double th = (s->pos[0] - s->pos[2]) / (X_SENSOR_F - X_SENSOR_R);
-    double ps = (s->pos[3] - s->pos[1]) / (X_SENSOR_F - X_SENSOR_R);
-    e[CY] = s->pos[0] - X_SENSOR_F * th;
-    e[CZ] = s->pos[1] + X_SENSOR_F * ps;
-    e[CTH] = th;
-    e[CPS] = ps;
-    e[CX] = s->pos[4];
-    if (!c->have_est) {
-        memcpy(c->est_prev, e, sizeof e);
-        memset(c->vel, 0, sizeof c->vel);
-        c->have_est = 1;
-    }
-    /* After lost sets the difference spans more than one period: skip the velocity update. */
-    for (int j = 0; j < NCO; j++) {
-        if (c->e2e_run == 0)
-            c->vel[j] += c->beta * ((e[j] - c->est_prev[j]) / T - c->vel[j]);
-        c->est_prev[j] = e[j];
-        c->est[j] = e[j];
-    }
+    int lost = c->e2e_run; /* periods without a usable set just before this one */
 
     /* Supervision (docs/dut.md §3, the subset this controller does). */
     if (levitating(c->state) && c->e2e_run > 8)
@@ -355,8 +480,83 @@ static void ctl_cycle(struct ctl *c, const struct sensor_set *s)
         else
             fault_land(c, CA_DRIVE);
     }
-    if (levitating(c->state) && !s->valid)
-        fault_land(c, CA_IMPLAUSIBLE);
+    /* Implausible probes: controlled landing on the others, then Fault (6). */
+    if (c->state == ST_LIFTOFF || c->state == ST_HOVER || c->state == ST_TRACKING) {
+        unsigned flag = check_probes(c, s, lost == 0);
+        if (flag) {
+            c->bad |= flag;
+            fault_land(c, CA_IMPLAUSIBLE);
+        }
+        if (!s->valid)
+            fault_land(c, CA_IMPLAUSIBLE);
+    } else {
+        c->have_probe = 0; /* no history across a landing or a rest */
+    }
+
+    /* Observer prediction to this set: through the lost periods with the last known
+     * acceleration, then over the last period with the mean of the accelerations the
+     * measured currents make at its two ends (currents are sampled with the probes; the end
+     * alone would lead the motion by half a period). */
+    double u[NCO], e[NCO];
+    probes_to_pose(s->pos, e);
+    current_accel(c->have_est ? c->est : e, s->cur, u); /* gaps at the last estimate */
+    double pred[NCO] = {0};
+    if (c->have_est) {
+        for (int j = 0; j < NCO; j++) {
+            for (int n = 0; n < lost; n++)
+                obs_predict(c->xh[j], c->u_prev[j], T);
+            obs_predict(c->xh[j], lost ? u[j] : 0.5 * (u[j] + c->u_prev[j]), T);
+            pred[j] = c->xh[j][0];
+        }
+    }
+
+    /* Readings: a flagged probe is replaced by its mirror in the other plane (the same axis:
+     * the rotor taken level in that axis, as the landing ramps it), or, with both planes
+     * flagged (and for the axial probe), by the observer's prediction. The tilt of that axis
+     * is then unobserved, and the magnets' negative stiffness (sqrt(k_s l^2 / J2) ~ 290 /s in
+     * tilt) lays that end on its backup bearing within some 25 ms whatever the controller
+     * does; the replacement keeps the rest of the landing sane. Without it a dead probe
+     * (-1 mm) drives the other bearing to the current limit (4.76 A against 3.35 A on
+     * fault_sensor_dead). */
+    double p[5];
+    memcpy(p, s->pos, sizeof p);
+    if (c->bad && c->have_est) {
+        double pp[5];
+        pose_to_probes(pred, pp);
+        for (int k = 0; k < 5; k++) {
+            if (!(c->bad & (1u << k)))
+                continue;
+            int m = k < 4 ? k ^ 2 : k;
+            p[k] = (m != k && !(c->bad & (1u << m))) ? s->pos[m] : pp[k];
+        }
+    }
+    probes_to_pose(p, e);
+
+    /* Observer correction. The disturbance stands still while landing (it would wind up
+     * against the backup bearing, as an integrator does) and is limited to what the bearings
+     * can carry. */
+    if (!c->have_est) {
+        for (int j = 0; j < NCO; j++) {
+            c->xh[j][0] = e[j];
+            c->xh[j][1] = 0.0;
+            c->xh[j][2] = 0.0;
+        }
+        c->have_est = 1;
+    } else {
+        int freeze = c->state == ST_LANDING;
+        for (int j = 0; j < NCO; j++) {
+            double nu = e[j] - c->xh[j][0];
+            c->xh[j][0] += c->l1 * nu;
+            c->xh[j][1] += c->l2 * nu;
+            if (!freeze)
+                c->xh[j][2] = fmin(fmax(c->xh[j][2] + c->l3 * nu, -c->d_max[j]), c->d_max[j]);
+        }
+    }
+    for (int j = 0; j < NCO; j++) {
+        c->est[j] = c->xh[j][0];
+        c->vel[j] = c->xh[j][1];
+        c->u_prev[j] = u[j];
+    }
 
     /* Reference. */
     double rd[NCO] = {0}, rdd[NCO] = {0};
@@ -398,28 +598,22 @@ static void ctl_cycle(struct ctl *c, const struct sensor_set *s)
     }
 
     if (!levitating(c->state)) {
-        memset(c->integ, 0, sizeof c->integ);
         memset(c->force, 0, sizeof c->force);
         memset(c->iref, 0, sizeof c->iref);
+        memset(c->iref_prev, 0, sizeof c->iref_prev);
+        memset(c->volt_prev, 0, sizeof c->volt_prev);
         memset(c->duty, 0, sizeof c->duty);
         memcpy(c->ref, c->est, sizeof c->ref);
         return;
     }
 
-    /* Position loop: demanded accelerations of each coordinate. */
+    /* Position loop: demanded accelerations of each coordinate (paper eq. 13-14), the
+     * observer's disturbance taken off: a load is carried by the bearings as soon as the
+     * observer sees it, and what is left for the PD is its transient. */
     double a[NCO];
     for (int j = 0; j < NCO; j++) {
         double err = c->ref[j] - c->est[j];
-        double scale = (j == CTH || j == CPS) ? 1.0 / 0.2 : 1.0; /* rad ~ m / 0.2 m */
-        if (c->state != ST_LANDING) {
-            c->integ[j] += err * T;
-            double lim = 4.0 * scale / c->ki; /* at most 4 m/s^2 (40 N), 20 rad/s^2 */
-            if (c->integ[j] > lim)
-                c->integ[j] = lim;
-            if (c->integ[j] < -lim)
-                c->integ[j] = -lim;
-        }
-        a[j] = rdd[j] + c->k1 * (rd[j] - c->vel[j]) + c->k0 * err + c->ki * c->integ[j];
+        a[j] = rdd[j] + c->k1[j] * (rd[j] - c->vel[j]) + c->k0[j] * err - c->xh[j][2];
     }
 
     /* Forces of the bearings from the rigid-body model (paper eq. 6, 15):
@@ -439,32 +633,35 @@ static void ctl_cycle(struct ctl *c, const struct sensor_set *s)
 
     /* Allocation (paper §3.7): the least magnet force of a bearing is the bias F0. */
     double F[8], g[8];
-    const double xb[2] = {X_BEARING_F, X_BEARING_R};
     for (int b = 0; b < 2; b++) {
         double f1 = F_BIAS + fmax(0.0, Fy[b] + fabs(Fz[b]) / SQRT3);
         F[3 * b + 0] = f1;
         F[3 * b + 1] = f1 - Fy[b] - Fz[b] / SQRT3;
         F[3 * b + 2] = f1 - Fy[b] + Fz[b] / SQRT3;
-        double yb = c->est[CY] + xb[b] * c->est[CTH];
-        double zb = c->est[CZ] - xb[b] * c->est[CPS];
-        for (int k = 0; k < 3; k++)
-            g[3 * b + k] = AIR_GAP - (NY[k] * yb + NZ[k] * zb);
     }
     F[6] = F_BIAS + fmax(0.0, Fx);
     F[7] = F_BIAS + fmax(0.0, -Fx);
-    g[6] = AIR_GAP - c->est[CX];
-    g[7] = AIR_GAP + c->est[CX];
+    magnet_gaps(c->est, g);
 
-    /* Inverse force law i = g sqrt(F / mu), then the current loop to duties. */
+    /* Inverse force law i = g sqrt(F / mu), then the current loop to duties:
+     *   u = R i_ref + L (i_ref - i_ref,prev) / T + kp (i_ref - i_pred),
+     * L = 2 mu / g the coil's inductance at its gap (the feed-forward makes the current
+     * follow a changing reference without waiting for an error), i_pred the current when this
+     * duty takes effect: the measured one plus what the previous duty does to it during the
+     * sample-to-effect delay tau (a Smith predictor for the coil). */
     double udc = c->udc > 5.0 ? c->udc : 5.0;
+    double L0 = 2.0 * MU_MAG / AIR_GAP;
     for (int k = 0; k < 8; k++) {
-        double gk = fmin(fmax(g[k], 0.1e-3), 1.0e-3);
-        double i = gk * sqrt(fmax(F[k], 0.0) / MU_MAG);
+        double i = g[k] * sqrt(fmax(F[k], 0.0) / MU_MAG);
         if (i > 0.95 * I_LIMIT)
             i = 0.95 * I_LIMIT;
         c->iref[k] = i;
-        double d = (R_COIL * i + c->kp_cur * (i - s->cur[k])) / udc;
-        c->duty[k] = fmin(fmax(d, -1.0), 1.0);
+        double L = 2.0 * MU_MAG / g[k];
+        double i_pred = s->cur[k] + c->tau * (c->volt_prev[k] - R_COIL * s->cur[k]) / L;
+        double v = R_COIL * i + L * (i - c->iref_prev[k]) / T + c->kp_cur * (L / L0) * (i - i_pred);
+        c->duty[k] = fmin(fmax(v / udc, -1.0), 1.0);
+        c->iref_prev[k] = i;
+        c->volt_prev[k] = c->duty[k] * udc;
     }
 }
 

@@ -5,6 +5,17 @@
  * contract's delay from sample to effect). Not the bench: a tuning aid before the VM.
  *
  *   gcc -O2 -Wall -Wextra -Wno-unused-function -o sim sim.c -lm && ./sim [fd|classic] [land]
+ *
+ * Environment (all optional):
+ *   SIM_MU=f          the true magnet constant is f times the nominal one
+ *   SIM_DELAY_US=d    sample-to-effect delay of a duty set (default: the contract's worst case)
+ *   SIM_LOAD=F        hover_load_step: F on the tool (x = 0.30 m) along z and F/2 along y from
+ *                     0.6 s for SIM_LOAD_S (0.2) s; prints the peak centre displacement in
+ *                     0.6-0.9 s (the scenario's limit 42.2 um) and the rms in 0.9-1.2 s
+ *   SIM_STUCK=k       probe k (0 front y .. 4 axial) holds its reading from 0.6 s
+ *   SIM_SENS_HZ=f     a 2 um sine of f Hz added to probe SIM_SENS_PROBE (0) from 0.5 s: prints
+ *                     |G_s| = |(reading with excitation) / excitation| (ISO 14839-3)
+ *   SIM_DUR=s         simulated time (default 1.0 s, 1.6 s with land, 1.4 s with a fault)
  */
 #define AMB_CTL_NO_MAIN
 #include "controller.c"
@@ -42,12 +53,24 @@ int main(int argc, char **argv)
     const double xs[2] = {X_BEARING_F, X_BEARING_R};
     int sub = 100;
     double dt = T / sub;
-    long steps = lround(dur / dt);
+    long steps;
     int contact_prev = 1, touchdowns = 0;
     double last_end = -1;
     const double muf = getenv("SIM_MU") ? atof(getenv("SIM_MU")) : 1.0;
     if (getenv("SIM_DELAY_US"))
         delay = atof(getenv("SIM_DELAY_US")) * 1e-6;
+    const double load = getenv("SIM_LOAD") ? atof(getenv("SIM_LOAD")) : 0.0;
+    const double load_s = getenv("SIM_LOAD_S") ? atof(getenv("SIM_LOAD_S")) : 0.2;
+    const int stuck = getenv("SIM_STUCK") ? atoi(getenv("SIM_STUCK")) : -1;
+    const double sens_hz = getenv("SIM_SENS_HZ") ? atof(getenv("SIM_SENS_HZ")) : 0.0;
+    const int sens_probe = getenv("SIM_SENS_PROBE") ? atoi(getenv("SIM_SENS_PROBE")) : 0;
+    if (load > 0 || stuck >= 0)
+        dur = 1.4;
+    if (getenv("SIM_DUR"))
+        dur = atof(getenv("SIM_DUR"));
+    steps = lround(dur / dt);
+    double stuck_val = 0, sens_c = 0, sens_s = 0, load_peak = 0, load_sum2 = 0;
+    long load_n = 0, sens_n = 0;
     double sum2 = 0, peak = 0, imax = 0, dmax = 0;
     long nwin = 0;
     int st_prev = c.state;
@@ -79,6 +102,22 @@ int main(int argc, char **argv)
                 s.pos[2 * b + 1] = 1e-7 * lround((zp + runout[2 * b + 1] + 0.2e-6 * gauss()) / 1e-7);
             }
             s.pos[4] = 1e-7 * lround((q[4] + 0.2e-6 * gauss()) / 1e-7);
+            if (stuck >= 0 && t >= 0.6) {
+                if (fabs(t - 0.6) < T / 2)
+                    stuck_val = s.pos[stuck];
+                s.pos[stuck] = stuck_val;
+            }
+            if (sens_hz > 0 && t >= 0.5) {
+                /* Excitation added to the reading; G_s over whole cycles after 0.2 s of settling. */
+                double w = 2 * M_PI * sens_hz * (t - 0.5), ex = 2e-6 * sin(w);
+                s.pos[sens_probe] += ex;
+                double cycles = floor((dur - 0.7) * sens_hz);
+                if (t >= 0.7 && t < 0.7 + cycles / sens_hz) {
+                    sens_c += s.pos[sens_probe] * cos(w);
+                    sens_s += s.pos[sens_probe] * sin(w);
+                    sens_n++;
+                }
+            }
             double lsb = fd ? 5e-4 : 4e-3;
             for (int k = 0; k < 8; k++)
                 s.cur[k] = lsb * lround((i[k] + 2e-3 * gauss()) / lsb);
@@ -106,6 +145,14 @@ int main(int argc, char **argv)
         }
         /* forces */
         double Fy = -ROTOR_MASS * GRAVITY, Fz = 0, Mth = 0, Mps = 0, Fx = 0;
+        if (load > 0 && t >= 0.6 && t < 0.6 + load_s) {
+            /* The plant's cut impulse: F along z, radial ratio 0.5 along y, at the tool. */
+            const double rt = 0.30 - q[4];
+            Fy += 0.5 * load;
+            Fz += load;
+            Mth += rt * 0.5 * load;
+            Mps -= rt * load;
+        }
         for (int b = 0; b < 2; b++) {
             double r = xs[b] - q[4];
             for (int k = 0; k < 3; k++) {
@@ -158,6 +205,14 @@ int main(int argc, char **argv)
             if (fabs(i[k]) > imax)
                 imax = fabs(i[k]);
         }
+        if (t >= 0.6 && t <= 0.9) {
+            double p = fmax(fabs(q[0]), fabs(q[1]));
+            if (p > load_peak)
+                load_peak = p;
+        } else if (t > 0.9 && t <= 1.2) {
+            load_sum2 += q[0] * q[0] + q[1] * q[1];
+            load_n++;
+        }
         if (t >= 0.5 && t <= 1.0) {
             sum2 += q[0] * q[0] + q[1] * q[1];
             nwin++;
@@ -173,5 +228,11 @@ int main(int argc, char **argv)
     printf("%s: final state %d, hover rms %.3f um (<5), peak %.3f um (<10), touchdowns %d, "
            "max |i| %.3f A, max |duty| %.3f\n",
            fd ? "fd" : "classic", c.state, rms * 1e6, peak * 1e6, touchdowns, imax, dmax);
+    if (load > 0)
+        printf("load %.0f N: peak %.2f um in 0.6-0.9 s (<= 42.2), rms %.3f um in 0.9-1.2 s (<= 5)\n",
+               load, load_peak * 1e6, sqrt(load_sum2 / (double)(load_n ? load_n : 1)) * 1e6);
+    if (sens_hz > 0 && sens_n)
+        printf("sensitivity probe %d at %.1f Hz: |G_s| = %.3f\n", sens_probe, sens_hz,
+               2.0 * hypot(sens_c, sens_s) / (double)sens_n / 2e-6);
     return 0;
 }

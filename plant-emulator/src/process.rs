@@ -11,7 +11,7 @@
 use crate::faults::{FaultClass, FaultState};
 use crate::plant::Plant;
 use anyhow::Context;
-use can_protocol::bench::{decode_named, Part, Rejection, SensorSet};
+use can_protocol::bench::{decode_named, Rejection, SensorSet};
 use can_protocol::candump::LogWriter;
 use can_protocol::e2e::{E2eReceiver, E2eReceivers, E2eStatus};
 use can_protocol::messages::{DrvStatus, HbCtl, HbHost, HbPlant, PlantTiming, TelPlant};
@@ -30,9 +30,9 @@ mod frames;
 mod report;
 
 pub use config::{
-    initial_speed, load_plant_file, parse_plant_file, rpm, to_rpm, Clock, CutFile, CutSchedule,
-    FaultFile, PlantConfig, PlantFile, ValueError, DEFAULT_WATCHDOG_PERIODS, EXAMPLE_TOML,
-    MAX_FEED_M_PER_MIN,
+    initial_speed, load_layout, load_plant_file, parse_plant_file, rpm, to_rpm, Clock, CutFile,
+    CutSchedule, FaultFile, PlantConfig, PlantFile, ValueError, DEFAULT_WATCHDOG_PERIODS,
+    EXAMPLE_TOML, MAX_FEED_M_PER_MIN,
 };
 use frames::DutyAssembler;
 pub use report::{state_digest, write_surface, Rejections, RunReport};
@@ -42,7 +42,7 @@ struct Node {
     cfg: PlantConfig,
     bus: Bus,
     iface: String,
-    codec: ProfileCodec,
+    codec: frames::Layout,
     plant: Plant,
     faults: FaultState,
     duty_rx: Vec<E2eReceiver>,
@@ -205,8 +205,12 @@ impl Node {
         set.bridge_enable = self.bridge_mask();
         set.drive_fault = self.drive_fault.code();
         let mut frames = Vec::with_capacity(4);
-        self.codec
-            .encode_sensors(&set, self.sensor_counter, &mut frames)?;
+        self.codec.encode_sensors(
+            &set,
+            self.plant.inputs.dc_link,
+            self.sensor_counter,
+            &mut frames,
+        )?;
         self.sensor_counter = self.sensor_counter.wrapping_add(1);
         let out = self.faults.outgoing(t, frames);
         self.sensor_wire = wire::wire_time(&out.frames, self.cfg.profile.bitrates());
@@ -358,10 +362,11 @@ impl Node {
         let mut duties = self.assembler.set;
         let part = self
             .codec
-            .decode(&f, &mut self.scratch_sensors, &mut duties);
+            .decode_duties(&f, &mut self.scratch_sensors, &mut duties);
         let (k, counter) = match part {
-            Ok(Part::Duties { k, counter, .. }) => (k, counter),
-            Ok(Part::Sensors { .. }) => return,
+            // A frame without E2E (a foreign drive's) answers the latest sensor set.
+            Ok(Some((k, counter))) => (k, counter.unwrap_or(self.sensor_counter.wrapping_sub(1))),
+            Ok(None) => return,
             Err(Rejection::BadCrc) => {
                 self.report.rejected.bad_crc += 1;
                 return;
@@ -543,8 +548,12 @@ pub async fn run(cfg: PlantConfig) -> anyhow::Result<RunReport> {
     let bus = Bus::open(&cfg.bus, opts)
         .await
         .with_context(|| format!("joining {}", cfg.bus))?;
-    let cat = Catalog::amb();
-    let codec = ProfileCodec::new(cat, cfg.profile)?;
+    let codec = match &cfg.layout {
+        None => frames::Layout::Amb(ProfileCodec::new(Catalog::amb(), cfg.profile)?),
+        Some(l) => {
+            frames::Layout::Mapped(Box::new(config::load_layout(l)?), cfg.profile.bitrates())
+        }
+    };
     let log = match &cfg.candump {
         Some(p) => Some(LogWriter::new(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,

@@ -132,11 +132,11 @@ impl Dut {
         !matches!(self, Dut::External)
     }
 
-    /// The controller in messages: `builtin controller`, the command template, or `external
-    /// controller`.
+    /// The controller in messages: `controller` (the built-in, as messages always named it),
+    /// `controller `CMD`` for a command template, or `external controller`.
     pub fn describe(&self) -> String {
         match self {
-            Dut::Builtin => "builtin controller".into(),
+            Dut::Builtin => "controller".into(),
             Dut::Command { template, .. } => format!("controller `{template}`"),
             Dut::External => "external controller".into(),
         }

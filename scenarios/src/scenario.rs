@@ -191,6 +191,9 @@ pub struct Scenario {
     pub spindle_settings: Vec<spindle::file::Setting>,
     /// Plant watchdog periods.
     pub watchdog_periods: Option<u32>,
+    /// `[plant] layout`: a foreign drive's frame layout the plant speaks (a layout file,
+    /// `plant_emulator::process::load_layout`), relative to the scenario file.
+    pub layout: Option<PathBuf>,
     /// Plant modeled compute time, µs.
     pub compute_time_us: Option<f64>,
     /// Cut: (start s, feed m/min).
@@ -287,6 +290,11 @@ impl Scenario {
         if let Some(c) = &f.cut {
             check_cut(c, f.duration_s, &events, &trajectory, &bad)?;
         }
+        let layout = rel(&f.plant.layout);
+        if let Some(l) = &layout {
+            plant_emulator::process::load_layout(l)
+                .map_err(|e| bad("plant.layout", format!("{e:#}")))?;
+        }
         Ok(Scenario {
             name: path
                 .file_stem()
@@ -304,6 +312,7 @@ impl Scenario {
             controller_settings,
             spindle_settings,
             watchdog_periods: f.plant.watchdog_periods,
+            layout,
             compute_time_us: f.plant.compute_time_us,
             announce_cut: f.cut.as_ref().is_none_or(|c| c.announce),
             cut: f.cut.map(|c| (c.start_s, c.feed_m_per_min)),

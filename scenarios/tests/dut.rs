@@ -309,3 +309,25 @@ fn misbehaving_python_controllers_each_get_a_verdict_that_names_what_they_did() 
         assert_nothing_left(&dir, dir.to_str().unwrap());
     }
 }
+
+#[test]
+fn a_controller_with_its_own_frame_layout_lifts_off_with_no_gateway() {
+    // The built-in controller configured for drive B (its DBC, Motorola, µm, mA, %) against
+    // the plant speaking drive B's layout (plant-emulator/examples/drive-b): two processes on
+    // the bus, nothing translating between them.
+    let dir = out("drive-b");
+    let file = root().join("plant-emulator/examples/drive-b/liftoff.toml");
+    let r = hil_run(&file, &dir, &[]);
+    assert!(r.status.success(), "{}", text(&r));
+    let log = std::fs::read_to_string(dir.join("bus.log")).unwrap();
+    let has = |id: &str| log.lines().any(|l| l.contains(&format!(" {id}#")));
+    // Drive B's sensor and PWM frames are on the bus, the bench's own control frames are not.
+    for id in ["210", "211", "212", "213", "220", "221"] {
+        assert!(has(id), "no {id} in bus.log");
+    }
+    for id in ["100", "103", "0A0", "120", "0B0"] {
+        assert!(!has(id), "{id} in bus.log");
+    }
+    let ps: Vec<i32> = pids_with(&[dir.to_str().unwrap()]);
+    assert!(ps.is_empty(), "processes left: {ps:?}");
+}

@@ -77,6 +77,10 @@ struct Cli {
     /// cannot stall the run). Default: no bound.
     #[arg(long)]
     lockstep_budget_ms: Option<u64>,
+    /// Speak a foreign drive's frame layout instead of amb.dbc's control frames: a layout
+    /// file (its DBC and signal mapping, e.g. plant-emulator/examples/drive-b/layout.toml).
+    #[arg(long, value_name = "FILE")]
+    layout: Option<PathBuf>,
     /// Lockstep: integrate each period only once its duty set is in, not up to the set's
     /// earliest arrival while the controller computes it (slower, the same results: for
     /// checking that). Also set by the environment variable AMB_PLANT_INTEGRATE_AFTER_REPLY
@@ -166,6 +170,11 @@ fn try_main() -> anyhow::Result<()> {
     }
     cfg.lockstep_timeout = Duration::from_millis(cli.lockstep_timeout_ms);
     cfg.lockstep_budget = cli.lockstep_budget_ms.map(Duration::from_millis);
+    if let Some(l) = &cli.layout {
+        // Checked before the bus is joined: a bad file is an error naming it.
+        plant_emulator::process::load_layout(l)?;
+        cfg.layout = Some(l.clone());
+    }
     cfg.integrate_ahead = !(cli.integrate_after_reply
         || std::env::var_os("AMB_PLANT_INTEGRATE_AFTER_REPLY").is_some());
     anyhow::ensure!(

@@ -177,6 +177,9 @@ pub struct PlantConfig {
     pub surface_out: Option<PathBuf>,
     /// Write the run report (JSON) at the end.
     pub report: Option<PathBuf>,
+    /// A foreign drive's frame layout to speak instead of `amb.dbc`'s control frames: a
+    /// layout file ([`load_layout`]).
+    pub layout: Option<PathBuf>,
 }
 
 /// The drive's watchdog by default: periods without a valid duty set before the bridges are
@@ -209,6 +212,7 @@ impl PlantConfig {
             candump: None,
             surface_out: None,
             report: None,
+            layout: None,
         }
     }
 }
@@ -313,6 +317,27 @@ impl FaultFile {
 
 /// The example plant file (`plant-emulator/examples/plant.toml`): every key, documented.
 pub const EXAMPLE_TOML: &str = include_str!("../../examples/plant.toml");
+
+/// A layout file: the drive's DBC (a path relative to the file) and the signal mapping of its
+/// sensor and duty messages, in the format of the controller's `[mapping]`
+/// (`can_protocol::mapping`), e.g. `plant-emulator/examples/drive-b/layout.toml`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LayoutFile {
+    dbc: PathBuf,
+    mapping: can_protocol::mapping::MappingFile,
+}
+
+/// Read a layout file into the codec of the drive's side of its mapping.
+pub fn load_layout(path: &Path) -> anyhow::Result<can_protocol::mapping::MappedCodec> {
+    let text = spindle::file::read_text(path)?;
+    let f: LayoutFile = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
+    let dbc = path.parent().unwrap_or(Path::new(".")).join(&f.dbc);
+    let cat = can_protocol::Catalog::from_file(&dbc)
+        .with_context(|| format!("{}: dbc = {}", path.display(), f.dbc.display()))?;
+    can_protocol::mapping::MappedCodec::new(&cat, &f.mapping)
+        .with_context(|| format!("{}: [mapping]", path.display()))
+}
 
 /// Read a plant TOML file into a config (the spindle path is relative to the file).
 pub fn load_plant_file(path: &Path, bus: BusSpec) -> anyhow::Result<PlantConfig> {

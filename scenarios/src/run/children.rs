@@ -454,6 +454,9 @@ impl Children {
         if let Some(n) = sc.watchdog_periods {
             plant_args.extend(["--watchdog-periods".into(), n.to_string()]);
         }
+        if let Some(l) = &sc.layout {
+            plant_args.extend(["--layout".into(), l.display().to_string()]);
+        }
         if let Some(c) = sc.compute_time_us {
             plant_args.extend(["--compute-time-us".into(), c.to_string()]);
         }

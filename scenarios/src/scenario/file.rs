@@ -49,6 +49,7 @@ pub(super) fn one() -> u64 {
 pub(super) struct PlantFile {
     pub(super) watchdog_periods: Option<u32>,
     pub(super) compute_time_us: Option<f64>,
+    pub(super) layout: Option<PathBuf>,
 }
 
 #[derive(Deserialize, Debug)]
