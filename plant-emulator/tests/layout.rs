@@ -84,8 +84,8 @@ fn the_drive_side_takes_drive_bs_duty_frames() {
     let (k, counter) = m.decode_duties(&f, &mut d).unwrap();
     assert_eq!((k, counter), (0, None), "the first duty message, no E2E");
     let want = [0.1234, -1.0, 0.0, 0.0001];
-    for j in 0..4 {
-        assert!((d.duties[j] - want[j]).abs() < 1e-12, "duty{}", j + 1);
+    for (j, w) in want.iter().enumerate() {
+        assert!((d.duties[j] - w).abs() < 1e-12, "duty{}", j + 1);
     }
     assert_eq!(m.duty_frames(), 2);
     // A frame of the wrong length is refused, not taken.

@@ -22,7 +22,7 @@ pub struct Rejections {
     /// Host frames with unusable content (unknown command, bad fault).
     pub bad_command: u64,
     /// Duty frames whose E2E counter echoes none of the recent sensor sets' counters
-    /// ([`ECHO_WINDOW`]): not an answer to anything this plant sent.
+    /// (the latest 16): not an answer to anything this plant sent.
     pub wrong_echo: u64,
 }
 
