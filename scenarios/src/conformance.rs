@@ -22,12 +22,6 @@ pub struct Row {
     pub reference: (String, String),
 }
 
-/// What a check is called in the table: metric, probe, window and bound.
-fn check_name(c: &CheckResult) -> String {
-    let probe = c.probe.map(|p| format!(" {p}")).unwrap_or_default();
-    format!("{}{probe} [{}, {}] {}", c.metric, c.from_s, c.to_s, c.bound)
-}
-
 /// A run's checks from its `metrics.json`: (name, value, verdict) with the run's own row
 /// first; `None` when the run left no readable file.
 fn read_run(dir: &Path) -> Option<Vec<(String, String, String)>> {
@@ -69,14 +63,12 @@ struct CheckJson {
 
 impl CheckJson {
     fn name(&self) -> String {
-        let probe = self
-            .probe
-            .as_ref()
-            .map(|p| format!(" {p}"))
-            .unwrap_or_default();
-        format!(
-            "{}{probe} [{}, {}] {}",
-            self.metric, self.from_s, self.to_s, self.bound
+        crate::evaluate::label(
+            &self.metric,
+            self.probe.as_deref(),
+            self.from_s,
+            self.to_s,
+            &self.bound,
         )
     }
     fn value_text(&self) -> String {
@@ -87,13 +79,11 @@ impl CheckJson {
         }
     }
     fn verdict(&self) -> &'static str {
-        match (&self.not_applicable, &self.report_only, self.pass) {
-            (Some(_), _, _) => "N/A",
-            (None, Some(_), true) => "ROW",
-            (None, Some(_), false) => "NOTE",
-            (None, None, true) => "PASS",
-            (None, None, false) => "FAIL",
-        }
+        crate::evaluate::verdict(
+            self.pass,
+            self.report_only.is_some(),
+            self.not_applicable.is_some(),
+        )
     }
 }
 
@@ -114,7 +104,7 @@ pub fn rows(scenarios: &[Scenario], out: &Path, reference: Option<&Path>) -> Vec
         names.extend(
             sc.checks
                 .iter()
-                .map(|c| check_name(&CheckResult::unevaluated(c))),
+                .map(|c| CheckResult::unevaluated(c).label()),
         );
         for (k, name) in names.iter().enumerate() {
             let dut_cell = lookup(&dut, name, k).unwrap_or_else(|| {

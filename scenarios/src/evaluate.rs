@@ -57,15 +57,48 @@ impl CheckResult {
     /// PASS, FAIL, N/A (not applicable to the controller), or for a report row ROW (the
     /// bound held) / NOTE (it did not).
     pub fn verdict(&self) -> &'static str {
-        if self.not_applicable.is_some() {
-            return "N/A";
-        }
-        match (self.pass, self.report_only.is_some()) {
-            (true, false) => "PASS",
-            (false, false) => "FAIL",
-            (true, true) => "ROW",
-            (false, true) => "NOTE",
-        }
+        verdict(
+            self.pass,
+            self.report_only.is_some(),
+            self.not_applicable.is_some(),
+        )
+    }
+
+    /// The check's name in tables: metric, probe, window and bound.
+    pub fn label(&self) -> String {
+        label(
+            self.metric.name(),
+            self.probe,
+            self.from_s,
+            self.to_s,
+            &self.bound,
+        )
+    }
+}
+
+/// A check's verdict from what its result says: N/A (not applicable), or PASS / FAIL, or for
+/// a report row ROW (the bound held) / NOTE (it did not).
+pub fn verdict(pass: bool, report_only: bool, not_applicable: bool) -> &'static str {
+    match (not_applicable, pass, report_only) {
+        (true, _, _) => "N/A",
+        (false, true, false) => "PASS",
+        (false, false, false) => "FAIL",
+        (false, true, true) => "ROW",
+        (false, false, true) => "NOTE",
+    }
+}
+
+/// A check's name in tables: `metric[ probe] [from, to] bound`.
+pub fn label(metric: &str, probe: Option<&str>, from: f64, to: f64, bound: &str) -> String {
+    let probe = probe.map(|p| format!(" {p}")).unwrap_or_default();
+    format!("{metric}{probe} [{from}, {to}] {bound}")
+}
+
+impl CheckResult {
+    /// Whether a check result serialised into `metrics.json` failed the run: not passed, and
+    /// neither a report row nor not applicable.
+    pub fn failed_in_json(c: &serde_json::Value) -> bool {
+        c["pass"] == false && c["report_only"].is_null() && c["not_applicable"].is_null()
     }
 }
 

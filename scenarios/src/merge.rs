@@ -146,11 +146,7 @@ fn row_of(dir: &Path) -> anyhow::Result<Option<Row>> {
         .as_array()
         .map(|a| {
             a.iter()
-                .filter(|c| {
-                    c["pass"] == false
-                        && c["report_only"].is_null()
-                        && c["not_applicable"].is_null()
-                })
+                .filter(|c| crate::evaluate::CheckResult::failed_in_json(c))
                 .map(|c| {
                     format!(
                         "{}[{}, {}]",
