@@ -533,7 +533,9 @@ pub fn ceiling(
     Ok(CeilingResult { rpm, tried })
 }
 
+mod bounds;
 mod sharded;
+pub use bounds::{ceiling_runs, tune_runs, StudyBoundError, DEFAULT_MAX_RUNS};
 pub use sharded::{
     ceiling_scan, grid_points, is_study, merge_studies, tune_grid, CeilingSearch, Finished, Spread,
     TuneSearch,

@@ -236,3 +236,88 @@ fn a_sharded_grid_tuning_picks_the_optimum_of_the_unsharded_one() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn studies_that_cannot_run_or_would_not_end_are_refused_before_the_first_run() {
+    // Each fails at once with the reason, before any run (issue: `--step 0` once asked for
+    // 7.6 TB, `--points 100000` grew to 24 GB).
+    let ceiling = "scenarios/catalog/ceiling_fd.toml";
+    let tune = "scenarios/catalog/tune_fd.toml";
+    let out = common::tmp("study", "refused");
+    let o = out.to_str().unwrap();
+    let k = "--param=tuning.fd.k1=0:8";
+    let cases: [(&[&str], &str); 7] = [
+        (
+            &["ceiling", ceiling, "--step", "0", "--out", o],
+            "--step 0: must be above 0",
+        ),
+        (
+            &["ceiling", ceiling, "--step=-5", "--out", o],
+            "--step -5: must be above 0",
+        ),
+        (
+            &[
+                "ceiling", ceiling, "--hi", "1e9", "--step", "1e-9", "--out", o,
+            ],
+            "more than the bound of 10000",
+        ),
+        (
+            &["ceiling", ceiling, "--lo", "300", "--hi", "50", "--out", o],
+            "must be above the lowest",
+        ),
+        (
+            &[
+                "tune",
+                tune,
+                "--search",
+                "grid",
+                "--points",
+                "100000",
+                k,
+                "--param=tuning.fd.k2=0:2",
+                "--param=tuning.fd.k3=0:2",
+                "--objective",
+                "window_error_rms_um@0.6:0.9",
+                "--out",
+                o,
+            ],
+            "more than the bound of 10000",
+        ),
+        (
+            &[
+                "tune",
+                tune,
+                "--points",
+                "0",
+                k,
+                "--objective",
+                "window_error_rms_um@0.6:0.9",
+                "--out",
+                o,
+            ],
+            "--points 0",
+        ),
+        (
+            &[
+                "tune",
+                tune,
+                "--rounds",
+                "0",
+                k,
+                "--objective",
+                "window_error_rms_um@0.6:0.9",
+                "--out",
+                o,
+            ],
+            "--rounds 0",
+        ),
+    ];
+    for (args, want) in cases {
+        let r = common::hil(args, &[]);
+        let text = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(1), "{args:?}: {text}");
+        assert!(text.contains(want), "{args:?}: {text}");
+        // Refused before the first run: nothing was written.
+        assert!(!out.exists(), "{args:?}: a run started");
+    }
+}

@@ -238,6 +238,9 @@ struct TuneArgs {
     /// Controller settings on top of the scenario's, KEY=VALUE (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     settings: Vec<spindle::file::Setting>,
+    /// The most runs the study may take: a larger one is refused before it starts.
+    #[arg(long, default_value_t = scenarios::study::DEFAULT_MAX_RUNS, value_name = "N")]
+    max_runs: u64,
 }
 
 /// The arguments of `hil grid`.
@@ -307,6 +310,9 @@ struct CeilingArgs {
     /// Controller settings on top of the scenario's, KEY=VALUE (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     settings: Vec<spindle::file::Setting>,
+    /// The most runs the study may take: a larger one is refused before it starts.
+    #[arg(long, default_value_t = scenarios::study::DEFAULT_MAX_RUNS, value_name = "N")]
+    max_runs: u64,
     /// The device under test of every run: builtin or a command line (see `hil run --dut`).
     #[arg(long, default_value = "builtin", value_name = "builtin|CMD", value_parser = parse_started_dut)]
     dut: scenarios::dut::Dut,
@@ -622,8 +628,16 @@ fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
         out,
         keep,
         settings,
+        max_runs,
     } = args;
     use scenarios::study::TuneSearch;
+    let runs = scenarios::study::tune_runs(
+        &params,
+        points,
+        rounds,
+        search == TuneSearch::Grid,
+        max_runs,
+    )?;
     let spread = study_spread(shard, jobs, search == TuneSearch::Grid, "coordinate")?;
     // A tuning study sets the built-in controller's settings: it tunes nothing else.
     let (sc, rt, opts) = study_setup(
@@ -633,6 +647,17 @@ fn tune_cmd(args: TuneArgs) -> anyhow::Result<()> {
         keep,
         scenarios::dut::Dut::Builtin,
     )?;
+    if !(objective.from >= 0.0 && objective.to <= sc.duration && objective.from < objective.to) {
+        anyhow::bail!(
+            "--objective {}@{}:{}: the window must lie inside the scenario's 0..{} s and not be \
+             empty",
+            objective.metric,
+            objective.from,
+            objective.to,
+            sc.duration
+        );
+    }
+    eprintln!("tune: at most {runs} runs");
     print!("{} of {}: ", objective.metric, sc.name);
     let r = match search {
         TuneSearch::Coordinate => {
@@ -666,8 +691,11 @@ fn ceiling_cmd(args: CeilingArgs) -> anyhow::Result<()> {
         keep,
         settings,
         dut,
+        max_runs,
     } = args;
     use scenarios::study::CeilingSearch;
+    let bisect = (search == CeilingSearch::Bisect).then_some(tol);
+    scenarios::study::ceiling_runs(lo, hi, step, bisect, max_runs)?;
     let spread = study_spread(shard, jobs, search == CeilingSearch::Scan, "bisect")?;
     let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep, dut)?;
     print!("{}: ", sc.name);
