@@ -22,7 +22,12 @@ fn have_vcan() -> bool {
             std::env::var("AMB_REQUIRE_VCAN").is_err(),
             "AMB_REQUIRE_VCAN is set but there is no {IFACE}"
         );
-        eprintln!("\n*** SKIPPED: no {IFACE} on this machine (kernel without CAN). CI runs this test inside tests/vcan-vm. ***\n");
+        // Written past libtest's capture, so that a passing run shows it.
+        use std::io::Write as _;
+        let _ = writeln!(
+            std::io::stderr(),
+            "\n*** SKIPPED: no {IFACE} on this machine (kernel without CAN). CI runs this test inside tests/vcan-vm. ***\n"
+        );
     }
     present
 }

@@ -232,27 +232,21 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let bus = run_bus(sc, opts)?;
     let clock = opts.clock.unwrap_or(sc.clock);
     // A scenario that needs the real-time clock is measured against this machine first; where
-    // the machine cannot hold its rate, its checks are report rows that say why.
-    let unheld;
-    let sc = match (sc.needs_realtime, clock) {
-        (true, Clock::Realtime) => {
-            let c = crate::doctor::check_rate_normal(sc.profile, Duration::from_millis(500));
-            let watchdog = sc
-                .watchdog_periods
-                .unwrap_or(plant_emulator::process::DEFAULT_WATCHDOG_PERIODS);
-            match c.verdict(watchdog) {
-                Ok(()) => sc,
-                Err(why) => {
-                    unheld = sc.as_report_rows(&format!(
-                        "skipped: this machine cannot hold {:.0} Hz in real time: {why} (hil doctor)",
-                        sc.profile.rate_hz()
-                    ));
-                    &unheld
-                }
-            }
+    // the machine cannot hold its rate it is skipped, saying why: none of its checks could
+    // mean anything (its safety checks included).
+    if let (true, Clock::Realtime) = (sc.needs_realtime, clock) {
+        let c = crate::doctor::check_rate_normal(sc.profile, Duration::from_millis(500));
+        let watchdog = sc
+            .watchdog_periods
+            .unwrap_or(plant_emulator::process::DEFAULT_WATCHDOG_PERIODS);
+        if let Err(why) = c.verdict(watchdog) {
+            let why = format!(
+                "this machine cannot hold {:.0} Hz in real time: {why} (hil doctor)",
+                sc.profile.rate_hz()
+            );
+            return skipped(sc, opts, why);
         }
-        _ => sc,
-    };
+    }
     let plant_spindle = sc.plant_spindle()?;
     // The recorder takes every frame after what caused it, whatever the cores' clocks say.
     let host_opts = BusOptions {

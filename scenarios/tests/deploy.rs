@@ -88,7 +88,10 @@ fn the_manifests_and_the_workflow_pass_their_schemas() {
     for (tool, files, (from, to)) in cases {
         let paths: Vec<&Path> = files.iter().map(PathBuf::as_path).collect();
         let Some((ok, out)) = validate(tool, &paths) else {
-            println!("SKIPPED: {tool} is not installed (.ci/run installs it)");
+            common::skip(
+                "the_manifests_and_the_workflow_pass_their_schemas",
+                &format!("{tool} is not installed (.ci/run installs it)"),
+            );
             continue;
         };
         assert!(ok, "{tool}: {out}");
@@ -154,7 +157,10 @@ fn campaign_command(line: &str) -> String {
 fn the_engines_run_the_same_campaign_command() {
     let k8s = root().join("deploy/k8s/campaign-job.yaml");
     let Some(docs) = yaml_docs(&k8s) else {
-        println!("SKIPPED: python3 with PyYAML (import yaml) is not available");
+        common::skip(
+            "the_engines_run_the_same_campaign_command",
+            "python3 with PyYAML (import yaml) is not available",
+        );
         return;
     };
     let job = docs.iter().find(|d| d["kind"] == "Job").unwrap();

@@ -219,14 +219,10 @@ fn python_ready(test: &str) -> bool {
         .output()
         .is_ok_and(|o| o.status.success());
     if !ok {
-        assert!(
-            std::env::var_os("AMB_REQUIRE_TOOLS").is_none(),
-            "{test}: python3 with python-can, cantools and amb_hil_can is required \
-             (AMB_REQUIRE_TOOLS is set): pip install 'cantools==45.1.0' ./python"
-        );
-        eprintln!(
-            "SKIPPED {test}: python3 with python-can, cantools and amb_hil_can not found \
-             (pip install 'cantools==45.1.0' ./python)"
+        common::skip(
+            test,
+            "python3 with python-can, cantools and amb_hil_can not found \
+             (pip install 'cantools==45.1.0' ./python)",
         );
     }
     ok

@@ -26,7 +26,10 @@ fn rrd_print(file: &Path) -> Option<String> {
 #[test]
 fn a_run_streamed_to_a_rerun_server_holds_the_blueprint_and_the_panels_data() {
     if Command::new("rerun").arg("--version").output().is_err() {
-        println!("SKIPPED: the rerun CLI (pip rerun-sdk==0.36.3) is not installed");
+        common::skip(
+            "a_run_streamed_to_a_rerun_server_holds_the_blueprint_and_the_panels_data",
+            "the rerun CLI (pip rerun-sdk==0.36.3) is not installed",
+        );
         return;
     }
     let dir = common::tmp("viewer", "stream");

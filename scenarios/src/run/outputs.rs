@@ -87,6 +87,9 @@ pub fn junit(o: &RunOutcome) -> String {
 /// The one-screen summary.
 pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
     writeln!(w, "{} — {}", o.scenario, o.description)?;
+    if let super::RunEnd::Skipped(why) = &o.end {
+        return writeln!(w, "  not run: {why}\n  => SKIPPED");
+    }
     writeln!(
         w,
         "  {:.2} s simulated in {:.2} s ({:.1}× real time), {} frames on {}, end: {}",

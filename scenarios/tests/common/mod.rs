@@ -144,3 +144,16 @@ pub fn assert_same_run(name: &str, a: &Path, b: &Path) {
     };
     assert_eq!(metrics(dirs[0]), metrics(dirs[1]), "{name}: metrics.json");
 }
+
+/// Skip a test that needs a tool this machine lacks, saying so where a passing run shows it:
+/// on the process's stderr itself, past libtest's capture (which takes only `print!` and
+/// `eprint!`). With `AMB_REQUIRE_TOOLS` set (`.ci/run` installs every such tool and sets it)
+/// the missing tool fails the test instead.
+pub fn skip(test: &str, why: &str) {
+    use std::io::Write as _;
+    assert!(
+        std::env::var_os("AMB_REQUIRE_TOOLS").is_none(),
+        "{test}: {why}, and AMB_REQUIRE_TOOLS is set (CI installs it)"
+    );
+    let _ = writeln!(std::io::stderr(), "SKIPPED {test}: {why}");
+}
