@@ -60,7 +60,8 @@ fn open(spec: &str, spin_us: u32) -> Result<AmbBus, String> {
         .build()
         .map_err(|e| format!("starting the bus runtime: {e}"))?;
     let opts = BusOptions {
-        spin: Duration::from_micros(u64::from(spin_us)),
+        // A spin longer than 10 ms would outlast the receive timeouts it is meant for.
+        spin: Duration::from_micros(u64::from(spin_us.min(10_000))),
         ..BusOptions::default()
     };
     let bus = rt
@@ -84,7 +85,8 @@ pub unsafe extern "C" fn amb_bus_close(bus: *mut AmbBus) {
 /// Decode `n` frames of kernel layout laid one after the other, each `CAN_MTU` (16) or
 /// `CANFD_MTU` (72) bytes as its own FD flag says.
 fn frames_from(bytes: &[u8], n: usize) -> Result<Vec<CanFrame>, String> {
-    let mut out = Vec::with_capacity(n);
+    // No more frames than the buffer can hold, whatever `n` claims.
+    let mut out = Vec::with_capacity(n.min(bytes.len() / CAN_MTU));
     let mut at = 0;
     for k in 0..n {
         // A canfd_frame says so in its flags byte (CANFD_FDF, bit 2) — as the kernel reads

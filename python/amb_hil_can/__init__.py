@@ -10,8 +10,11 @@ The library is looked up in ``$AMB_BUS_LIB`` (a file), then ``$AMB_HIL_LIB_DIR``
 
 import ctypes
 import ctypes.util
+import math
 import os
 import struct
+import threading
+import time
 
 import can
 
@@ -84,7 +87,11 @@ def _error(lib):
 
 def _encode(msg):
     """A python-can Message in the kernel's layout."""
-    word = msg.arbitration_id & (_CAN_EFF_MASK if msg.is_extended_id else _CAN_SFF_MASK)
+    limit = _CAN_EFF_MASK if msg.is_extended_id else _CAN_SFF_MASK
+    if not 0 <= msg.arbitration_id <= limit:
+        kind = "extended" if msg.is_extended_id else "standard"
+        raise can.CanOperationError(f"id 0x{msg.arbitration_id:X} does not fit a {kind} id")
+    word = msg.arbitration_id
     if msg.is_extended_id:
         word |= _CAN_EFF_FLAG
     data = bytes(msg.data or b"")
@@ -136,13 +143,21 @@ class AmbBus(can.BusABC):
     ``fd`` is accepted for python-can's sake: the bench buses always carry both frame kinds.
     """
 
+    # A receive waits in slices of this much, so that a send or shutdown from another thread
+    # (python-can's Notifier and a sender) gets the handle between them.
+    _SLICE_S = 0.01
+
     def __init__(self, channel, spin_us=0, fd=True, **kwargs):
         if not isinstance(channel, str) or not channel:
             raise can.CanInitializationError(
                 f"amb: channel must be a bench bus string such as 'local:NAME', got {channel!r}"
             )
         self._lib = load_library()
-        h = self._lib.amb_bus_open(channel.encode(), int(spin_us))
+        # The library's handle is for one thread at a time: every call holds this lock.
+        self._lock = threading.Lock()
+        # A spin longer than a receive slice would hold the lock past it.
+        spin_us = max(0, min(int(spin_us), 10_000))
+        h = self._lib.amb_bus_open(channel.encode(), spin_us)
         if not h:
             raise can.CanInitializationError(f"amb: {_error(self._lib)}")
         self._h = h
@@ -154,34 +169,43 @@ class AmbBus(can.BusABC):
         super().__init__(channel=channel, **kwargs)
 
     def _recv_internal(self, timeout):
-        if self._h is None:
-            raise can.CanOperationError("amb: the bus is shut down")
-        us = -1 if timeout is None else max(0, int(timeout * 1e6))
-        n = self._lib.amb_bus_recv(self._h, self._buf, us, ctypes.byref(self._ts))
-        if n < 0:
-            raise can.CanOperationError(f"amb: {_error(self._lib)}")
-        if n == 0:
-            return None, False
-        return _decode(self._buf.raw, n, self._ts.value, self.channel), False
+        forever = timeout is None or math.isinf(timeout)
+        deadline = None if forever else time.monotonic() + max(0.0, timeout)
+        while True:
+            left = self._SLICE_S if forever else max(0.0, deadline - time.monotonic())
+            with self._lock:
+                if self._h is None:
+                    raise can.CanOperationError("amb: the bus is shut down")
+                us = int(min(left, self._SLICE_S) * 1e6)
+                n = self._lib.amb_bus_recv(self._h, self._buf, us, ctypes.byref(self._ts))
+                if n < 0:
+                    raise can.CanOperationError(f"amb: {_error(self._lib)}")
+                if n > 0:
+                    return _decode(self._buf.raw, n, self._ts.value, self.channel), False
+            if not forever and time.monotonic() >= deadline:
+                return None, False
 
     def send(self, msg, timeout=None):
         self.send_batch([msg])
 
     def send_batch(self, msgs):
         """Send frames as one batch: on ``local:`` a reader sees all of them or none."""
-        if self._h is None:
-            raise can.CanOperationError("amb: the bus is shut down")
         raw = b"".join(_encode(m) for m in msgs)
-        if self._lib.amb_bus_send(self._h, raw, len(raw), len(msgs)) != 0:
-            raise can.CanOperationError(f"amb: {_error(self._lib)}")
+        with self._lock:
+            if self._h is None:
+                raise can.CanOperationError("amb: the bus is shut down")
+            if self._lib.amb_bus_send(self._h, raw, len(raw), len(msgs)) != 0:
+                raise can.CanOperationError(f"amb: {_error(self._lib)}")
 
     @property
     def missed(self):
         """Frames this node missed (sequence gaps on the bench buses)."""
-        return int(self._lib.amb_bus_missed(self._h)) if self._h else 0
+        with self._lock:
+            return int(self._lib.amb_bus_missed(self._h)) if self._h else 0
 
     def shutdown(self):
         super().shutdown()
-        if self._h is not None:
-            self._lib.amb_bus_close(self._h)
-            self._h = None
+        with self._lock:
+            if self._h is not None:
+                self._lib.amb_bus_close(self._h)
+                self._h = None

@@ -7,6 +7,7 @@ use crate::dut::Dut;
 use crate::evaluate::CheckResult;
 use crate::scenario::Scenario;
 use anyhow::Context;
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 /// One row: a check of a scenario, for the DUT and for the reference.
@@ -23,10 +24,14 @@ pub struct Row {
 }
 
 /// A run's checks from its `metrics.json`: (name, value, verdict) with the run's own row
-/// first; `None` when the run left no readable file.
-fn read_run(dir: &Path) -> Option<Vec<(String, String, String)>> {
+/// first; `None` when the run left no readable file, or one of another controller than
+/// `dut` (the `dut` field of metrics.json).
+fn read_run(dir: &Path, dut: &str) -> Option<Vec<(String, String, String)>> {
     let text = std::fs::read_to_string(dir.join("metrics.json")).ok()?;
     let j: serde_json::Value = serde_json::from_str(&text).ok()?;
+    if j["dut"].as_str() != Some(dut) {
+        return None;
+    }
     let end = j["end"].as_str().unwrap_or("").to_string();
     let verdict = if end.starts_with("skipped:") {
         "N/A"
@@ -89,12 +94,23 @@ impl CheckJson {
 
 /// Every row of the table: each scenario's checks as the scenario file lists them (so none
 /// is missing, even of a run that was skipped or never wrote its results), with the DUT's
-/// results from `OUT/<scenario>/` and the reference's from `REFERENCE/<scenario>/`.
-pub fn rows(scenarios: &[Scenario], out: &Path, reference: Option<&Path>) -> Vec<Row> {
+/// results from `OUT/<scenario>/` (only of the scenarios in `ran`, this invocation's) and the
+/// built-in controller's from `REFERENCE/<scenario>/`.
+pub fn rows(
+    dut: &Dut,
+    scenarios: &[Scenario],
+    ran: &BTreeSet<String>,
+    out: &Path,
+    reference: Option<&Path>,
+) -> Vec<Row> {
     let mut rows = Vec::new();
+    let this = dut.to_string();
     for sc in scenarios {
-        let dut = read_run(&out.join(&sc.name));
-        let refr = reference.and_then(|r| read_run(&r.join(&sc.name)));
+        let dut = ran
+            .contains(&sc.name)
+            .then(|| read_run(&out.join(&sc.name), &this))
+            .flatten();
+        let refr = reference.and_then(|r| read_run(&r.join(&sc.name), "builtin"));
         let lookup = |runs: &Option<Vec<(String, String, String)>>, name: &str, k: usize| {
             runs.as_ref()
                 .and_then(|r| r.get(k).filter(|x| x.0 == name))
@@ -111,7 +127,7 @@ pub fn rows(scenarios: &[Scenario], out: &Path, reference: Option<&Path>) -> Vec
                 let why = match dut.as_ref().map(|d| d[0].1.as_str()) {
                     Some(end) if end.starts_with("skipped:") => end.to_string(),
                     Some(end) => format!("not evaluated: {end}"),
-                    None => "no metrics.json".into(),
+                    None => "not run".into(),
                 };
                 let verdict = if why.starts_with("skipped:") {
                     "N/A"
@@ -135,10 +151,11 @@ pub fn rows(scenarios: &[Scenario], out: &Path, reference: Option<&Path>) -> Vec
 pub fn write(
     dut: &Dut,
     scenarios: &[Scenario],
+    ran: &BTreeSet<String>,
     reference: Option<&Path>,
     out: &Path,
 ) -> anyhow::Result<PathBuf> {
-    let rows = rows(scenarios, out, reference);
+    let rows = rows(dut, scenarios, ran, out, reference);
     let count = |v: &str| rows.iter().filter(|r| r.dut.1 == v).count();
     let mut md = format!(
         "# Conformance of {}\n\n{} checks in {} scenarios: {} pass, {} fail, {} not applicable, \

@@ -142,6 +142,43 @@ impl Dut {
         }
     }
 
+    /// A command template's program can be started: a path to an executable file, or a name
+    /// found on `PATH` (checked before any run starts; a placeholder in it cannot be).
+    pub fn check_program(&self) -> Result<(), String> {
+        let Dut::Command { template, words } = self else {
+            return Ok(());
+        };
+        let prog = &words[0];
+        if prog.contains('{') {
+            return Err(format!(
+                "--dut '{template}': the program '{prog}' holds a placeholder"
+            ));
+        }
+        let runnable = |p: &std::path::Path| {
+            use std::os::unix::fs::PermissionsExt;
+            p.metadata()
+                .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+        };
+        let found = if prog.contains('/') {
+            runnable(std::path::Path::new(prog))
+        } else {
+            std::env::var_os("PATH")
+                .is_some_and(|path| std::env::split_paths(&path).any(|d| runnable(&d.join(prog))))
+        };
+        if found {
+            Ok(())
+        } else {
+            Err(format!(
+                "--dut '{template}': no program '{prog}' ({})",
+                if prog.contains('/') {
+                    "not an executable file"
+                } else {
+                    "not on PATH"
+                }
+            ))
+        }
+    }
+
     /// A command template's argv for one run (`None` for builtin and external).
     pub fn argv(&self, ctx: &DutContext) -> Option<Vec<String>> {
         let Dut::Command { words, .. } = self else {

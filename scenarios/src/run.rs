@@ -220,6 +220,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let out = &opts.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let _lock = lock_out(out)?;
+    outputs::remove_earlier(out);
     if let (false, Some((what, at))) = (opts.dut.started_by_runner(), sc.controller_process_event())
     {
         let why = format!(
@@ -266,7 +267,9 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
         (None, false) => Sink::File(&rrd),
     };
     // Before the recording and the children start: they inherit the recorder's core.
+    // Only the built-in controller is placed: a foreign one's processes are its own.
     let layout = (opts.pin_cores
+        && opts.dut.is_builtin()
         && clock == Clock::Lockstep
         && matches!(bus, BusSpec::Local(_))
         && matches!(sink, Sink::File(_)))
@@ -282,7 +285,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     };
     let mut cap = Capture::new(sc, log_clock, FlushTiming::Wall, out, rec)?;
 
-    let mut kids = Children::for_run(sc, &bus, out, clock, &opts.dut)?;
+    let mut kids = Children::for_run(sc, &bus, out, clock, &opts.dut, opts.dut_timeout)?;
     if let Some(l) = layout {
         kids.place(l);
     }
@@ -292,13 +295,22 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     // once: two runs log the same start.
     // (`local-sock:` drops a frame when a socket buffer is full: not lossless.)
     let lossless = clock == Clock::Lockstep && matches!(bus, BusSpec::Local(_));
-    kids.spawn(Process::Controller)?;
     // A foreign controller is waited for on every bus: it may never come (an ECU not
-    // powered, a program that fails to join), and then no plant is started.
+    // powered, a program that fails to join), and then no plant is started. One already on
+    // the bus (`external`) may say nothing until a plant asks (HB_PLANT WaitingForController):
+    // its plant starts at once, and `supervise` waits for its first HB_CTL.
     let mut no_controller = None;
-    if !opts.dut.is_builtin() {
+    if let Err(e) = kids.spawn(Process::Controller) {
+        if opts.dut.is_builtin() {
+            return Err(e);
+        }
+        no_controller = Some(format!("{e:#}"));
+    }
+    let mut interrupted = false;
+    if no_controller.is_none() && matches!(opts.dut, Dut::Command { .. }) {
         match wait_for_controller(&mut host, &mut kids, &mut cap, opts.dut_timeout).await? {
             Heard::Heartbeat => {}
+            Heard::Interrupted => interrupted = true,
             Heard::Exited(s) => {
                 no_controller = Some(format!(
                     "{} exited with {s} before its first HB_CTL (controller.stderr.log)",
@@ -313,7 +325,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
                 ))
             }
         }
-    } else if lossless {
+    } else if lossless && opts.dut.is_builtin() {
         wait_for_controller(&mut host, &mut kids, &mut cap, CONTROLLER_START).await?;
     }
     let wall0 = Instant::now();
@@ -324,6 +336,7 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
             cap.log_event(why.clone(), "ERROR");
             RunEnd::NoController(why)
         }
+        None if interrupted => RunEnd::Interrupted,
         None => {
             kids.spawn(Process::Plant)?;
             supervise(sc, opts, &mut host, &mut kids, &mut cap, &mut pacer, wall0).await?
@@ -409,6 +422,8 @@ const CONTROLLER_START: Duration = Duration::from_secs(10);
 enum Heard {
     /// Its first HB_CTL came in.
     Heartbeat,
+    /// Ctrl-C or SIGTERM came first.
+    Interrupted,
     /// The process the runner started exited first (its status).
     Exited(std::process::ExitStatus),
     /// Nothing within the time given.
@@ -424,7 +439,10 @@ async fn wait_for_controller(
     within: Duration,
 ) -> anyhow::Result<Heard> {
     let end = Instant::now() + within;
-    while Instant::now() < end && !can_protocol::shell::stop_requested() {
+    while Instant::now() < end {
+        if can_protocol::shell::stop_requested() {
+            return Ok(Heard::Interrupted);
+        }
         match tokio::time::timeout(Duration::from_millis(20), host.recv()).await {
             Ok(item) => match item? {
                 BusItem::Frame(r) => {
@@ -461,6 +479,8 @@ async fn supervise(
     let mut cores_seen = Instant::now() - cores::WATCH_EVERY;
     let mut last_progress = Instant::now();
     let mut sim_moved = (0.0f64, Instant::now());
+    // An external controller has not been heard yet (its plant asks for it: see `run`).
+    let mut unheard = opts.dut == Dut::External;
     // The plant exited: how the run ended, once what it sent before is all recorded (a
     // recorder behind by up to PACE would otherwise lose the end of the run).
     let mut plant_gone: Option<RunEnd> = None;
@@ -480,6 +500,15 @@ async fn supervise(
         // recording a frame, and a batch of frames takes well under a millisecond.
         if unclocked == 0 {
             let now = Instant::now();
+            if unheard && now - wall0 > opts.dut_timeout {
+                return Ok(RunEnd::NoController(format!(
+                    "{} sent no HB_CTL within {} s on {} in answer to the plant's \
+                     WaitingForController (docs/dut.md, start-up; --dut-timeout)",
+                    opts.dut.describe(),
+                    opts.dut_timeout.as_secs_f64(),
+                    host.spec()
+                )));
+            }
             if cap.sim != sim_moved.0 {
                 sim_moved = (cap.sim, now);
             } else if now - sim_moved.1 > Duration::from_secs(20) {
@@ -565,6 +594,7 @@ async fn supervise(
         };
         match m.name.as_str() {
             HbCtl::NAME => {
+                unheard = false;
                 pacer.controller_heartbeat(host, cap.sim).await?;
                 log_sent(pacer, cap)?;
                 cap.controller_state(m, &v);
@@ -748,7 +778,11 @@ fn finish(
         foreign: !dut.is_builtin(),
     };
     let metrics_all = data.run_wide(sc.duration);
-    let checks: Vec<CheckResult> = sc.checks.iter().map(|c| data.check(c)).collect();
+    // A run whose plant never started has nothing to check: every check fails unevaluated.
+    let checks: Vec<CheckResult> = match end {
+        RunEnd::NoController(_) => sc.checks.iter().map(CheckResult::unevaluated).collect(),
+        _ => sc.checks.iter().map(|c| data.check(c)).collect(),
+    };
     let pass = end.planned() && checks.iter().all(CheckResult::counts);
     let outcome = RunOutcome {
         scenario: sc.name.clone(),

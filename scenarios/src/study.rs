@@ -253,6 +253,10 @@ pub(crate) fn run_trial(
     let o = rt
         .block_on(run(sc, &opts))
         .with_context(|| format!("trial {}", out.display()))?;
+    // A trial whose controller never came judged nothing: the study cannot go on.
+    if let crate::run::RunEnd::NoController(why) = &o.end {
+        anyhow::bail!("trial {}: {why}", out.display());
+    }
     if !keep {
         for f in ["run.rrd", "bus.log", "surface.csv"] {
             let _ = std::fs::remove_file(out.join(f));

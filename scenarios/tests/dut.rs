@@ -272,7 +272,7 @@ fn misbehaving_python_controllers_each_get_a_verdict_that_names_what_they_did() 
         ),
         (
             "--misbehave wrong-counter",
-            "duty frames rejected: their counter echoes no sensor set the plant sent",
+            "duty frames rejected: their counter echoes none of the plant's",
         ),
         ("--die-after-sets 1000", "exited with exit status: 1"),
     ] {
@@ -326,4 +326,78 @@ fn a_controller_with_its_own_frame_layout_lifts_off_with_no_gateway() {
     }
     let ps: Vec<i32> = pids_with(&[dir.to_str().unwrap()]);
     assert!(ps.is_empty(), "processes left: {ps:?}");
+}
+
+#[test]
+fn a_run_whose_controller_never_came_judges_nothing_left_by_an_earlier_run() {
+    // The built-in's run leaves plant.json and metrics.json; a second run into the same
+    // directory whose controller never comes must not read them: every check fails
+    // unevaluated.
+    let dir = out("stale");
+    let r = hil_run(&catalog("liftoff"), &dir, &[]);
+    assert!(r.status.success(), "{}", text(&r));
+    let r = hil_run(
+        &catalog("liftoff"),
+        &dir,
+        &["--dut", "sleep 30.25", "--dut-timeout", "1"],
+    );
+    assert_eq!(r.status.code(), Some(3), "{}", text(&r));
+    assert!(!dir.join("plant.json").exists(), "the earlier plant.json");
+    let m = metrics(&dir);
+    for c in m["checks"].as_array().unwrap() {
+        assert_eq!(c["pass"], false, "{c}");
+        assert!(c["value"].is_null(), "{c}");
+    }
+    assert_nothing_left(&dir, "sleep 30.25");
+}
+
+#[test]
+fn the_builtin_controller_started_by_hand_is_an_external_dut() {
+    // Started first, as an ECU is: it says nothing until a plant asks for it (HB_PLANT
+    // WaitingForController). (It serves one run: left hovering, it faults on the next run's
+    // plant, whose rotor lies on the backup bearings, as docs/dut.md §6 says.)
+    let bus = format!("local:dut-ecu-{}", std::process::id());
+    let ecu = Command::new(controller())
+        .args(["--bus", &bus, "--profile", "fd"])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    /// The controller is stopped however the test ends.
+    struct Ecu(std::process::Child);
+    impl Drop for Ecu {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut ecu = Ecu(ecu);
+    let dir = out("ecu");
+    let r = hil_run(
+        &catalog("liftoff"),
+        &dir,
+        &["--dut", "external", "--bus", &bus],
+    );
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(metrics(&dir)["dut"], "external");
+    // SAFETY: kill(2) on our own child.
+    unsafe {
+        libc::kill(ecu.0.id() as libc::pid_t, libc::SIGTERM);
+    }
+    assert!(ecu.0.wait().unwrap().success());
+}
+
+#[test]
+fn a_dut_program_that_does_not_exist_is_refused_before_anything_starts() {
+    let dir = out("noprog");
+    for (dut, want) in [
+        ("/nonexistent/ctl --bus {bus}", "not an executable file"),
+        ("no-such-controller-here {bus}", "not on PATH"),
+        ("{bus} x", "holds a placeholder"),
+    ] {
+        let r = hil_run(&catalog("liftoff"), &dir, &["--dut", dut]);
+        let t = text(&r);
+        assert_eq!(r.status.code(), Some(1), "{dut}: {t}");
+        assert!(t.contains(want), "{dut}: {t}");
+    }
+    assert!(!dir.exists(), "a run started");
 }

@@ -128,7 +128,7 @@ struct RunArgs {
     /// The device under test: `builtin` (this workspace's controller), `external` (a
     /// controller already on the bus: an ECU, a program started by hand), or a command line
     /// that starts one, with placeholders {bus} {profile} {out} {clock} {period_us} {seed}
-    /// {duration} (docs/dut.md).
+    /// {duration} {tool_radius_m} {positions} {edges} {angle_offset_rad} (docs/dut.md).
     #[arg(long, default_value = "builtin", value_name = "builtin|external|CMD")]
     dut: scenarios::dut::Dut,
     /// How long a foreign controller has to send its first heartbeat (HB_CTL), s; after
@@ -450,6 +450,7 @@ fn campaign_cmd(args: CampaignArgs) -> anyhow::Result<()> {
         allow_failures,
         dut,
     } = args;
+    dut.check_program().map_err(anyhow::Error::msg)?;
     let c = scenarios::campaign::Campaign::from_file(&campaign)?;
     let opts = scenarios::campaign::CampaignOptions {
         out: out.clone(),
@@ -696,6 +697,7 @@ fn ceiling_cmd(args: CeilingArgs) -> anyhow::Result<()> {
     use scenarios::study::CeilingSearch;
     let bisect = (search == CeilingSearch::Bisect).then_some(tol);
     scenarios::study::ceiling_runs(lo, hi, step, bisect, max_runs)?;
+    dut.check_program().map_err(anyhow::Error::msg)?;
     let spread = study_spread(shard, jobs, search == CeilingSearch::Scan, "bisect")?;
     let (sc, rt, opts) = study_setup(&scenario, &settings, &out, keep, dut)?;
     print!("{}: ", sc.name);
@@ -772,6 +774,7 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         reference,
         allow_failures,
     } = args;
+    dut.check_program().map_err(anyhow::Error::msg)?;
     if dut == scenarios::dut::Dut::External && bus.is_none() {
         anyhow::bail!(
             "--dut external: give the --bus the controller is on (a run's own fresh bus has \
@@ -781,8 +784,19 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
     if dut == scenarios::dut::Dut::External && jobs.is_some_and(|j| j > 1) {
         anyhow::bail!("-j with --dut external: one external controller serves one run at a time");
     }
-    if reference.is_some() && dut.is_builtin() {
-        anyhow::bail!("--reference compares a foreign --dut with the built-in controller");
+    if let Some(r) = &reference {
+        if dut.is_builtin() || !all {
+            anyhow::bail!(
+                "--reference: the conformance table of `--all` with a foreign --dut sets the \
+                 built-in controller's run beside it"
+            );
+        }
+        if !r.is_dir() {
+            anyhow::bail!(
+                "--reference {}: no such directory (a `hil run --all --out DIR`)",
+                r.display()
+            );
+        }
     }
     let files = match (scenario, all) {
         (Some(p), false) => vec![p],
@@ -869,11 +883,15 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
     );
     let mut failed = Vec::new();
     let mut skipped = 0;
+    let mut passed = 0;
     let mut no_controller = false;
     let mut total_wall = 0.0;
+    // The scenarios this invocation ran (a stop leaves the rest unrun).
+    let mut ran = std::collections::BTreeSet::new();
     for r in results.into_iter().flatten() {
         let (name, end, pass, wall) = r?;
         total_wall += wall;
+        ran.insert(name.clone());
         match end {
             RunEnd::Skipped(_) => skipped += 1,
             RunEnd::NoController(_) => {
@@ -881,18 +899,19 @@ fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
                 failed.push(name);
             }
             _ if !pass => failed.push(name),
-            _ => {}
+            _ => passed += 1,
         }
     }
     if n > 1 && !dut.is_builtin() {
-        let table = scenarios::conformance::write(&dut, &scenarios, reference.as_deref(), &out)?;
+        let table =
+            scenarios::conformance::write(&dut, &scenarios, &ran, reference.as_deref(), &out)?;
         println!("conformance of {}: {}", dut.describe(), table.display());
     }
     if n > 1 {
         // The elapsed time of the whole catalog, and the run loops' summed wall time.
         println!(
             "{} of {} scenarios passed{} in {:.1} s ({} at a time; run loops {:.1} s in all){}",
-            n - failed.len() - skipped,
+            passed,
             n,
             if skipped > 0 {
                 format!(" ({skipped} skipped)")

@@ -152,34 +152,46 @@ impl Children {
     pub(super) fn kill(&mut self, p: Process) {
         let k = Self::idx(p);
         let group = self.group(k);
-        if let Some(c) = &mut self.procs[k] {
-            signal(c, group, libc::SIGKILL);
+        // `procs[k]` is Some only while its process is not reaped: its pid is still its own.
+        if let Some(mut c) = self.procs[k].take() {
+            signal(&c, group, libc::SIGKILL);
             let _ = c.wait();
         }
-        self.procs[k] = None;
         self.killed[k] = true;
     }
     pub(super) fn terminate(&mut self, p: Process) -> Option<std::process::ExitStatus> {
         let k = Self::idx(p);
         let group = self.group(k);
-        let c = self.procs[k].as_mut()?;
-        signal(c, group, libc::SIGTERM);
+        signal(self.procs[k].as_ref()?, group, libc::SIGTERM);
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
-            if let Ok(Some(s)) = c.try_wait() {
-                // What the program started dies with it.
-                if group {
-                    signal(c, true, libc::SIGKILL);
-                }
+            if let Some(s) = self.reap(k) {
                 return Some(s);
             }
             if Instant::now() > deadline {
-                signal(c, group, libc::SIGKILL);
+                let mut c = self.procs[k].take()?;
+                signal(&c, group, libc::SIGKILL);
                 return c.wait().ok();
             }
             std::thread::sleep(Duration::from_millis(10));
         }
     }
+
+    /// Reap child `k` if it has exited, and return its status. A group it led is SIGKILLed
+    /// first, while its pid still names it (what a foreign program started dies with it).
+    fn reap(&mut self, k: usize) -> Option<std::process::ExitStatus> {
+        let group = self.group(k);
+        let c = self.procs[k].as_ref()?;
+        if !exited_unreaped(c) {
+            return None;
+        }
+        if group {
+            signal(c, true, libc::SIGKILL);
+        }
+        let mut c = self.procs[k].take()?;
+        c.wait().ok()
+    }
+
     /// The controller in messages: the built-in one or the foreign program.
     pub(super) fn controller_name(&self) -> String {
         self.ctl_name.clone()
@@ -275,30 +287,16 @@ impl Children {
         self.killed[Self::idx(p)]
     }
 
-    /// Whether `p` has exited (its status stays for [`Children::died`]: a reaped child's
-    /// `try_wait` keeps answering it).
+    /// Whether `p` has exited (not reaped: [`Children::died`] reaps it).
     pub(super) fn has_exited(&mut self, p: Process) -> bool {
         self.procs[Self::idx(p)]
-            .as_mut()
-            .is_some_and(|c| matches!(c.try_wait(), Ok(Some(_))))
+            .as_ref()
+            .is_some_and(exited_unreaped)
     }
 
     /// A child that exited on its own (not killed by the timeline): its status.
     pub(super) fn died(&mut self, p: Process) -> Option<std::process::ExitStatus> {
-        let k = Self::idx(p);
-        let group = self.group(k);
-        let c = self.procs[k].as_mut()?;
-        match c.try_wait() {
-            Ok(Some(s)) => {
-                // What a foreign controller started dies with it.
-                if group {
-                    signal(c, true, libc::SIGKILL);
-                }
-                self.procs[k] = None;
-                Some(s)
-            }
-            _ => None,
-        }
+        self.reap(Self::idx(p))
     }
 }
 
@@ -314,14 +312,13 @@ impl Children {
         out: &Path,
         clock: Clock,
         dut: &Dut,
+        dut_timeout: Duration,
     ) -> anyhow::Result<Children> {
         let ctl_args = match dut {
             Dut::Builtin => Self::builtin_args(sc, bus, out, clock),
             Dut::External => Vec::new(),
             Dut::Command { .. } => {
                 let dir = dut_dir(out);
-                // Nothing of an earlier run may pass for this one's (its report).
-                let _ = std::fs::remove_file(dir.join("controller.json"));
                 std::fs::create_dir_all(&dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
                 let abs = std::path::absolute(&dir).unwrap_or(dir);
@@ -345,13 +342,19 @@ impl Children {
             }
         };
         let mut plant_args = Self::plant_args(sc, bus, out, clock);
+        if *dut == Dut::External {
+            // The plant asks the controller on the bus to answer for as long as the run waits.
+            plant_args.extend([
+                "--wait-controller".into(),
+                dut_timeout.as_secs_f64().to_string(),
+            ]);
+        }
         if !dut.is_builtin() && clock == Clock::Lockstep {
             plant_args.extend([
                 "--lockstep-budget-ms".into(),
                 FOREIGN_LOCKSTEP_BUDGET.as_millis().to_string(),
             ]);
         }
-        let _ = std::fs::remove_file(out.join("surface.csv"));
         let kids = Children {
             args: [ctl_args, plant_args],
             foreign: matches!(dut, Dut::Command { .. }),
@@ -499,16 +502,34 @@ impl Drop for Children {
     fn drop(&mut self) {
         let foreign = self.foreign;
         for (k, c) in self.procs.iter_mut().enumerate() {
-            if let Some(c) = c {
-                signal(c, k == 0 && foreign, libc::SIGKILL);
+            if let Some(mut c) = c.take() {
+                signal(&c, k == 0 && foreign, libc::SIGKILL);
                 let _ = c.wait();
             }
         }
     }
 }
 
+/// Whether a child has exited, without reaping it (`waitid` with `WNOWAIT`): its pid, and
+/// the group it leads, stay its own until it is reaped.
+fn exited_unreaped(c: &Child) -> bool {
+    // SAFETY: waitid(2) on our own child into a zeroed siginfo_t we own; WNOWAIT leaves it
+    // waitable, WNOHANG returns at once (si_pid 0 when it has not exited).
+    unsafe {
+        let mut info: libc::siginfo_t = std::mem::zeroed();
+        let r = libc::waitid(
+            libc::P_PID,
+            c.id() as libc::id_t,
+            &mut info,
+            libc::WEXITED | libc::WNOHANG | libc::WNOWAIT,
+        );
+        r == 0 && info.si_pid() != 0
+    }
+}
+
 /// Send `sig` to a child, or to its whole process group when it leads one (a group outlives
-/// its leader: the signal still reaches what it started).
+/// its leader: the signal still reaches what it started). Only for a child not reaped yet
+/// (`Children::procs` holds no other): a reaped child's pid may be another process's.
 fn signal(c: &Child, group: bool, sig: libc::c_int) {
     let pid = c.id() as libc::pid_t;
     // SAFETY: kill(2) on our own child's pid, or on the group it leads (setpgid at its start).

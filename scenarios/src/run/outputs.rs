@@ -3,6 +3,27 @@
 use super::RunOutcome;
 use std::io::Write;
 
+/// Every file a run writes into its output directory (and its controller's report there).
+const OUTPUTS: [&str; 9] = [
+    "metrics.json",
+    "junit.xml",
+    "plant.json",
+    "controller.json",
+    "dut/controller.json",
+    "sensitivity.csv",
+    "surface.csv",
+    "bus.log",
+    "run.rrd",
+];
+
+/// Remove what an earlier run left in `out`: nothing of it may pass for this run's (a plant
+/// never started would otherwise leave the last run's `plant.json` to be judged).
+pub(super) fn remove_earlier(out: &std::path::Path) {
+    for f in OUTPUTS {
+        let _ = std::fs::remove_file(out.join(f));
+    }
+}
+
 /// Write a whole output file, naming it in the error.
 pub(super) fn write_file(path: &std::path::Path, text: &str) -> anyhow::Result<()> {
     use anyhow::Context as _;
@@ -98,16 +119,19 @@ pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
     if let Some(c) = &o.cores {
         writeln!(w, "  placed: {c}")?;
     }
-    if o.dut != "builtin" {
+    if o.dut != "builtin" && o.metrics.get("duty_sets").is_some_and(|n| n.is_finite()) {
         // A foreign controller's timing as the plant saw it (docs/dut.md).
         let m = |k: &str| o.metrics.get(k).copied().unwrap_or(f64::NAN);
+        let latency = match m("duty_sets") {
+            n if n > 0.0 => format!("latency mean {:.1} µs", m("latency_mean_us")),
+            _ => "no latency (no duty set)".into(),
+        };
         writeln!(
             w,
-            "  dut: {}; {} duty sets applied, {} periods without one, latency mean {:.1} µs",
+            "  dut: {}; {} duty sets applied, {} periods without one, {latency}",
             o.dut,
             m("duty_sets"),
             m("missed_commands"),
-            m("latency_mean_us")
         )?;
         let (timeouts, gave_up, wrong) = (
             m("lockstep_timeouts"),
@@ -130,7 +154,8 @@ pub fn summary(o: &RunOutcome, w: &mut impl Write) -> std::io::Result<()> {
         if wrong > 0.0 {
             writeln!(
                 w,
-                "  dut: {wrong} duty frames rejected: their counter echoes no sensor set the plant sent"
+                "  dut: {wrong} duty frames rejected: their counter echoes none of the plant's \
+                 latest 16 sensor sets (a wrong counter, or an answer over 16 periods late)"
             )?;
         }
     }
