@@ -10,6 +10,7 @@ mod observe;
 mod outputs;
 mod pace;
 mod replay;
+mod start;
 
 pub use children::bin_dir;
 pub use observe::observe;
@@ -31,6 +32,7 @@ use claim::{lock_out, refuse_another_run, run_bus, safe_name, sweep_killed_runs}
 use cores::Layout;
 use pace::Pacer;
 use plant_emulator::process::Clock;
+use start::{skipped, wait_for_controller, Heard, CONTROLLER_START};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -74,24 +76,6 @@ pub struct RunOptions {
     /// How long a foreign controller (`--dut CMD`, `--dut external`) has to send its first
     /// heartbeat before the run ends without starting the plant.
     pub dut_timeout: Duration,
-}
-
-impl RunOptions {
-    /// A run into `out` on a fresh bus with the built-in controller, the scenario's clock, a
-    /// recording file, no progress line, the scheduler placing the processes.
-    pub fn new(out: PathBuf) -> RunOptions {
-        RunOptions {
-            bus: None,
-            clock: None,
-            out,
-            spawn: false,
-            connect: None,
-            progress: false,
-            pin_cores: false,
-            dut: Dut::Builtin,
-            dut_timeout: crate::dut::DEFAULT_TIMEOUT,
-        }
-    }
 }
 
 /// Time series of a run kept for reports (not serialised).
@@ -382,85 +366,6 @@ pub async fn run(sc: &Scenario, opts: &RunOptions) -> anyhow::Result<RunOutcome>
     let mut o = finish(sc, out, &plant_spindle, cap, end, ran)?;
     o.loop_cpu_s = loop_cpu;
     Ok(o)
-}
-
-/// The outcome of a scenario that cannot be run with the run's device under test: nothing
-/// started, its `metrics.json` and `junit.xml` (every case skipped) say why.
-fn skipped(sc: &Scenario, opts: &RunOptions, why: String) -> anyhow::Result<RunOutcome> {
-    let o = RunOutcome {
-        scenario: sc.name.clone(),
-        description: sc.description.clone(),
-        dut: opts.dut.to_string(),
-        bus: String::new(),
-        sim_time_s: 0.0,
-        wall_time_s: 0.0,
-        real_time_factor: 0.0,
-        cores: None,
-        loop_cpu_s: 0.0,
-        metrics: BTreeMap::new(),
-        checks: Vec::new(),
-        frames: 0,
-        end: RunEnd::Skipped(why),
-        pass: false,
-        sensitivity: Vec::new(),
-        traces: Traces::default(),
-    };
-    let out = &opts.out;
-    outputs::write_file(
-        &out.join("metrics.json"),
-        &serde_json::to_string_pretty(&o)?,
-    )?;
-    outputs::write_file(&out.join("junit.xml"), &junit(&o))?;
-    Ok(o)
-}
-
-/// How long a lockstep run waits for its controller's first heartbeat before starting the
-/// plant anyway (the plant then waits for the controller itself).
-const CONTROLLER_START: Duration = Duration::from_secs(10);
-
-/// What waiting for the controller's first heartbeat found.
-enum Heard {
-    /// Its first HB_CTL came in.
-    Heartbeat,
-    /// Ctrl-C or SIGTERM came first.
-    Interrupted,
-    /// The process the runner started exited first (its status).
-    Exited(std::process::ExitStatus),
-    /// Nothing within the time given.
-    Nothing,
-}
-
-/// Record what comes until the controller's first heartbeat (or `within`, or the
-/// controller's exit).
-async fn wait_for_controller(
-    host: &mut Bus,
-    kids: &mut Children,
-    cap: &mut Capture,
-    within: Duration,
-) -> anyhow::Result<Heard> {
-    let end = Instant::now() + within;
-    while Instant::now() < end {
-        if can_protocol::shell::stop_requested() {
-            return Ok(Heard::Interrupted);
-        }
-        match tokio::time::timeout(Duration::from_millis(20), host.recv()).await {
-            Ok(item) => match item? {
-                BusItem::Frame(r) => {
-                    if matches!(cap.frame(&r)?, Some((m, _)) if m.name == HbCtl::NAME) {
-                        return Ok(Heard::Heartbeat);
-                    }
-                }
-                BusItem::Event(e) => cap.bus_event(e),
-            },
-            Err(_) if kids.has_exited(Process::Controller) => {
-                return Ok(kids
-                    .died(Process::Controller)
-                    .map_or(Heard::Nothing, Heard::Exited));
-            }
-            Err(_) => {}
-        }
-    }
-    Ok(Heard::Nothing)
 }
 
 /// Watch the children, pace the plant and record every frame until the run ends; returns how.
