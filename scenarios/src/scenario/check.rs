@@ -52,9 +52,29 @@ pub(super) fn check(
     if from >= to || from.is_nan() || to.is_nan() {
         return Err(bad(&key("to_s"), format!("window [{from}, {to}] is empty")));
     }
+    // A window the run never reaches has no data: its check could only pass on nothing.
+    if from < 0.0 || to > duration + 1e-9 {
+        return Err(bad(
+            &key(if from < 0.0 { "from_s" } else { "to_s" }),
+            format!("window [{from}, {to}] s is not inside the run's [0, {duration}] s"),
+        ));
+    }
+    if let (Some(lo), Some(hi)) = (c.min, c.max) {
+        if lo > hi {
+            return Err(bad(&key("max"), format!("min {lo} is above max {hi}")));
+        }
+    }
+    if let (Metric::FinalState, Some(e)) = (metric, c.equals) {
+        if !(0.0..=6.0).contains(&e) || e.fract() != 0.0 {
+            return Err(bad(
+                &key("equals"),
+                format!("{e} is no controller state (0 Init … 6 Fault)"),
+            ));
+        }
+    }
     let reference = match &c.reference {
         None => None,
-        Some(r) => Some(reference(r, metric, (from, to), &key, bad)?),
+        Some(r) => Some(reference(r, metric, (from, to), duration, &key, bad)?),
     };
     for (k, v) in [("min", c.min), ("max", c.max), ("equals", c.equals)] {
         if v.is_some_and(|v| !v.is_finite()) {
@@ -85,6 +105,7 @@ fn reference(
     r: &ReferenceFile,
     metric: Metric,
     (from, to): (f64, f64),
+    duration: f64,
     key: &dyn Fn(&str) -> String,
     bad: &Bad,
 ) -> Result<Reference, ScenarioError> {
@@ -106,6 +127,12 @@ fn reference(
     let (rf, rt) = (r.from_s.unwrap_or(from), r.to_s.unwrap_or(to));
     if rf >= rt || rf.is_nan() || rt.is_nan() {
         return Err(bad(&rkey("to_s"), format!("window [{rf}, {rt}] is empty")));
+    }
+    if rf < 0.0 || rt > duration + 1e-9 {
+        return Err(bad(
+            &rkey("to_s"),
+            format!("window [{rf}, {rt}] s is not inside the run's [0, {duration}] s"),
+        ));
     }
     let compare = match r.compare.as_deref() {
         None | Some("difference") => Compare::Difference,

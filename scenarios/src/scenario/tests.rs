@@ -271,4 +271,35 @@ mod realtime {
             "the scenario itself unchanged"
         );
     }
+
+    #[test]
+    fn checks_that_could_pass_on_no_data_or_no_value_are_refused_at_load() {
+        // A window the 1 s run never reaches, one before its start, a reference window past
+        // its end, min above max, and a final state no controller has.
+        let cases = [
+            ("metric = \"touchdowns\"\nfrom_s = 5.0\nto_s = 6.0\nequals = 0", "to_s", "not inside the run's [0, 1] s"),
+            ("metric = \"touchdowns\"\nfrom_s = -1.0\nto_s = 0.5\nequals = 0", "from_s", "not inside"),
+            ("metric = \"hover_error_rms_um\"\nmin = 10.0\nmax = 5.0", "max", "min 10 is above max 5"),
+            ("metric = \"final_state\"\nequals = 99.5", "equals", "no controller state"),
+            ("metric = \"final_state\"\nequals = 7", "equals", "no controller state"),
+            (
+                "metric = \"hover_error_rms_um\"\nfrom_s = 0.5\nmax = 2.0\nreference = { metric = \"hover_error_rms_um\", from_s = 0.5, to_s = 9.0 }",
+                "to_s",
+                "not inside",
+            ),
+        ];
+        for (check, key, want) in cases {
+            let text = format!("description = \"x\"\nduration_s = 1.0\n[[check]]\n{check}\n");
+            let e = Scenario::from_toml_str(&text, Path::new("w.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("w.toml") && e.contains(key) && e.contains(want),
+                "{check}: {e}"
+            );
+        }
+        // The whole run, and a state a controller has, load.
+        let text = "description = \"x\"\nduration_s = 1.0\n[[check]]\nmetric = \"final_state\"\nfrom_s = 0.9\nto_s = 1.0\nequals = 3\n";
+        assert!(Scenario::from_toml_str(text, Path::new("w.toml")).is_ok());
+    }
 }
