@@ -71,6 +71,16 @@ impl Shard {
                     .trim()
                     .parse()
                     .map_err(|_| BadValue::new("JOB_COMPLETIONS", n, "not a positive integer"))?;
+                if n == 0 || i >= n {
+                    return Err(BadValue::new(
+                        "JOB_COMPLETION_INDEX",
+                        &i.to_string(),
+                        format!(
+                            "must be below JOB_COMPLETIONS ({n}): the Job's indexes run from 0 \
+                             to spec.completions − 1"
+                        ),
+                    ));
+                }
                 format!("{}/{n}", i + 1).parse()
             }
             (Some(i), None) => Err(BadValue::new(

@@ -252,9 +252,19 @@ struct ObserveArgs {
     /// Output directory.
     #[arg(long, default_value = "out/observe")]
     out: PathBuf,
-    /// Stop after this many seconds (default: Ctrl-C).
-    #[arg(long)]
+    /// Stop after this many seconds, in (0, 86400] (default: Ctrl-C).
+    #[arg(long, value_parser = parse_duration)]
     duration: Option<f64>,
+}
+
+/// An `observe --duration`: finite, in (0, 86400] s.
+fn parse_duration(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && v > 0.0 && v <= 86_400.0 {
+        Ok(v)
+    } else {
+        Err(format!("{s}: must be in (0, 86400] s"))
+    }
 }
 
 /// The arguments of `hil merge`.
@@ -296,6 +306,12 @@ pub(crate) fn catalog(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
         .collect();
+    if v.is_empty() {
+        anyhow::bail!(
+            "the catalog {} holds no scenario file (*.toml)",
+            dir.display()
+        );
+    }
     v.sort();
     Ok(v)
 }

@@ -176,11 +176,8 @@ pub(crate) fn run_cmd(args: RunArgs) -> anyhow::Result<()> {
         &scenarios,
         can_protocol::shell::stop_requested,
         |sc| -> anyhow::Result<(String, RunEnd, bool, f64)> {
-            let dir_out = if n_all > 1 {
-                out.join(&sc.name)
-            } else {
-                out.clone()
-            };
+            // With --all, one subdirectory per scenario, however many there are.
+            let dir_out = if all { out.join(&sc.name) } else { out.clone() };
             let opts = RunOptions {
                 bus: bus.clone(),
                 clock,
