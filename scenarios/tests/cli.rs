@@ -26,11 +26,7 @@ fn observe_refuses_a_duration_that_is_no_duration() {
             &[],
         );
         assert_eq!(o.status.code(), Some(2), "{d}: {}", text(&o));
-        assert!(
-            text(&o).contains("must be in (0, 86400] s"),
-            "{d}: {}",
-            text(&o)
-        );
+        assert!(text(&o).contains("(0, 86400]"), "{d}: {}", text(&o));
     }
 }
 

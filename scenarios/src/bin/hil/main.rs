@@ -258,13 +258,8 @@ struct ObserveArgs {
 }
 
 /// An `observe --duration`: finite, in (0, 86400] s.
-fn parse_duration(s: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
-    if v.is_finite() && v > 0.0 && v <= 86_400.0 {
-        Ok(v)
-    } else {
-        Err(format!("{s}: must be in (0, 86400] s"))
-    }
+fn parse_duration(s: &str) -> Result<f64, can_protocol::error::BadValue> {
+    can_protocol::shell::seconds_in(s, 0.0, false, 86_400.0)
 }
 
 /// The arguments of `hil merge`.

@@ -75,13 +75,8 @@ pub(crate) struct RunArgs {
 }
 
 /// A `--dut-timeout`: finite, in (0, 3600] s.
-fn parse_timeout(s: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
-    if v.is_finite() && v > 0.0 && v <= 3600.0 {
-        Ok(v)
-    } else {
-        Err(format!("{s}: must be in (0, 3600] s"))
-    }
+fn parse_timeout(s: &str) -> Result<f64, can_protocol::error::BadValue> {
+    can_protocol::shell::seconds_in(s, 0.0, false, 3600.0)
 }
 
 /// `hil run`.
